@@ -1,0 +1,68 @@
+"""Derivation speed: modelgen's route vs sympy.physics.mechanics on the Minitaur model.
+
+Each route runs in a fresh Python process (no caches shared), after imports, and
+is timed over the same work: Euler-Lagrange equations, Lemma 2.1 (modelgen only;
+the baseline gets it for free) and A, B at the upright equilibrium.
+Prints both times and the ratio; target ratio <= 0.3.
+"""
+import subprocess
+import sys
+
+MODELGEN = r"""
+import time
+import sympy as sp
+import modelgen.models.minitaur as mt, modelgen.models.lemma_acrobot
+from modelgen.mechanics import derive
+from modelgen.reduction import lemma_2_1
+from modelgen.linearization import linearize
+t = time.perf_counter()
+derive(mt.MODEL); assert lemma_2_1().passed; lin = linearize(mt.MODEL)
+print(time.perf_counter() - t)
+"""
+
+BASELINE = r"""
+import time
+import sympy as sp
+import sympy.physics.mechanics as me
+t = time.perf_counter()
+l, gamma, phi = me.dynamicsymbols("l gamma phi")
+ld, gd, pd = me.dynamicsymbols("l gamma phi", 1)
+F, tau = me.dynamicsymbols("F tau")
+m, I_b, L, g, delta = sp.symbols("m I_b L g delta", positive=True)
+N = me.ReferenceFrame("N")
+A = N.orientnew("A", "Axis", [gamma, N.z])   # massless leg
+B = N.orientnew("B", "Axis", [phi, N.z])     # body, phi from the horizontal
+O = me.Point("O"); O.set_vel(N, 0)           # pinned toe
+P = O.locatenew("P", l * A.y)                # hip: (-l sin gamma, l cos gamma)
+C = P.locatenew("C", L / 2 * B.x)            # body COM
+C.set_vel(N, C.pos_from(O).dt(N))
+P.set_vel(N, P.pos_from(O).dt(N))
+B.set_ang_vel(N, pd * N.z)
+body = me.RigidBody("body", C, B, m, (me.inertia(B, 0, 0, I_b), C))
+body.potential_energy = m * g * C.pos_from(O).dot(N.y)
+Lag = me.Lagrangian(N, body)
+forces = [(P, F * A.y), (A, tau * N.z), (B, -tau * N.z)]
+lm = me.LagrangesMethod(Lag, [l, gamma, phi], forcelist=forces, frame=N)
+lm.form_lagranges_equations()
+lin = lm.to_linearizer(q_ind=[l, gamma, phi], qd_ind=[ld, gd, pd])
+op = {l: delta, gamma: 0, phi: sp.pi / 2, ld: 0, gd: 0, pd: 0, ld.diff(): 0, gd.diff(): 0, pd.diff(): 0,
+      F: m * g, tau: 0}
+Amat, Bmat = lin.linearize(op_point=op, A_and_B=True)
+Amat, Bmat = sp.simplify(Amat), sp.simplify(Bmat)
+print(Amat[4, 1], Bmat[5, 1])
+print(time.perf_counter() - t)
+"""
+
+
+def run(code: str) -> float:
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+if __name__ == "__main__":
+    repeats = 3
+    ours = min(run(MODELGEN) for _ in range(repeats))
+    base = min(run(BASELINE) for _ in range(repeats))
+    print(f"sympy.physics.mechanics LagrangesMethod + Linearizer: {base:.3f} s")
+    print(f"modelgen derive + Lemma 2.1 + linearize:             {ours:.3f} s")
+    print(f"ratio modelgen / baseline: {ours / base:.3f} (target <= 0.3)")

@@ -1,0 +1,272 @@
+"""Build configuration: a TOML file naming the model, parameter values, LQR weights
+and firmware settings. Every problem is reported as one InputError line naming the
+file and key; nothing is clamped or guessed."""
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from modelgen.errors import InputError
+from modelgen.model import Model
+
+C_KEYWORDS = frozenset("""auto break case char const continue default do double else enum extern float
+for goto if inline int long register restrict return short signed sizeof static struct switch typedef
+union unsigned void volatile while _Bool _Complex _Imaginary""".split())
+
+SCHEMA = {
+    "model": str,
+    "parameters": dict,
+    "lqr": {"Q": list, "Q_diag": list, "x_max": list, "R": list, "R_diag": list, "u_max": list,
+            "derivative_gain_cap": float, "gains": str},
+    "firmware": {"rate_hz": float, "scalar": str, "prefix": str, "u_min": list, "u_max": list},
+    "leg": {"legs": int, "motor_torque_limit": float},
+}
+
+
+@dataclass(frozen=True)
+class Config:
+    source: str                 # file path, or "built-in NAME"
+    text: str                   # the TOML text, for the provenance hash
+    model_name: str
+    parameters: dict            # name -> float, in the model's order
+    Q: np.ndarray
+    R: np.ndarray
+    weights_rule: str           # how Q and R were given (for the report)
+    derivative_gain_cap: float | None
+    gains: str                  # "discrete" or "continuous": which K the header uses
+    rate_hz: float
+    scalar: str                 # "float" or "double"
+    prefix: str
+    u_min: np.ndarray
+    u_max: np.ndarray
+    legs: int | None
+    motor_torque_limit: float | None
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def digest(self) -> str:
+        return hashlib.sha256(self.text.encode()).hexdigest()[:16]
+
+    def with_scalar(self, scalar: str) -> "Config":
+        from dataclasses import replace
+        return replace(self, scalar=scalar)
+
+
+def builtin_path(name: str) -> Path:
+    """The built-in config of a model: examples/NAME.toml of the checkout."""
+    from modelgen import ROOT
+    return ROOT / "examples" / f"{name}.toml"
+
+
+def read_text(path: str | Path) -> str:
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{path}: config file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read config: {exc}") from None
+
+
+def parse_toml(text: str, where: str) -> dict:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{where}: malformed TOML: {exc}") from None
+
+
+def _check_keys(table: dict, schema: dict, where: str, prefix: str = "") -> None:
+    for key, value in table.items():
+        full = f"{prefix}{key}"
+        if key not in schema:
+            raise InputError(f"{where}: unknown key '{full}' (expected one of: {', '.join(schema)})")
+        expected = schema[key]
+        if isinstance(expected, dict):
+            if not isinstance(value, dict):
+                raise InputError(f"{where}: '{full}' must be a table")
+            _check_keys(value, expected, where, full + ".")
+        elif expected is float:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise InputError(f"{where}: '{full}' must be a number, got {type(value).__name__}")
+        elif expected is int:
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise InputError(f"{where}: '{full}' must be an integer, got {type(value).__name__}")
+        elif not isinstance(value, expected):
+            raise InputError(f"{where}: '{full}' must be a {expected.__name__}, got {type(value).__name__}")
+
+
+def _number(value, where, key) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(f"{where}: '{key}' must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise InputError(f"{where}: '{key}' must be finite, got {value!r}")
+    return float(value)
+
+
+def _vector(value, n, where, key) -> np.ndarray:
+    if not isinstance(value, list) or len(value) != n:
+        raise InputError(f"{where}: '{key}' must be a list of {n} numbers")
+    return np.array([_number(v, where, f"{key}[{i}]") for i, v in enumerate(value)])
+
+
+def _matrix(value, n, where, key) -> np.ndarray:
+    if not isinstance(value, list) or len(value) != n or not all(isinstance(r, list) for r in value):
+        raise InputError(f"{where}: '{key}' must be a {n}x{n} matrix (list of {n} rows)")
+    return np.array([_vector(r, n, where, f"{key}[{i}]") for i, r in enumerate(value)])
+
+
+def _weight(lqr: dict, full: str, diag: str, bryson: str, n: int, where: str):
+    given = [k for k in (full, diag, bryson) if k in lqr]
+    if len(given) != 1:
+        raise InputError(f"{where}: give exactly one of 'lqr.{full}', 'lqr.{diag}', 'lqr.{bryson}'"
+                         + (f" (got {', '.join(given)})" if given else ""))
+    key = given[0]
+    if key == full:
+        return _matrix(lqr[key], n, where, f"lqr.{key}"), "matrix"
+    v = _vector(lqr[key], n, where, f"lqr.{key}")
+    if key == diag:
+        return np.diag(v), "diagonal"
+    if np.any(v <= 0):
+        raise InputError(f"{where}: 'lqr.{key}' entries must be positive (Bryson's rule divides by them)")
+    return np.diag(1.0 / v**2), "Bryson"
+
+
+def _check_parameters(model: Model, values: dict, where: str) -> dict:
+    names = [p.name for p in model.parameters]
+    unknown = [k for k in values if k not in names]
+    if unknown:
+        raise InputError(f"{where}: unknown parameter 'parameters.{unknown[0]}' for model {model.name} "
+                         f"(parameters: {', '.join(names)})")
+    missing = [k for k in names if k not in values]
+    if missing:
+        raise InputError(f"{where}: missing parameter 'parameters.{missing[0]}' for model {model.name}")
+    out = {}
+    for p in model.parameters:
+        v = _number(values[p.name], where, f"parameters.{p.name}")
+        if p.symbol.is_positive and not v > 0:
+            raise InputError(f"{where}: 'parameters.{p.name}' = {v:g} is not physical: "
+                             f"{p.description} must be positive")
+        if p.symbol.is_nonnegative and not v >= 0:
+            raise InputError(f"{where}: 'parameters.{p.name}' = {v:g} is not physical: "
+                             f"{p.description} must be non-negative")
+        out[p.name] = v
+    leg = model.extras.get("leg")
+    if leg:
+        from modelgen.kinematics import KinematicsError, check_geometry
+        L1, L2 = out[leg[0]], out[leg[1]]
+        try:
+            check_geometry(L1, L2)
+        except KinematicsError as exc:
+            raise InputError(f"{where}: 'parameters': {exc}") from None
+        l_name = model.extras["leg_length"]
+        l_eq = float(dict((k.name, v) for k, v in model.equilibrium)[l_name].subs(
+            {model.symbol(k): v for k, v in out.items()}))
+        if not (L2 - L1 < l_eq < L1 + L2):
+            raise InputError(f"{where}: equilibrium leg length {l_eq:g} m (parameters) is outside the leg's "
+                             f"reach ({L2 - L1:g}, {L1 + L2:g}) m")
+    return out
+
+
+def load(model: Model, text: str, where: str) -> Config:
+    data = parse_toml(text, where)
+    _check_keys(data, SCHEMA, where)
+    if "model" in data and data["model"] != model.name:
+        raise InputError(f"{where}: 'model' is {data['model']!r} but the model given is {model.name!r}")
+    for table in ("parameters", "lqr", "firmware"):
+        if table not in data:
+            raise InputError(f"{where}: missing table [{table}]")
+    params = _check_parameters(model, data["parameters"], where)
+    n, k = len(model.states), len(model.inputs)
+    lqr, fw = data["lqr"], data["firmware"]
+    Q, q_rule = _weight(lqr, "Q", "Q_diag", "x_max", n, where)
+    R, r_rule = _weight(lqr, "R", "R_diag", "u_max", k, where)
+    if not np.allclose(Q, Q.T, rtol=0, atol=1e-12 * max(1.0, np.abs(Q).max())):
+        raise InputError(f"{where}: 'lqr.Q' is not symmetric")
+    if np.linalg.eigvalsh(Q).min() < -1e-12 * max(1.0, np.abs(Q).max()):
+        raise InputError(f"{where}: 'lqr.Q' is not positive semidefinite "
+                         f"(smallest eigenvalue {np.linalg.eigvalsh(Q).min():g})")
+    if not np.allclose(R, R.T, rtol=0, atol=1e-12 * max(1.0, np.abs(R).max())):
+        raise InputError(f"{where}: 'lqr.R' is not symmetric")
+    if np.linalg.eigvalsh(R).min() <= 0:
+        raise InputError(f"{where}: 'lqr.R' is not positive definite "
+                         f"(smallest eigenvalue {np.linalg.eigvalsh(R).min():g})")
+    cap = lqr.get("derivative_gain_cap")
+    if cap is not None and not (math.isfinite(cap) and cap > 0):
+        raise InputError(f"{where}: 'lqr.derivative_gain_cap' must be a positive number")
+    gains = lqr.get("gains", "discrete")
+    if gains not in ("discrete", "continuous"):
+        raise InputError(f"{where}: 'lqr.gains' must be \"discrete\" or \"continuous\", got {gains!r}")
+    for key in ("rate_hz", "scalar", "prefix", "u_min", "u_max"):
+        if key not in fw:
+            raise InputError(f"{where}: missing key 'firmware.{key}'")
+    rate = _number(fw["rate_hz"], where, "firmware.rate_hz")
+    if rate <= 0:
+        raise InputError(f"{where}: 'firmware.rate_hz' must be positive, got {rate:g}")
+    if fw["scalar"] not in ("float", "double"):
+        raise InputError(f"{where}: 'firmware.scalar' must be \"float\" or \"double\", got {fw['scalar']!r}")
+    prefix = fw["prefix"]
+    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", prefix) or prefix in C_KEYWORDS:
+        raise InputError(f"{where}: 'firmware.prefix' {prefix!r} is not a C identifier")
+    u_min = _vector(fw["u_min"], k, where, "firmware.u_min")
+    u_max = _vector(fw["u_max"], k, where, "firmware.u_max")
+    for i, u in enumerate(model.inputs):
+        if not u_min[i] < u_max[i]:
+            raise InputError(f"{where}: 'firmware.u_min[{i}]' must be below 'firmware.u_max[{i}]' ({u.name})")
+        u_eq = float(dict(model.equilibrium)[u].subs({model.symbol(a): b for a, b in params.items()}))
+        if not u_min[i] <= u_eq <= u_max[i]:
+            raise InputError(f"{where}: holding input {u.name} = {u_eq:g} lies outside "
+                             f"[firmware.u_min[{i}], firmware.u_max[{i}]] = [{u_min[i]:g}, {u_max[i]:g}]")
+    leg = data.get("leg", {})
+    legs = leg.get("legs")
+    if legs is not None and legs < 1:
+        raise InputError(f"{where}: 'leg.legs' must be at least 1")
+    limit = leg.get("motor_torque_limit")
+    if limit is not None and not (math.isfinite(limit) and limit > 0):
+        raise InputError(f"{where}: 'leg.motor_torque_limit' must be a positive number")
+    if leg and not model.extras.get("leg"):
+        raise InputError(f"{where}: [leg] given but model {model.name} has no 5-bar leg")
+    return Config(where, text, model.name, params, Q, R, f"Q: {q_rule}, R: {r_rule}",
+                  None if cap is None else float(cap), gains, rate, fw["scalar"], prefix,
+                  u_min, u_max, legs, None if limit is None else float(limit))
+
+
+def model_name_in(text: str, where: str) -> str | None:
+    name = parse_toml(text, where).get("model")
+    if name is not None and not isinstance(name, str):
+        raise InputError(f"{where}: 'model' must be a string")
+    return name
+
+
+def load_for(config_path: str | None, model_file: str | None) -> tuple[Model, Config]:
+    """Resolve the model and config from CLI arguments (defaults: built-in minitaur)."""
+    from modelgen import models
+
+    if config_path is None:
+        if model_file is not None:
+            raise InputError(f"{model_file}: a model file needs a CONFIG with its parameter values")
+        where, text = "built-in minitaur config", builtin_path("minitaur").read_text(encoding="utf-8")
+    else:
+        where, text = str(config_path), read_text(config_path)
+    if model_file is not None:
+        model = models.load_file(model_file)
+    else:
+        name = model_name_in(text, where)
+        if name is None:
+            raise InputError(f"{where}: missing key 'model' (or pass --model FILE)")
+        model = models.get(name)
+    return model, load(model, text, where)
+
+
+def builtin(name: str) -> Config:
+    """A model's built-in default config, if it ships one."""
+    from modelgen import models
+    path = builtin_path(name)
+    return load(models.get(name), path.read_text(encoding="utf-8"), f"built-in {name} config")

@@ -1,0 +1,9 @@
+"""Errors the CLI reports as one line with exit status 2."""
+
+
+class InputError(Exception):
+    """Bad user input: a config, a model file, an option. The message says what and where."""
+
+
+class VerificationError(Exception):
+    """A check that the tool performs on a model failed (e.g. not an equilibrium)."""

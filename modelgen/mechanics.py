@@ -1,0 +1,71 @@
+"""Euler-Lagrange equations in the form M(q) q'' + h(q, q') = Q(q, u).
+
+With T = 1/2 q'^T M(q) q', d/dt(dT/dq') = M q'' + (d/dq)(dT/dq') q', so
+h = (d/dq)(dT/dq') q' - dT/dq + dU/dq + dD/dq' and Q = dP/dq' (paper eq. 13).
+Working with plain symbols for q and q' keeps this to a handful of derivatives.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import sympy as sp
+from sympy.simplify.fu import TR10i
+
+from modelgen.model import Model
+
+
+@dataclass(frozen=True)
+class EquationsOfMotion:
+    model: Model
+    M: sp.ImmutableMatrix  # mass matrix, symmetric
+    h: sp.ImmutableMatrix  # Coriolis, centrifugal, gravity and damping terms
+    Q: sp.ImmutableMatrix  # generalized input forces
+
+    @property
+    def residual(self) -> sp.Matrix:
+        """M q'' + h - Q, zero along every solution."""
+        qdd = sp.Matrix(self.model.accelerations)
+        return self.M * qdd + self.h - self.Q
+
+    @property
+    def input_matrix(self) -> sp.Matrix:
+        """dQ/du: the generalized forces are linear in the inputs."""
+        return self.Q.jacobian(sp.Matrix(self.model.inputs))
+
+
+@lru_cache(maxsize=None)
+def derive(model: Model) -> EquationsOfMotion:
+    q = sp.Matrix(model.coordinates)
+    qd = sp.Matrix(model.velocities)
+    T = sp.expand(model.kinetic)
+    dT_dqd = sp.Matrix([T]).jacobian(qd).T
+    M = dT_dqd.jacobian(qd)
+    if any(sp.diff(entry, v) != 0 for entry in M for v in qd):
+        raise ValueError(f"model {model.name!r}: kinetic energy is not quadratic in the velocities")
+    h = (dT_dqd.jacobian(q) * qd
+         - sp.Matrix([T]).jacobian(q).T
+         + sp.Matrix([model.potential]).jacobian(q).T
+         + sp.Matrix([model.dissipation]).jacobian(qd).T)
+    Q = sp.Matrix([model.power]).jacobian(qd).T
+    return EquationsOfMotion(model, sp.ImmutableMatrix(M.applyfunc(tidy)),
+                             sp.ImmutableMatrix(h.applyfunc(tidy)), sp.ImmutableMatrix(Q))
+
+
+def _even_sin_power(e) -> bool:
+    return e.is_Pow and isinstance(e.base, sp.sin) and e.exp.is_Integer and e.exp.is_even
+
+
+def tidy(expr: sp.Expr) -> sp.Expr:
+    """A cheap, deterministic trig tidy: sin^2 = 1 - cos^2, then sums of products of
+    sin/cos into sin/cos of sums (TR10i). Far faster than trigsimp on EL terms."""
+    expr = sp.expand(expr)
+    expr = expr.replace(_even_sin_power, lambda p: (1 - sp.cos(p.base.args[0]) ** 2) ** (p.exp // 2))
+    return TR10i(sp.expand(expr))
+
+
+def is_zero(expr: sp.Expr) -> sp.Expr:
+    """``expr`` reduced to 0 if it is identically zero: the cheap tidy first, simplify
+    only when that is not enough (so a true residual is shown simplified)."""
+    t = tidy(expr)
+    return t if t == 0 else sp.simplify(t)

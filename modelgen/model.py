@@ -1,0 +1,137 @@
+"""Model API: one declaration per model, the single source of truth.
+
+A model declares its generalized coordinates, parameters, inputs, kinetic and
+potential energy, input power and (optionally) Rayleigh dissipation. Everything
+else (equations of motion, linearization, C code, simulation) is derived.
+
+Coordinates are plain sympy symbols; their velocities and accelerations are the
+symbols ``<name>_dot`` and ``<name>_ddot`` (see :func:`dot`, :func:`ddot`), so
+expressions stay ordinary functions of (q, q', q'') and differentiate fast.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import sympy as sp
+
+
+def dot(q: sp.Symbol) -> sp.Symbol:
+    """The velocity symbol of coordinate ``q`` (``q_dot``), real like ``q``."""
+    return sp.Symbol(f"{q.name}_dot", real=True)
+
+
+def ddot(q: sp.Symbol) -> sp.Symbol:
+    """The acceleration symbol of coordinate ``q`` (``q_ddot``)."""
+    return sp.Symbol(f"{q.name}_ddot", real=True)
+
+
+def time_derivative(expr: sp.Expr, coordinates, order: int = 1) -> sp.Expr:
+    """d/dt of ``expr(q, q')`` along a trajectory (chain rule over q and q')."""
+    result = sp.sympify(expr)
+    for _ in range(order):
+        result = sum(
+            (sp.diff(result, q) * dot(q) + sp.diff(result, dot(q)) * ddot(q) for q in coordinates),
+            sp.Integer(0),
+        )
+    return result
+
+
+@dataclass(frozen=True)
+class Parameter:
+    symbol: sp.Symbol
+    unit: str
+    description: str
+
+    @property
+    def name(self) -> str:
+        return self.symbol.name
+
+
+@dataclass(frozen=True)
+class Model:
+    """A Lagrangian model with generalized forces from an input power.
+
+    ``power`` is P(q, q', u), linear in q'; the generalized forces are
+    Q_a = dP/d(a') (paper eq. 12-13). ``dissipation`` is Rayleigh's function
+    D(q, q'), entering the equations as + dD/dq'.
+    ``equilibrium`` maps coordinates and inputs to their (symbolic) values at the
+    operating point; velocities there are zero. ``com`` and ``total_mass``, when
+    given, let the tool compute the ground reaction force of a massless-leg model
+    (GRF = m (a_com + g), paper section 6).
+    """
+
+    name: str
+    coordinates: tuple[sp.Symbol, ...]
+    parameters: tuple[Parameter, ...]
+    inputs: tuple[sp.Symbol, ...]
+    kinetic: sp.Expr
+    potential: sp.Expr
+    power: sp.Expr
+    dissipation: sp.Expr = sp.Integer(0)
+    equilibrium: tuple[tuple[sp.Symbol, sp.Expr], ...] = ()
+    coordinate_units: tuple[str, ...] = ()
+    input_units: tuple[str, ...] = ()
+    description: str = ""
+    com: tuple[sp.Expr, sp.Expr] | None = None
+    total_mass: sp.Expr | None = None
+    gravity: sp.Symbol | None = None
+    extras: Mapping[str, object] = field(default_factory=dict, compare=False, hash=False)
+
+    def __post_init__(self):
+        names = [s.name for s in self.coordinates + self.inputs] + [p.name for p in self.parameters]
+        names += [dot(q).name for q in self.coordinates]
+        dupes = sorted({n for n in names if names.count(n) > 1})
+        if dupes:
+            raise ValueError(f"model {self.name!r}: symbol names used twice: {', '.join(dupes)}")
+        known = set(self.coordinates) | set(self.velocities) | set(self.inputs) | set(self.parameter_symbols)
+        for what, expr in (("kinetic", self.kinetic), ("potential", self.potential),
+                           ("power", self.power), ("dissipation", self.dissipation)):
+            unknown = sp.sympify(expr).free_symbols - known
+            if unknown:
+                raise ValueError(f"model {self.name!r}: {what} energy uses undeclared symbols "
+                                 f"{', '.join(sorted(s.name for s in unknown))}")
+        bad_power = [u.name for u in self.inputs if sp.diff(self.power, u, 2) != 0]
+        if bad_power or any(sp.diff(self.power, v, 2) != 0 for v in self.velocities):
+            raise ValueError(f"model {self.name!r}: input power must be bilinear in inputs and velocities")
+
+    @property
+    def velocities(self) -> tuple[sp.Symbol, ...]:
+        return tuple(dot(q) for q in self.coordinates)
+
+    @property
+    def accelerations(self) -> tuple[sp.Symbol, ...]:
+        return tuple(ddot(q) for q in self.coordinates)
+
+    @property
+    def states(self) -> tuple[sp.Symbol, ...]:
+        """State vector x = (q, q') in declaration order (paper eq. 28)."""
+        return self.coordinates + self.velocities
+
+    @property
+    def parameter_symbols(self) -> tuple[sp.Symbol, ...]:
+        return tuple(p.symbol for p in self.parameters)
+
+    @property
+    def lagrangian(self) -> sp.Expr:
+        return self.kinetic - self.potential
+
+    def parameter(self, name: str) -> Parameter:
+        for p in self.parameters:
+            if p.name == name:
+                return p
+        raise KeyError(name)
+
+    @property
+    def equilibrium_point(self) -> dict[sp.Symbol, sp.Expr]:
+        """Coordinates, velocities (zero) and inputs at the declared operating point."""
+        point = {v: sp.Integer(0) for v in self.velocities}
+        point.update(dict(self.equilibrium))
+        return point
+
+    def symbol(self, name: str) -> sp.Symbol:
+        """Any symbol of the model by name (coordinate, velocity, input or parameter)."""
+        for s in self.states + self.inputs + self.parameter_symbols:
+            if s.name == name:
+                return s
+        raise KeyError(name)

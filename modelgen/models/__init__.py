@@ -1,0 +1,42 @@
+"""Built-in models and loading of user model files."""
+from __future__ import annotations
+
+import importlib
+import importlib.util
+from pathlib import Path
+
+from modelgen.errors import InputError
+from modelgen.model import Model
+
+BUILTIN = ("minitaur", "acrobot", "lemma_acrobot")
+
+
+def get(name: str) -> Model:
+    """A built-in model by name."""
+    if name not in BUILTIN:
+        raise InputError(f"unknown model {name!r} (built-in models: {', '.join(BUILTIN)})")
+    return importlib.import_module(f"modelgen.models.{name}").MODEL
+
+
+def load_file(path: str | Path) -> Model:
+    """A user model: a Python file defining ``MODEL = Model(...)``."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: model file not found or not readable")
+    spec = importlib.util.spec_from_file_location(f"modelgen_user_{path.stem}", path)
+    module = importlib.util.module_from_spec(spec)
+    try:
+        spec.loader.exec_module(module)
+    except Exception as exc:  # a user's file: any failure is bad input, reported in one line
+        raise InputError(f"{path}: cannot load model file: {type(exc).__name__}: {exc}") from None
+    model = getattr(module, "MODEL", None)
+    if not isinstance(model, Model):
+        raise InputError(f"{path}: model file must define MODEL = modelgen.model.Model(...)")
+    return model
+
+
+def resolve(name_or_path: str) -> Model:
+    """A built-in name, or a path to a model file (anything ending in .py)."""
+    if name_or_path.endswith(".py") or "/" in name_or_path:
+        return load_file(name_or_path)
+    return get(name_or_path)

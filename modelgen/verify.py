@@ -1,0 +1,132 @@
+"""The checks behind `modelgen verify`: each returns (name, passed, detail)."""
+from __future__ import annotations
+
+import numpy as np
+import sympy as sp
+
+from modelgen import paper
+from modelgen.errors import VerificationError
+from modelgen.linearization import check_equilibrium, linearize
+from modelgen.mechanics import derive, is_zero
+from modelgen.model import Model
+
+
+def el_matches_paper(model: Model):
+    eom = derive(model)
+    bad = []
+    for i, (lhs, rhs) in enumerate(paper.EQUATIONS_OF_MOTION):
+        r = is_zero(eom.residual[i] - (lhs - rhs))
+        if r != 0:
+            bad.append(f"eq. {14 + i}: {r}")
+    return "Euler-Lagrange equations = paper eq. 14-16", not bad, "; ".join(bad)
+
+
+def mass_matrix_spd(model: Model, values: dict, samples: int = 200, seed: int = 0):
+    eom = derive(model)
+    ok = eom.M == eom.M.T
+    f = sp.lambdify(model.coordinates, eom.M.subs({model.symbol(k): v for k, v in values.items()}), "numpy")
+    rng = np.random.default_rng(seed)
+    ranges = [_sample_range(model, values, s) for s in model.coordinates]
+    worst = np.inf
+    for _ in range(samples):
+        q = [rng.uniform(lo, hi) for lo, hi in ranges]
+        worst = min(worst, np.linalg.eigvalsh(np.array(f(*q), dtype=float)).min())
+    return ("M symmetric, positive definite at sampled states", bool(ok and worst > 0),
+            "" if ok and worst > 0 else f"symmetric={ok}, smallest eigenvalue {worst:g}")
+
+
+def _sample_range(model, values, symbol):
+    """Leg lengths inside the leg's reach, angles anywhere."""
+    if model.extras.get("leg_length") == symbol.name:
+        L1, L2 = (values[n] for n in model.extras["leg"])
+        return L2 - L1, L1 + L2
+    return -np.pi, np.pi
+
+
+def lemma():
+    from modelgen.reduction import lemma_2_1
+    r = lemma_2_1()
+    return "Lemma 2.1: minitaur with l locked = lemma_acrobot, F drops out", \
+        r.passed and r.dropped_inputs == ("F",), "; ".join(s.strip() for s in r.lines()[1:])
+
+
+def equilibrium(model: Model):
+    try:
+        check_equilibrium(derive(model), dict(model.equilibrium))
+        return "declared equilibrium is an equilibrium", True, ""
+    except VerificationError as exc:
+        return "declared equilibrium is an equilibrium", False, str(exc)
+
+
+def ab_match_paper(model: Model):
+    lin = linearize(model)
+    A, B = paper.linearization()
+    dA = (lin.A - A).applyfunc(is_zero)
+    dB = (lin.B - B).applyfunc(is_zero)
+    ok = dA == sp.zeros(*A.shape) and dB == sp.zeros(*B.shape)
+    return "A, B = paper eq. 29-30", ok, "" if ok else f"A - A_paper = {dA}, B - B_paper = {dB}"
+
+
+def decoupling(model: Model):
+    """The l subsystem (states 0, 3; input F) decouples from (gamma, phi); that block is
+    the linearized lemma_acrobot with r = delta."""
+    from modelgen.models import lemma_acrobot, minitaur
+    lin = linearize(model)
+    l_idx, a_idx = [0, 3], [1, 2, 4, 5]
+    cross = [lin.A[i, j] for i in l_idx for j in a_idx] + [lin.A[i, j] for i in a_idx for j in l_idx]
+    cross += [lin.B[i, 1] for i in l_idx] + [lin.B[i, 0] for i in a_idx]
+    acro = linearize(lemma_acrobot.MODEL)
+    sub = {lemma_acrobot.r: minitaur.delta}
+    dA = (lin.A.extract(a_idx, a_idx) - acro.A.subs(sub)).applyfunc(is_zero)
+    dB = (lin.B.extract(a_idx, [1]) - acro.B.subs(sub)).applyfunc(is_zero)
+    ok = all(c == 0 for c in cross) and all(e == 0 for e in dA) and all(e == 0 for e in dB)
+    return "l subsystem decouples; (gamma, phi) block = linearized lemma_acrobot (r = delta)", ok, \
+        "" if ok else f"cross terms {cross}, dA {dA}, dB {dB}"
+
+
+def casadi_jacobians(model: Model, values: dict, tol: float = 1e-9):
+    from modelgen.numerics import casadi_model
+    cm = casadi_model(model)
+    A, B, x_eq, u_eq = linearize(model).numeric(values)
+    Ac, Bc = cm.jacobians(x_eq, u_eq, [values[n] for n in cm.parameter_names])
+    err = max(np.abs(A - Ac).max(), np.abs(B - Bc).max())
+    return f"A, B = CasADi AD at the equilibrium (tol {tol:g})", bool(err <= tol), f"max error {err:.3g}"
+
+
+def kinematics_round_trip(model: Model, values: dict, samples: int = 2000, tol: float = 1e-12):
+    from modelgen.kinematics import FiveBarLeg
+    L1, L2 = (values[n] for n in model.extras["leg"])
+    leg = FiveBarLeg(L1, L2)
+    rng = np.random.default_rng(1)
+    l = rng.uniform(L2 - L1, L1 + L2, samples) * 0.999 + 0.0005 * (L1 + L2)
+    gamma, phi = rng.uniform(-1, 1, samples), rng.uniform(0.5, 2.6, samples)
+    th1, th2 = leg.inverse_numeric(l, gamma, phi)
+    l2, g2 = leg.forward_numeric(th1, th2, phi)
+    th1b, th2b = leg.inverse_numeric(l2, g2, phi)
+    err = max(np.abs(l2 - l).max(), np.abs(g2 - gamma).max(), np.abs(th1b - th1).max(), np.abs(th2b - th2).max())
+    return f"5-bar kinematics forward/inverse round trip ({samples} points, tol {tol:g})", \
+        bool(err <= tol), f"max error {err:.3g}"
+
+
+def default_values(model: Model) -> dict | None:
+    """Numeric parameter values for the numeric checks: the model's built-in config."""
+    from modelgen import config
+    if config.builtin_path(model.name).is_file():
+        return config.builtin(model.name).parameters
+    if model.name == "lemma_acrobot":
+        p = config.builtin("minitaur").parameters
+        return {"m": p["m"], "I_b": p["I_b"], "L": p["L"], "g": p["g"], "r": p["delta"]}
+    return None
+
+
+def checks(model: Model, values: dict | None = None):
+    """All checks that apply to ``model``, as callables returning (name, passed, detail)."""
+    values = values if values is not None else default_values(model)
+    out = [lambda: equilibrium(model)]
+    if model.name == "minitaur":
+        out += [lambda: el_matches_paper(model), lemma, lambda: ab_match_paper(model), lambda: decoupling(model)]
+    if values is not None:
+        out += [lambda: mass_matrix_spd(model, values), lambda: casadi_jacobians(model, values)]
+        if model.extras.get("leg"):
+            out.append(lambda: kinematics_round_trip(model, values))
+    return out
