@@ -23,7 +23,7 @@ SCHEMA = {
     "model": str,
     "parameters": dict,
     "lqr": {"Q": list, "Q_diag": list, "x_max": list, "R": list, "R_diag": list, "u_max": list,
-            "derivative_gain_cap": float, "gains": str},
+            "derivative_gain_cap": float, "gains": str, "apply_cap": bool},
     "firmware": {"rate_hz": float, "scalar": str, "prefix": str, "u_min": list, "u_max": list},
     "leg": {"legs": int, "motor_torque_limit": float},
 }
@@ -39,6 +39,7 @@ class Config:
     R: np.ndarray
     weights_rule: str           # how Q and R were given (for the report)
     derivative_gain_cap: float | None
+    apply_cap: bool             # header uses the capped gains
     gains: str                  # "discrete" or "continuous": which K the header uses
     rate_hz: float
     scalar: str                 # "float" or "double"
@@ -99,6 +100,9 @@ def _check_keys(table: dict, schema: dict, where: str, prefix: str = "") -> None
         elif expected is int:
             if isinstance(value, bool) or not isinstance(value, int):
                 raise InputError(f"{where}: '{full}' must be an integer, got {type(value).__name__}")
+        elif expected is bool:
+            if not isinstance(value, bool):
+                raise InputError(f"{where}: '{full}' must be true or false, got {value!r}")
         elif not isinstance(value, expected):
             raise InputError(f"{where}: '{full}' must be a {expected.__name__}, got {type(value).__name__}")
 
@@ -201,6 +205,9 @@ def load(model: Model, text: str, where: str) -> Config:
     cap = lqr.get("derivative_gain_cap")
     if cap is not None and not (math.isfinite(cap) and cap > 0):
         raise InputError(f"{where}: 'lqr.derivative_gain_cap' must be a positive number")
+    apply_cap = lqr.get("apply_cap", False)
+    if apply_cap and cap is None:
+        raise InputError(f"{where}: 'lqr.apply_cap' needs 'lqr.derivative_gain_cap'")
     gains = lqr.get("gains", "discrete")
     if gains not in ("discrete", "continuous"):
         raise InputError(f"{where}: 'lqr.gains' must be \"discrete\" or \"continuous\", got {gains!r}")
@@ -234,7 +241,7 @@ def load(model: Model, text: str, where: str) -> Config:
     if leg and not model.extras.get("leg"):
         raise InputError(f"{where}: [leg] given but model {model.name} has no 5-bar leg")
     return Config(where, text, model.name, params, Q, R, f"Q: {q_rule}, R: {r_rule}",
-                  None if cap is None else float(cap), gains, rate, fw["scalar"], prefix,
+                  None if cap is None else float(cap), apply_cap, gains, rate, fw["scalar"], prefix,
                   u_min, u_max, legs, None if limit is None else float(limit))
 
 

@@ -1,0 +1,176 @@
+"""`modelgen build`: config -> LQR design -> C header + report.json, written atomically."""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from modelgen import ROOT, __version__
+from modelgen.errors import InputError
+
+GAIN_DIGITS = 12  # gains and report numbers are rounded so LAPACK's last bits cannot change the output
+
+
+def _round(a, digits: int = GAIN_DIGITS):
+    """Round to ``digits`` significant digits; entries below 1e-12 of the largest are noise -> 0."""
+    a = np.asarray(a, dtype=float)
+    scale = np.max(np.abs(a)) if a.size else 0.0
+    out = np.zeros_like(a)
+    mask = np.abs(a) > 1e-12 * scale
+    out[mask] = [float(f"{v:.{digits - 1}e}") for v in a[mask]]
+    return out
+
+
+def _eig(vals) -> list:
+    vals = sorted((complex(v) for v in vals), key=lambda z: (round(z.real, 9), round(z.imag, 9)))
+    re, im = _round([z.real for z in vals]), _round([z.imag for z in vals])
+    return [[float(r), float(i)] for r, i in zip(re, im)]
+
+
+def _rows(a) -> list:
+    return [[float(v) for v in row] for row in _round(a)]
+
+
+def design_for(model, config):
+    """Numeric linearization and LQR design (continuous and discrete) for a config."""
+    from modelgen import lqr
+    from modelgen.errors import VerificationError
+    from modelgen.linearization import linearize
+
+    try:
+        A, B, x_eq, u_eq = linearize(model).numeric(config.parameters)
+    except VerificationError as exc:
+        raise InputError(f"{config.source}: {exc}") from None
+    try:
+        d = lqr.design(A, B, config.Q, config.R, config.dt)
+    except lqr.DesignError as exc:
+        raise InputError(f"{config.source}: LQR problem refused: {exc}") from None
+    return d, x_eq, u_eq
+
+
+def build_outputs(model, config) -> tuple[dict, dict]:
+    """Everything a build writes, as {filename: text}, and the report dict."""
+    from modelgen import lqr
+    from modelgen.codegen import c_header, model_hash
+
+    d, x_eq, u_eq = design_for(model, config)
+    n = len(model.coordinates)
+    K_c, K_d = _round(d.K), _round(d.K_discrete)
+    report = {
+        "tool": f"modelgen {__version__}",
+        "model": model.name,
+        "model_hash": model_hash(model),
+        "config": config.source,
+        "config_sha256": config.digest,
+        "states": [s.name for s in model.states],
+        "inputs": [u.name for u in model.inputs],
+        "parameters": dict(config.parameters),
+        "equilibrium": {"x_eq": [float(v) for v in x_eq], "u_eq": [float(v) for v in u_eq]},
+        "A": _rows(d.A), "B": _rows(d.B), "Q": _rows(config.Q), "R": _rows(config.R),
+        "weights": config.weights_rule,
+        "controllable": bool(d.controllable), "kalman_rank": d.kalman_rank,
+        "K": K_c.tolist(), "P": _rows(d.P), "eig_closed_loop": _eig(d.eig),
+        "dt": config.dt, "Ad": _rows(d.Ad), "Bd": _rows(d.Bd),
+        "K_discrete": K_d.tolist(), "P_discrete": _rows(d.P_discrete),
+        "eig_closed_loop_discrete": _eig(d.eig_discrete),
+        "gains_in_header": config.gains,
+        "u_min": config.u_min.tolist(), "u_max": config.u_max.tolist(),
+    }
+    gains = K_d if config.gains == "discrete" else K_c
+    if config.derivative_gain_cap is not None:
+        cap = config.derivative_gain_cap
+        Kc_cap = lqr.cap_derivative_gains(K_c, n, cap)
+        Kd_cap = lqr.cap_derivative_gains(K_d, n, cap)
+        eig_c = np.linalg.eigvals(d.A - d.B @ Kc_cap)
+        eig_d = np.linalg.eigvals(d.Ad - d.Bd @ Kd_cap)
+        report["reduced_gains"] = {
+            "derivative_gain_cap": cap,
+            "K": Kc_cap.tolist(), "eig_closed_loop": _eig(eig_c), "stable": bool(np.all(eig_c.real < 0)),
+            "K_discrete": Kd_cap.tolist(), "eig_closed_loop_discrete": _eig(eig_d),
+            "stable_discrete": bool(np.all(np.abs(eig_d) < 1)),
+            "used_in_header": config.apply_cap,
+        }
+        if config.apply_cap:
+            gains = Kd_cap if config.gains == "discrete" else Kc_cap
+    header, report["ops"] = c_header(model, config, gains, x_eq, u_eq)
+    files = {f"{config.prefix}.h": header,
+             "report.json": json.dumps(report, indent=2, sort_keys=False) + "\n"}
+    return files, report
+
+
+def _check_out_dir(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: output path exists and is not a directory")
+    probe = out if out.exists() else next((p for p in out.parents if p.exists()), Path("."))
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise InputError(f"{out}: output directory is not writable")
+
+
+def write_atomically(out: Path, files: dict) -> None:
+    """All files are rendered before this; each is written to a temp file and renamed."""
+    _check_out_dir(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        temps = []
+        for name, text in files.items():
+            fd, tmp = tempfile.mkstemp(prefix=f".{name}.", dir=out)
+            with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
+                fh.write(text)
+            temps.append((tmp, out / name))
+        for tmp, final in temps:
+            os.chmod(tmp, 0o644)
+            os.replace(tmp, final)
+    except OSError as exc:
+        for tmp, _ in locals().get("temps", []):
+            Path(tmp).unlink(missing_ok=True)
+        raise InputError(f"{out}: cannot write output: {exc.strerror or exc}") from None
+
+
+def stale_files(out: Path, files: dict) -> list[str]:
+    stale = []
+    for name, text in files.items():
+        path = out / name
+        if not path.is_file() or path.read_text(encoding="utf-8") != text:
+            stale.append(name)
+    return stale
+
+
+def summary(report: dict, files: dict, out: Path) -> str:
+    eig = report["eig_closed_loop"]
+    slowest = max(e[0] for e in eig)
+    lines = [f"modelgen build: {report['model']} -> {out}/ ({', '.join(files)})",
+             f"  controllable: {report['controllable']} (Kalman rank {report['kalman_rank']})",
+             f"  continuous closed loop: slowest eigenvalue real part {slowest:.4g} 1/s",
+             f"  discrete ({1 / report['dt']:g} Hz): spectral radius "
+             f"{max(np.hypot(*e) for e in report['eig_closed_loop_discrete']):.6f}",
+             f"  gains in header: {report['gains_in_header']}"]
+    rg = report.get("reduced_gains")
+    if rg:
+        lines.append(f"  derivative gains capped at {rg['derivative_gain_cap']:g}: closed loop "
+                     f"{'stable' if rg['stable'] else 'UNSTABLE'} (continuous), "
+                     f"{'stable' if rg['stable_discrete'] else 'UNSTABLE'} (discrete)"
+                     + (" [used in header]" if rg["used_in_header"] else ""))
+    return "\n".join(lines)
+
+
+def run_build(config_path, model_file, out, check: bool) -> int:
+    from modelgen.config import load_for
+
+    model, config = load_for(config_path, model_file)
+    out = Path(out) if out is not None else ROOT / "generated"
+    files, report = build_outputs(model, config)
+    if check:
+        stale = stale_files(out, files)
+        if stale:
+            print(f"modelgen build --check: {out}/ is not current: {', '.join(stale)} differ from a fresh build",
+                  file=sys.stderr)
+            return 1
+        print(f"modelgen build --check: {out}/ is current")
+        return 0
+    write_atomically(out, files)
+    print(summary(report, files, out))
+    return 0

@@ -1,0 +1,181 @@
+"""Code generation: a model, its config and its LQR design -> files.
+
+Split as in SymForce: this module gathers what to emit (kernels, constants,
+provenance); ``c_printer`` prints expressions; jinja2 templates in templates/
+lay out the files. Only the C backend exists so far.
+"""
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+
+import jinja2
+import numpy as np
+import sympy as sp
+
+from modelgen import ROOT, __version__
+from modelgen.codegen.c_printer import CPrinter, c_literal
+from modelgen.codegen.kernels import Kernel, cse_kernel, fold, ldl_solve
+from modelgen.mechanics import derive
+from modelgen.model import Model, ddot, time_derivative
+
+TEMPLATES = ROOT / "templates"
+
+
+def model_hash(model: Model) -> str:
+    """A stable hash of the model declaration (sympy's printing is canonical)."""
+    parts = [model.name, repr([s.name for s in model.coordinates]), repr([u.name for u in model.inputs]),
+             repr([(p.name, p.unit) for p in model.parameters])]
+    parts += [sp.srepr(sp.sympify(e)) for e in (model.kinetic, model.potential, model.power, model.dissipation)]
+    parts += [f"{s.name}={sp.srepr(v)}" for s, v in model.equilibrium]
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
+
+
+@dataclass
+class CFunction:
+    doc: str
+    signature: str
+    body: str
+    ops: dict
+
+
+def _render_kernel(kernel: Kernel, printer: CPrinter, real: str, indent: str = "    ") -> str:
+    lines = []
+    for sym, expr in kernel.temporaries:
+        lines.append(f"{indent}const {real} {sym.name} = {printer.doprint(expr)};")
+    for target, expr in kernel.outputs:
+        lines.append(f"{indent}{target} = {printer.doprint(expr)};")
+    return "\n".join(lines)
+
+
+def _ops_text(ops) -> str:
+    order = ["add", "mul", "div", "neg", "sqrt", "sin", "cos", "acos", "pow"]
+    keys = order + sorted(k for k in ops if k not in order)
+    return ", ".join(f"{ops[k]} {k}" for k in keys if ops.get(k))
+
+
+def _forward_dynamics_kernel(model: Model, values: dict) -> Kernel:
+    eom = derive(model)
+    n = len(model.coordinates)
+    M = fold(eom.M, values)
+    rhs = fold(eom.Q - eom.h, values)
+    lower = [(i, j) for i in range(n) for j in range(i + 1)]
+    k = cse_kernel([None] * (len(lower) + n), [M[i, j] for i, j in lower] + list(rhs))
+    Mred = sp.zeros(n, n)
+    for (i, j), (_, e) in zip(lower, k.outputs[: len(lower)]):
+        Mred[i, j] = Mred[j, i] = e
+    rred = sp.Matrix([e for _, e in k.outputs[len(lower):]])
+    steps, qdd = ldl_solve(Mred, rred)
+    outputs = [(f"xdot[{i}]", sp.Symbol(f"x[{n + i}]")) for i in range(n)]
+    outputs += [(f"xdot[{n + i}]", qdd[i]) for i in range(n)]
+    return Kernel(k.temporaries + steps, outputs)
+
+
+def _symbol_names(model: Model, state="x", inputs="u") -> dict:
+    names = {s: f"{state}[{i}]" for i, s in enumerate(model.states)}
+    names.update({u: f"{inputs}[{i}]" for i, u in enumerate(model.inputs)})
+    names.update({sp.Symbol(f"x[{i}]"): f"x[{i}]" for i in range(len(model.states))})
+    return names
+
+
+def function_name(f: CFunction) -> str:
+    return f.signature.split("(")[0].split(" ")[-1]
+
+
+def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq) -> tuple[str, dict]:
+    """The dependency-free C99 header for ``model`` with the chosen gains, and the
+    operation counts of each generated function {name: {op: count}}."""
+    values = {model.symbol(k): v for k, v in config.parameters.items()}
+    real = f"{config.prefix}_real"
+    n, nu = len(model.coordinates), len(model.inputs)
+    printer = CPrinter(config.scalar, _symbol_names(model))
+    lit = lambda v: c_literal(v, config.scalar)
+    P = config.prefix
+    funcs = []
+
+    fd = _forward_dynamics_kernel(model, values)
+    funcs.append(CFunction(
+        "Forward dynamics x' = f(x, u): M(q) q'' = Q(q, u) - h(q, q') solved by a straight-line LDL^T.",
+        f"static inline void {P}_forward_dynamics(const {real} x[{2 * n}], const {real} u[{nu}], {real} xdot[{2 * n}])",
+        _render_kernel(fd, printer, real), dict(fd.ops)))
+
+    e_expr = cse_kernel([None], [fold(model.kinetic + model.potential, values)])
+    body = _render_kernel(Kernel(e_expr.temporaries, []), printer, real)
+    body += ("\n" if body else "") + f"    return {printer.doprint(e_expr.outputs[0][1])};"
+    funcs.append(CFunction("Total energy T + U (J): conserved with zero input and no damping.",
+                           f"static inline {real} {P}_energy(const {real} x[{2 * n}])", body, dict(e_expr.ops)))
+
+    if model.com is not None and model.total_mass is not None and model.gravity is not None:
+        acc = [time_derivative(c, model.coordinates, order=2) for c in model.com]
+        grf = [model.total_mass * acc[0], model.total_mass * (acc[1] + model.gravity)]
+        k = cse_kernel(["grf[0]", "grf[1]"], [fold(e, values) for e in grf])
+        gp = CPrinter(config.scalar, {**_symbol_names(model),
+                                      **{ddot(q): f"xdot[{n + i}]" for i, q in enumerate(model.coordinates)}})
+        body = f"    {real} xdot[{2 * n}];\n    {P}_forward_dynamics(x, u, xdot);\n" + _render_kernel(k, gp, real)
+        funcs.append(CFunction(
+            "Ground reaction force at the toe (N), massless legs: GRF = m (a_com + g).\n"
+            " * The toe lifts off when grf[1] <= 0 and slips when |grf[0]| > mu grf[1].",
+            f"static inline void {P}_ground_reaction_force(const {real} x[{2 * n}], const {real} u[{nu}], "
+            f"{real} grf[2])", body, dict(k.ops)))
+
+    leg = _leg_functions(model, config, values, real) if model.extras.get("leg") else []
+
+    params = [(p.name, lit(config.parameters[p.name]), p.unit, p.description) for p in model.parameters]
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)), undefined=jinja2.StrictUndefined,
+                             trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=True)
+    text = env.get_template("c_header.h.j2").render(
+        P=P, PU=P.upper(), real=real, scalar=config.scalar, version=__version__, model=model,
+        model_hash=model_hash(model), config=config, n=n, nx=2 * n, nu=nu, params=params,
+        states=[s.name for s in model.states], inputs=[u.name for u in model.inputs],
+        x_eq=[lit(v) for v in x_eq], u_eq=[lit(v) for v in u_eq],
+        u_min=[lit(v) for v in config.u_min], u_max=[lit(v) for v in config.u_max],
+        K=[[lit(v) for v in row] for row in gains], dt=lit(config.dt), rate=lit(config.rate_hz),
+        Q=_matrix_text(config.Q), R=_matrix_text(config.R), funcs=funcs, leg=leg, ops_text=_ops_text,
+        param_text=", ".join(f"{p.name} = {config.parameters[p.name]!r} {p.unit}" for p in model.parameters),
+        function_name=function_name)
+    return text, {function_name(f): {k: v for k, v in sorted(f.ops.items())} for f in funcs + leg}
+
+
+def _matrix_text(M: np.ndarray) -> str:
+    if np.count_nonzero(M - np.diag(np.diag(M))) == 0:
+        return "diag(" + ", ".join(repr(float(v)) for v in np.diag(M)) + ")"
+    return "[" + "; ".join(", ".join(repr(float(v)) for v in row) for row in M) + "]"
+
+
+def _leg_functions(model: Model, config, values, real) -> list[CFunction]:
+    """5-bar leg maps for firmware, from the same symbolic kinematics (kinematics.py)."""
+    from modelgen.kinematics import FiveBarLeg
+
+    L1n, L2n = (config.parameters[n] for n in model.extras["leg"])
+    leg = FiveBarLeg(sp.Float(L1n, precision=53), sp.Float(L2n, precision=53))
+    th1, th2, ph, l, g, F, tau = sp.symbols("theta1 theta2 phi l gamma F tau", real=True)
+    P = config.prefix
+    legs = config.legs or 1
+    out = []
+    lit = lambda v: c_literal(v, config.scalar)
+    names = {th1: "theta1", th2: "theta2", ph: "phi", l: "l", g: "gamma", F: "F", tau: "tau"}
+    pr = CPrinter(config.scalar, names)
+
+    k = cse_kernel(["*l_out", "*gamma_out"], list(leg.forward(th1, th2, ph)))
+    half_lo, half_hi = lit(0.0), lit(np.pi)
+    body = (f"    const {real} half = (theta2 - theta1) * {lit(0.5)};\n"
+            f"    if (!(half > {half_lo} && half < {half_hi})) return -1;\n" + _render_kernel(k, pr, real)
+            + "\n    return 0;")
+    out.append(CFunction("Leg length and angle from motor angles and body pitch (paper eq. 1; eq. 2 corrected).\n"
+                         " * Returns 0, or -1 (outputs untouched) unless 0 < (theta2 - theta1)/2 < pi.",
+                         f"static inline int {P}_leg_from_motors({real} theta1, {real} theta2, {real} phi, "
+                         f"{real} *l_out, {real} *gamma_out)", body, dict(k.ops)))
+
+    reach = (f"    if (!(l > {lit(L2n - L1n)} && l < {lit(L1n + L2n)})) return -1;\n")
+    k = cse_kernel(["theta[0]", "theta[1]"], list(leg.inverse(l, g, ph)))
+    out.append(CFunction("Motor angles from leg length, leg angle and pitch (paper eq. 3-4).\n"
+                         " * Returns 0, or -1 (outputs untouched) unless L2 - L1 < l < L1 + L2.",
+                         f"static inline int {P}_motors_from_leg({real} l, {real} gamma, {real} phi, {real} theta[2])",
+                         reach + _render_kernel(k, pr, real) + "\n    return 0;", dict(k.ops)))
+
+    k = cse_kernel(["motor_tau[0]", "motor_tau[1]"], list(leg.motor_torques(F, tau, l, legs=legs)))
+    out.append(CFunction(f"Per-leg motor torques (tau1, tau2) realising the virtual (F, tau), shared by {legs} "
+                         "leg(s)\n * in parallel (inverse of paper eq. 5-6). Returns 0, or -1 outside the reach.",
+                         f"static inline int {P}_motor_torques({real} l, {real} F, {real} tau, {real} motor_tau[2])",
+                         reach + _render_kernel(k, pr, real) + "\n    return 0;", dict(k.ops)))
+    return out

@@ -1,0 +1,99 @@
+"""Compile generated headers into shared libraries and call them through ctypes."""
+from __future__ import annotations
+
+import ctypes
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+STRICT = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-Wconversion",
+          "-Wdouble-promotion", "-Wshadow"]
+
+
+def wrapper_source(header: Path, prefix: str, functions: list[str]) -> str:
+    """Non-inline wrappers with a flat ABI (pointers to the scalar type)."""
+    r = f"{prefix}_real"
+    lines = [f'#include "{header.name}"']
+    sigs = {
+        "forward_dynamics": (f"void w_forward_dynamics(const {r} *x, const {r} *u, {r} *xdot)",
+                             f"{prefix}_forward_dynamics(x, u, xdot);"),
+        "lqr_control": (f"void w_lqr_control(const {r} *x, {r} *u)", f"{prefix}_lqr_control(x, u);"),
+        "energy": (f"{r} w_energy(const {r} *x)", f"return {prefix}_energy(x);"),
+        "ground_reaction_force": (f"void w_ground_reaction_force(const {r} *x, const {r} *u, {r} *grf)",
+                                  f"{prefix}_ground_reaction_force(x, u, grf);"),
+        "leg_from_motors": (f"int w_leg_from_motors({r} t1, {r} t2, {r} phi, {r} *out)",
+                            f"return {prefix}_leg_from_motors(t1, t2, phi, &out[0], &out[1]);"),
+        "motors_from_leg": (f"int w_motors_from_leg({r} l, {r} gamma, {r} phi, {r} *theta)",
+                            f"return {prefix}_motors_from_leg(l, gamma, phi, theta);"),
+        "motor_torques": (f"int w_motor_torques({r} l, {r} F, {r} tau, {r} *mt)",
+                          f"return {prefix}_motor_torques(l, F, tau, mt);"),
+    }
+    for name in functions:
+        sig, call = sigs[name]
+        lines += [f"{sig};", f"{sig} {{ {call} }}"]
+    return "\n".join(lines) + "\n"
+
+
+def compile_library(header: Path, prefix: str, functions: list[str], out_dir: Path, compiler: str = "gcc",
+                    extra: list[str] = ()) -> Path:
+    src = header.parent / f"wrap_{prefix}.c"
+    src.write_text(wrapper_source(header, prefix, functions))
+    lib = out_dir / f"lib{prefix}_{compiler}_{abs(hash(tuple(extra)))}.so"
+    cmd = [compiler, *STRICT, "-Wmissing-prototypes", "-O2", "-fPIC", "-shared", *extra, "-I", str(header.parent),
+           str(src), "-o", str(lib), "-lm"]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise AssertionError(f"{' '.join(cmd)} failed:\n{r.stderr}")
+    return lib
+
+
+class CLib:
+    def __init__(self, path: Path, scalar: str):
+        self.lib = ctypes.CDLL(str(path))
+        self.dtype = np.float32 if scalar == "float" else np.float64
+        self.ct = ctypes.c_float if scalar == "float" else ctypes.c_double
+        if hasattr(self.lib, "w_energy"):
+            self.lib.w_energy.restype = self.ct
+
+    def _ptr(self, a):
+        return a.ctypes.data_as(ctypes.POINTER(self.ct))
+
+    def arr(self, v):
+        return np.ascontiguousarray(v, dtype=self.dtype)
+
+    def forward_dynamics(self, x, u):
+        x, u = self.arr(x), self.arr(u)
+        out = np.zeros_like(x)
+        self.lib.w_forward_dynamics(self._ptr(x), self._ptr(u), self._ptr(out))
+        return out
+
+    def lqr_control(self, x, nu):
+        x = self.arr(x)
+        out = np.zeros(nu, self.dtype)
+        self.lib.w_lqr_control(self._ptr(x), self._ptr(out))
+        return out
+
+    def energy(self, x):
+        x = self.arr(x)
+        return float(self.lib.w_energy(self._ptr(x)))
+
+    def ground_reaction_force(self, x, u):
+        x, u = self.arr(x), self.arr(u)
+        out = np.zeros(2, self.dtype)
+        self.lib.w_ground_reaction_force(self._ptr(x), self._ptr(u), self._ptr(out))
+        return out
+
+    def _leg(self, name, a, b, c):
+        out = np.full(2, np.nan, self.dtype)
+        status = getattr(self.lib, name)(self.ct(a), self.ct(b), self.ct(c), self._ptr(out))
+        return status, out
+
+    def leg_from_motors(self, t1, t2, phi):
+        return self._leg("w_leg_from_motors", t1, t2, phi)
+
+    def motors_from_leg(self, l, gamma, phi):
+        return self._leg("w_motors_from_leg", l, gamma, phi)
+
+    def motor_torques(self, l, F, tau):
+        return self._leg("w_motor_torques", l, F, tau)

@@ -1,0 +1,227 @@
+"""Generated C headers: strict compilation with gcc and clang, float and double, and test
+vectors against the Python references (CasADi forward dynamics, sympy energy and GRF,
+numpy LQR law, the 5-bar kinematics) at 1000 random states each."""
+import json
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+import sympy as sp
+
+from modelgen import ROOT, models
+from modelgen.build import build_outputs
+from modelgen.config import load, read_text
+from modelgen.kinematics import FiveBarLeg
+from modelgen.model import ddot, time_derivative
+from modelgen.numerics import casadi_model
+from c_harness import STRICT, CLib, compile_library
+
+CASES = {
+    "minitaur": (None, ROOT / "examples" / "minitaur.toml"),
+    "acrobot": (None, ROOT / "examples" / "acrobot.toml"),
+    "cartpole": (ROOT / "examples" / "cartpole.py", ROOT / "examples" / "cartpole.toml"),
+}
+N_SAMPLES = 1000
+# double: 1e-12 relative to the size of the sample's output vector.
+# float: the header evaluates ~60 float operations per output with unit roundoff
+# 6e-8, and the LDL^T solve amplifies by cond(M) (<= ~50 over the sampled states);
+# 60 * 6e-8 * 50 = 2e-4, so 2e-4 relative is the stated bound.
+TOL = {"double": 1e-12, "float": 2e-4}
+
+
+def load_case(name, scalar):
+    model_file, cfg = CASES[name]
+    model = models.load_file(model_file) if model_file else models.get(name)
+    config = load(model, read_text(cfg), str(cfg)).with_scalar(scalar)
+    return model, config
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    out = {}
+    for name in CASES:
+        for scalar in ("float", "double"):
+            model, config = load_case(name, scalar)
+            files, report = build_outputs(model, config)
+            d = tmp_path_factory.mktemp(f"{name}_{scalar}")
+            for fname, text in files.items():
+                (d / fname).write_text(text)
+            out[name, scalar] = (model, config, d / f"{config.prefix}.h", report)
+    return out
+
+
+def functions_of(model):
+    f = ["forward_dynamics", "lqr_control", "energy"]
+    if model.com is not None:
+        f.append("ground_reaction_force")
+    if model.extras.get("leg"):
+        f += ["leg_from_motors", "motors_from_leg", "motor_torques"]
+    return f
+
+
+@pytest.mark.parametrize("compiler", ["gcc", "clang"])
+@pytest.mark.parametrize("scalar", ["float", "double"])
+@pytest.mark.parametrize("name", list(CASES))
+def test_compiles_warning_free(built, name, scalar, compiler, tmp_path):
+    if shutil.which(compiler) is None:
+        pytest.fail(f"{compiler} not installed (tools/apt-packages.txt lists it)")
+    model, config, header, _ = built[name, scalar]
+    src = tmp_path / "use.c"
+    src.write_text(f'#include "{header.name}"\nint main(void) {{ return 0; }}\n')
+    r = subprocess.run([compiler, *STRICT, "-O2", "-I", str(header.parent), str(src), "-o", str(tmp_path / "a"),
+                        "-lm"], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    compile_library(header, config.prefix, functions_of(model), tmp_path, compiler)
+
+
+@pytest.mark.parametrize("scalar", ["float", "double"])
+@pytest.mark.parametrize("name", list(CASES))
+def test_header_is_self_contained_c99(built, name, scalar):
+    text = built[name, scalar][2].read_text()
+    assert re.findall(r"#include\s*<([^>]+)>", text) == ["math.h"]
+    assert "malloc" not in text and "#include \"" not in text
+    # every file-scope object is const: no mutable globals
+    for line in text.splitlines():
+        if line.startswith("static ") and "(" not in line:
+            assert line.startswith("static const "), line
+    if scalar == "float":
+        code = re.sub(r"/\*.*?\*/", "", text, flags=re.S)
+        literals = re.findall(r"(?<![\w.])(\d+\.\d*(?:e[-+]?\d+)?|\d+e[-+]?\d+)(f?)", code)
+        assert literals and all(suffix == "f" for _, suffix in literals), [l for l in literals if not l[1]]
+        assert not re.search(r"\b(sin|cos|tan|sqrt|acos|asin|atan|atan2|pow|fabs|exp|log)\(", code)
+        assert "double" not in code
+
+
+def _samples(model, config, rng):
+    n = len(model.coordinates)
+    x_eq = np.array(json.loads(json.dumps(build_outputs(model, config)[1]["equilibrium"]["x_eq"])))
+    X = np.tile(x_eq, (N_SAMPLES, 1))
+    X[:, :n] += rng.uniform(-0.5, 0.5, (N_SAMPLES, n))
+    X[:, n:] = rng.normal(0, 1.0, (N_SAMPLES, n))
+    if model.extras.get("leg"):
+        L1, L2 = (config.parameters[k] for k in model.extras["leg"])
+        X[:, 0] = rng.uniform(L2 - L1 + 0.02, L1 + L2 - 0.02, N_SAMPLES)
+    U = rng.uniform(config.u_min, config.u_max, (N_SAMPLES, len(model.inputs)))
+    return X, U
+
+
+def _close(c, ref, scalar, what, scale=None):
+    """Relative to the size of the output vector, or to ``scale``: the magnitude of the
+    terms that are summed, where they cancel (a dot product's condition)."""
+    c, ref = np.atleast_1d(c).astype(float), np.atleast_1d(ref).astype(float)
+    scale = max(np.max(np.abs(ref)) if scale is None else scale, 1e-300)
+    err = np.max(np.abs(c - ref)) / scale
+    assert err <= TOL[scalar], f"{what}: relative error {err:.3g} > {TOL[scalar]:g}"
+    return err
+
+
+@pytest.mark.parametrize("scalar", ["float", "double"])
+@pytest.mark.parametrize("name", list(CASES))
+def test_c_agrees_with_python_reference(built, name, scalar, tmp_path):
+    model, config, header, report = built[name, scalar]
+    lib = CLib(compile_library(header, config.prefix, functions_of(model), tmp_path), scalar)
+    rng = np.random.default_rng(7)
+    X, U = _samples(model, config, rng)
+    cm = casadi_model(model)
+    p = [config.parameters[k] for k in cm.parameter_names]
+    values = {model.symbol(k): v for k, v in config.parameters.items()}
+    energy = sp.lambdify(model.states, (model.kinetic + model.potential).subs(values), "numpy")
+    K = np.array(report["K_discrete"])
+    x_eq, u_eq = (np.array(report["equilibrium"][k]) for k in ("x_eq", "u_eq"))
+    grf = None
+    if model.com is not None:
+        acc = [time_derivative(c, model.coordinates, 2) for c in model.com]
+        grf = sp.lambdify(list(model.states) + list(model.accelerations),
+                          [(model.total_mass * acc[0]).subs(values),
+                           (model.total_mass * (acc[1] + model.gravity)).subs(values)], "numpy")
+    # In float, compare against the reference evaluated at the float-rounded inputs.
+    if scalar == "float":
+        X, U = X.astype(np.float32).astype(float), U.astype(np.float32).astype(float)
+    for x, u in zip(X, U):
+        xdot = np.array(cm.forward_dynamics(x, u, p)).ravel()
+        _close(lib.forward_dynamics(x, u), xdot, scalar, "forward_dynamics")
+        _close(lib.energy(x), energy(*x), scalar, "energy")
+        u_ref = np.clip(u_eq - K @ (x - x_eq), config.u_min, config.u_max)
+        terms = np.abs(u_eq) + np.abs(K) @ (np.abs(x) + np.abs(x_eq))
+        _close(lib.lqr_control(x, len(u)), u_ref, scalar, "lqr_control", scale=np.max(terms))
+        if grf is not None:
+            _close(lib.ground_reaction_force(x, u), grf(*x, *xdot[len(x) // 2:]), scalar, "ground_reaction_force")
+
+
+@pytest.mark.parametrize("scalar", ["float", "double"])
+def test_leg_functions_agree_with_kinematics(built, scalar, tmp_path):
+    model, config, header, _ = built["minitaur", scalar]
+    lib = CLib(compile_library(header, config.prefix, functions_of(model), tmp_path), scalar)
+    leg = FiveBarLeg(config.parameters["L1"], config.parameters["L2"])
+    rng = np.random.default_rng(3)
+    tol = TOL[scalar]
+    for _ in range(N_SAMPLES):
+        l, gamma, phi = rng.uniform(0.11, 0.29), rng.uniform(-0.6, 0.6), rng.uniform(1.0, 2.1)
+        F, tau = rng.uniform(0, 120), rng.uniform(-14, 14)
+        if scalar == "float":
+            l, gamma, phi, F, tau = (float(np.float32(v)) for v in (l, gamma, phi, F, tau))
+        status, th = lib.motors_from_leg(l, gamma, phi)
+        assert status == 0
+        _close(th, np.ravel(leg.inverse_numeric(l, gamma, phi)), scalar, "motors_from_leg")
+        t1, t2 = (float(v) for v in np.ravel(leg.inverse_numeric(l, gamma, phi)))
+        if scalar == "float":
+            t1, t2 = float(np.float32(t1)), float(np.float32(t2))
+        status, lg = lib.leg_from_motors(t1, t2, phi)
+        assert status == 0
+        _close(lg, np.ravel(leg.forward_numeric(t1, t2, phi)), scalar, "leg_from_motors")
+        status, mt = lib.motor_torques(l, F, tau)
+        assert status == 0
+        _close(mt, np.ravel(leg.motor_torques_numeric(F, tau, l, legs=config.legs)), scalar, "motor_torques")
+    # outside the reach: status -1 and outputs untouched
+    for bad_l in (0.05, 0.1, 0.3000001, 0.35, float("nan")):
+        assert lib.motors_from_leg(bad_l, 0.0, 1.5)[0] == -1
+        status, out = lib.motor_torques(bad_l, 50.0, 0.0)
+        assert status == -1 and np.all(np.isnan(out))
+    assert lib.leg_from_motors(1.0, 0.5, 1.5)[0] == -1
+
+
+def test_lqr_control_saturates(built, tmp_path):
+    model, config, header, report = built["minitaur", "double"]
+    lib = CLib(compile_library(header, config.prefix, functions_of(model), tmp_path), "double")
+    x = np.array(report["equilibrium"]["x_eq"]) + [0.05, 0.3, -0.3, 0, 0, 0]
+    u = lib.lqr_control(x, 2)
+    assert np.all(u >= config.u_min) and np.all(u <= config.u_max)
+    assert np.any(u == config.u_min) or np.any(u == config.u_max)
+    np.testing.assert_array_equal(lib.lqr_control(report["equilibrium"]["x_eq"], 2), report["equilibrium"]["u_eq"])
+
+
+@pytest.mark.parametrize("scalar", ["float", "double"])
+def test_sanitizers(built, scalar, tmp_path):
+    """The generated functions run clean under AddressSanitizer and UBSan."""
+    model, config, header, _ = built["minitaur", scalar]
+    r_ = config.prefix + "_real"
+    P = config.prefix
+    src = tmp_path / "san.c"
+    src.write_text(f"""#include "{header.name}"
+#include <stdio.h>
+int main(void) {{
+    {r_} x[6], u[2], xdot[6], grf[2], th[2], mt[2], l, g;
+    int i, k, bad = 0;
+    for (k = 0; k < 2000; ++k) {{
+        for (i = 0; i < 6; ++i) x[i] = {P}_x_eq[i] + ({r_})(0.05 * ((k * 7 + i * 13) % 17 - 8) / 8.0);
+        {P}_lqr_control(x, u);
+        {P}_forward_dynamics(x, u, xdot);
+        {P}_ground_reaction_force(x, u, grf);
+        if ({P}_motors_from_leg(x[0], x[1], x[2], th) == 0 && {P}_leg_from_motors(th[0], th[1], x[2], &l, &g) == 0)
+            bad += (fabs((double)(l - x[0])) > 1e-3);
+        if ({P}_motor_torques(x[0], u[0], u[1], mt) != 0) bad++;
+        bad += !({P}_energy(x) == {P}_energy(x));
+        bad += !(xdot[5] == xdot[5]);
+    }}
+    printf("%d\\n", bad);
+    return bad != 0;
+}}
+""")
+    exe = tmp_path / "san"
+    cmd = ["gcc", "-std=c99", "-g", "-O1", "-fsanitize=address,undefined", "-fno-sanitize-recover=all",
+           "-I", str(header.parent), str(src), "-o", str(exe), "-lm"]
+    subprocess.run(cmd, check=True, capture_output=True)
+    r = subprocess.run([str(exe)], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.strip() == "0", r.stdout + r.stderr
