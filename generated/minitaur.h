@@ -18,7 +18,7 @@
  *   minitaur_ground_reaction_force: 13 add, 23 mul, 2 neg, 2 sin, 2 cos
  *   minitaur_leg_from_motors: 6 add, 5 mul, 1 neg, 1 sqrt, 1 sin, 1 cos
  *   minitaur_motors_from_leg: 7 add, 2 mul, 1 div, 3 neg, 1 acos
- *   minitaur_motor_torques: 5 add, 8 mul, 2 div, 1 neg, 1 sqrt
+ *   minitaur_motor_torques: 5 add, 10 mul, 2 div, 1 neg, 1 sqrt
  */
 #ifndef MINITAUR_H
 #define MINITAUR_H
@@ -164,9 +164,11 @@ static inline int minitaur_motor_torques(minitaur_real l, minitaur_real F, minit
 {
     if (!(l > 0.1f && l < 0.3f)) return -1;
     const minitaur_real t0 = l*l;
-    const minitaur_real t1 = 0.25f*F*t0*sqrtf(-25.0f*t0 + 2.5f - 0.0225f/t0)/(5.0f*t0 + 0.15f);
-    motor_tau[0] = -t1 + 0.25f*tau;
-    motor_tau[1] = t1 + 0.25f*tau;
+    const minitaur_real t1 = 1.0f/t0;
+    const minitaur_real t2 = t0 - 0.03f;
+    const minitaur_real t3 = 0.25f*(F*sqrtf(-25.0f*t1*t2*t2 + 1.0f)/(-5.0f*t1*t2 + 10.0f));
+    motor_tau[0] = -t3 + 0.25f*tau;
+    motor_tau[1] = t3 + 0.25f*tau;
     return 0;
 }
 

@@ -268,7 +268,10 @@ def load_for(config_path: str | None, model_file: str | None) -> tuple[Model, Co
         name = model_name_in(text, where)
         if name is None:
             raise InputError(f"{where}: missing key 'model' (or pass --model FILE)")
-        model = models.get(name)
+        try:
+            model = models.get(name)
+        except InputError as exc:
+            raise InputError(f"{where}: 'model': {exc}") from None
     return model, load(model, text, where)
 
 

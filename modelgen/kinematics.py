@@ -77,7 +77,9 @@ class FiveBarLeg:
         With dth1/dbeta = dth2/dbeta = -1 and dth2/dl = -dth1/dl = -k, eq. 5-6 give
         F = -k (tau1 - tau2), tau = tau1 + tau2: a closed-form 2x2 inverse.
         """
-        k = sp.simplify(self.motor_jacobian(_l)[0, 0]).subs(_l, l)
+        J = self.motor_jacobian(l)
+        assert J[0, 1] == J[1, 1] == -1 and sp.expand(J[0, 0] + J[1, 0]) == 0
+        k = J[0, 0]
         F_leg, tau_leg = F / legs, tau / legs
         return (tau_leg - F_leg / k) / 2, (tau_leg + F_leg / k) / 2
 

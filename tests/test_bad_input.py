@@ -1,0 +1,151 @@
+"""Bad input to `modelgen build`: one line naming problem and place, exit 2, no traceback,
+output directory unchanged."""
+import subprocess
+import sys
+
+import pytest
+
+from modelgen import ROOT
+
+BASE = (ROOT / "examples" / "minitaur.toml").read_text()
+
+
+def edit(old, new):
+    assert old in BASE, old
+    return BASE.replace(old, new, 1)
+
+
+CASES = {
+    "malformed": (BASE + "\n[lqr\n", "malformed TOML"),
+    "unknown top key": ('colour = "red"\n' + BASE, "unknown key 'colour'"),
+    "unknown key in table": (BASE + '\ncolour = "red"\n', "unknown key 'leg.colour'"),
+    "unknown lqr key": (edit("[lqr]\n", "[lqr]\nQ_scale = 2.0\n"), "unknown key 'lqr.Q_scale'"),
+    "unknown parameter": (edit("[parameters] ", "[parameters]\nmu = 0.5\n"), "unknown parameter 'parameters.mu'"),
+    "missing parameter": (edit("m = 5.0 ", "# m = 5.0 "), "missing parameter 'parameters.m'"),
+    "missing table": (BASE.replace("[firmware]", "[firmwar]"), "unknown key 'firmwar'"),
+    "wrong type": (edit("m = 5.0 ", 'm = "five" '), "'parameters.m' must be a number"),
+    "wrong type rate": (edit("rate_hz = 1000.0", 'rate_hz = "fast"'), "'firmware.rate_hz' must be a number"),
+    "non-physical mass": (edit("m = 5.0 ", "m = -5.0 "), "'parameters.m' = -5 is not physical"),
+    "zero inertia": (edit("I_b = 0.131", "I_b = 0.0"), "'parameters.I_b' = 0 is not physical"),
+    "nan": (edit("L = 0.40", "L = nan"), "'parameters.L' must be finite"),
+    "delta out of reach": (edit("delta = 0.20", "delta = 0.35"), "outside the leg's reach"),
+    "L2 <= L1": (edit("L2 = 0.200", "L2 = 0.100"), "L2 > L1"),
+    "Q not symmetric": (edit("x_max = [0.01, 0.2, 0.2, 0.5, 2.0, 2.0]",
+                             "Q = [[1,2,0,0,0,0],[0,1,0,0,0,0],[0,0,1,0,0,0],[0,0,0,1,0,0],[0,0,0,0,1,0],"
+                             "[0,0,0,0,0,1]]"), "'lqr.Q' is not symmetric"),
+    "Q not PSD": (edit("x_max = [0.01, 0.2, 0.2, 0.5, 2.0, 2.0]", "Q_diag = [1, 1, -1, 1, 1, 1]"),
+                  "'lqr.Q' is not positive semidefinite"),
+    "Q wrong size": (edit("x_max = [0.01, 0.2, 0.2, 0.5, 2.0, 2.0]", "Q_diag = [1, 1, 1]"),
+                     "'lqr.Q_diag' must be a list of 6 numbers"),
+    "two Q": (edit("[lqr]\n", "[lqr]\nQ_diag = [1, 1, 1, 1, 1, 1]\n"), "give exactly one of 'lqr.Q'"),
+    "R not PD": (edit("u_max = [30.0, 10.0]", "R_diag = [1.0, 0.0]"), "'lqr.R' is not positive definite"),
+    "Bryson zero": (edit("u_max = [30.0, 10.0]", "u_max = [30.0, 0.0]"), "'lqr.u_max' entries must be positive"),
+    "prefix not identifier": (edit('prefix = "minitaur"', 'prefix = "3-legs"'), "'firmware.prefix' '3-legs' is not a C identifier"),
+    "prefix keyword": (edit('prefix = "minitaur"', 'prefix = "float"'), "is not a C identifier"),
+    "scalar": (edit('scalar = "float"', 'scalar = "half"'), "'firmware.scalar' must be"),
+    "limits exclude holding input": (edit("u_max = [120.0, 14.0]", "u_max = [40.0, 14.0]"),
+                                     "holding input F = 49.05 lies outside"),
+    "negative rate": (edit("rate_hz = 1000.0", "rate_hz = -5.0"), "'firmware.rate_hz' must be positive"),
+    "unknown model": (edit('model = "minitaur"', 'model = "hexapod"'), "unknown model 'hexapod'"),
+}
+
+UNSTABILIZABLE_MODEL = '''
+import sympy as sp
+from modelgen.model import Model, Parameter, dot
+x, y = sp.symbols("x y", real=True)
+k = sp.Symbol("k", positive=True)
+F = sp.Symbol("F", real=True)
+# y is an unactuated inverted mode: nothing can stabilize it
+MODEL = Model(name="halfdrive", coordinates=(x, y), parameters=(Parameter(k, "N/m", "negative stiffness"),),
+              inputs=(F,), kinetic=(dot(x)**2 + dot(y)**2) / 2, potential=-k * y**2 / 2, power=F * dot(x),
+              equilibrium=((x, sp.Integer(0)), (y, sp.Integer(0)), (F, sp.Integer(0))))
+'''
+UNSTABILIZABLE_CONFIG = '''
+model = "halfdrive"
+[parameters]
+k = 1.0
+[lqr]
+Q_diag = [1, 1, 1, 1]
+R_diag = [1]
+[firmware]
+rate_hz = 100.0
+scalar = "double"
+prefix = "half"
+u_min = [-1.0]
+u_max = [1.0]
+'''
+
+
+@pytest.fixture
+def out_dir(tmp_path):
+    d = tmp_path / "out"
+    d.mkdir()
+    (d / "minitaur.h").write_text("previous header\n")
+    (d / "report.json").write_text("{}\n")
+    return d
+
+
+def snapshot(d):
+    return {p.name: p.read_bytes() for p in sorted(d.iterdir())}
+
+
+def run_build(*args):
+    r = subprocess.run([sys.executable, "-m", "modelgen.cli", "build", *args], capture_output=True, text=True,
+                       cwd=ROOT)
+    return r
+
+
+def assert_one_line_error(r, *fragments):
+    assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr and r.stdout == ""
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    for f in fragments:
+        assert f in lines[0], (f, lines[0])
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_bad_config(case, tmp_path, out_dir):
+    text, fragment = CASES[case]
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(text)
+    before = snapshot(out_dir)
+    r = run_build(str(cfg), "--out", str(out_dir))
+    assert_one_line_error(r, fragment, str(cfg))
+    assert snapshot(out_dir) == before
+
+
+def test_unstabilizable_pair_refused(tmp_path, out_dir):
+    (tmp_path / "half.py").write_text(UNSTABILIZABLE_MODEL)
+    (tmp_path / "half.toml").write_text(UNSTABILIZABLE_CONFIG)
+    before = snapshot(out_dir)
+    r = run_build("--model", str(tmp_path / "half.py"), str(tmp_path / "half.toml"), "--out", str(out_dir))
+    assert_one_line_error(r, "not stabilizable", "half.toml")
+    assert snapshot(out_dir) == before
+
+
+def test_unreadable_model_files(tmp_path, out_dir):
+    cfg = ROOT / "examples" / "cartpole.toml"
+    r = run_build("--model", str(tmp_path / "nope.py"), str(cfg), "--out", str(out_dir))
+    assert_one_line_error(r, "nope.py", "not found")
+    broken = tmp_path / "broken.py"
+    broken.write_text("def (:\n")
+    r = run_build("--model", str(broken), str(cfg), "--out", str(out_dir))
+    assert_one_line_error(r, "broken.py", "cannot load model file", "SyntaxError")
+    nomodel = tmp_path / "nomodel.py"
+    nomodel.write_text("x = 1\n")
+    r = run_build("--model", str(nomodel), str(cfg), "--out", str(out_dir))
+    assert_one_line_error(r, "nomodel.py", "must define MODEL")
+
+
+def test_missing_config_and_bad_options(tmp_path):
+    assert_one_line_error(run_build(str(tmp_path / "none.toml")), "none.toml", "not found")
+    assert_one_line_error(run_build("--frobnicate"), "unrecognized arguments")
+
+
+def test_unwritable_output(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert_one_line_error(run_build("--out", str(blocker)), "not a directory")
+    assert_one_line_error(run_build("--out", str(blocker / "sub")), str(blocker / "sub"))
+    assert blocker.read_text() == "x"
