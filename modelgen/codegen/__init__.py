@@ -173,6 +173,14 @@ def _leg_functions(model: Model, config, values, real) -> list[CFunction]:
                          f"static inline int {P}_motors_from_leg({real} l, {real} gamma, {real} phi, {real} theta[2])",
                          reach + _render_kernel(k, pr, real) + "\n    return 0;", dict(k.ops)))
 
+    t1, t2 = sp.symbols("tau1 tau2", real=True)
+    pr_v = CPrinter(config.scalar, {**names, t1: "tau1", t2: "tau2"})
+    k = cse_kernel(["virtual[0]", "virtual[1]"], [legs * e for e in leg.virtual_inputs(t1, t2, l)])
+    out.append(CFunction(f"Virtual (F, tau) delivered by per-leg motor torques (tau1, tau2) on {legs} leg(s) in\n"
+                         " * parallel (paper eq. 5-6, summed over the legs). Returns 0, or -1 outside the reach.",
+                         f"static inline int {P}_virtual_inputs({real} l, {real} tau1, {real} tau2, {real} virtual[2])",
+                         reach + _render_kernel(k, pr_v, real) + "\n    return 0;", dict(k.ops)))
+
     k = cse_kernel(["motor_tau[0]", "motor_tau[1]"], list(leg.motor_torques(F, tau, l, legs=legs)))
     out.append(CFunction(f"Per-leg motor torques (tau1, tau2) realising the virtual (F, tau), shared by {legs} "
                          "leg(s)\n * in parallel (inverse of paper eq. 5-6). Returns 0, or -1 outside the reach.",

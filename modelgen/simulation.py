@@ -1,0 +1,267 @@
+"""Closed-loop simulation: the generated firmware controller in the loop.
+
+The controller is the generated C header itself (float by default), compiled together
+with a double-precision header of the plant (the same model with the true, possibly
+perturbed, parameters) and a small C loop (templates/sim.c.j2) into a shared library
+called through ctypes. Per control period: sensors (encoder counts through the true
+5-bar, IMU pitch with noise, bias and drift, velocities from filtered differences),
+the firmware law, per-motor torque limits through the leg map, the ground reaction
+force, then RK4 substeps of the plant under the held input.
+"""
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import hashlib
+import os
+import subprocess
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import jinja2
+import numpy as np
+
+from modelgen import ROOT, __version__
+from modelgen.errors import InputError
+
+OUTCOMES = ("converged", "fell", "lifted_off", "not_converged")
+METRICS = ("t_end", "liftoff_time", "slip_time", "saturation_time", "saturated_steps", "min_normal_force")
+PLANT_PREFIX = "mg_plant"
+
+
+@dataclass(frozen=True)
+class Sensors:
+    """Sensor models. Defaults are ideal; the paper's figures are in `paper_sensors()`."""
+    encoder_bits: int = 0             # 0: ideal encoders
+    encoder_useful_bits: int = 0      # lowest (bits - useful) counts are noisy
+    imu_noise_rms: float = 0.0        # rad, white
+    imu_bias: float = 0.0             # rad
+    imu_drift: float = 0.0            # rad/s
+    velocity_filter_tau: float = -1.0  # s; < 0: ideal rates, 0: raw differences
+
+    def check(self):
+        if self.encoder_bits < 0 or not (0 <= self.encoder_useful_bits <= self.encoder_bits):
+            raise InputError("sensors: need 0 <= encoder_useful_bits <= encoder_bits")
+        if self.imu_noise_rms < 0:
+            raise InputError("sensors: imu_noise_rms must be >= 0")
+
+
+def paper_sensors(useful_bits: int = 9) -> Sensors:
+    """Paper 3.1.3: 12-bit AS5145B with 2-3 noisy LSBs (9 useful bits), IMU pitch error RMS
+    0.0723 rad; velocities from filtered differences."""
+    return Sensors(encoder_bits=12, encoder_useful_bits=useful_bits, imu_noise_rms=0.0723,
+                   velocity_filter_tau=0.01)
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    t_final: float = 2.0
+    substeps: int = 2                  # RK4 steps per control period
+    sensors: Sensors = field(default_factory=Sensors)
+    mu: float = 0.8                    # friction coefficient for the slip check
+    strict_contact: bool = False       # liftoff makes the outcome "lifted_off"
+    tol_q: tuple | None = None         # convergence: |q - q_eq| per coordinate
+    tol_v: tuple | None = None         # and |q'| per coordinate, over the settle window
+    settle_time: float = 0.25
+    fall_q: tuple | None = None        # fell: |q - q_eq| beyond this
+
+    def criteria(self, model):
+        n = len(model.coordinates)
+        units = model.coordinate_units or ("rad",) * n
+        tol_q = self.tol_q or tuple(0.01 if u == "m" else 0.05 for u in units)
+        tol_v = self.tol_v or tuple(0.05 if u == "m" else 0.1 for u in units)
+        fall_q = self.fall_q or tuple(0.09 if u == "m" else 1.2 for u in units)
+        for name, v in (("tol_q", tol_q), ("tol_v", tol_v), ("fall_q", fall_q)):
+            if len(v) != n or any(not (x > 0) for x in v):
+                raise InputError(f"simulation: {name} needs {n} positive values")
+        if any(t >= f for t, f in zip(tol_q, fall_q)):
+            raise InputError("simulation: impossible tolerances: tol_q must be below fall_q")
+        if not self.t_final > self.settle_time > 0:
+            raise InputError("simulation: need t_final > settle_time > 0")
+        return tol_q, tol_v, fall_q
+
+
+def _settings_layout(nq: int):
+    names = ["dt", "steps", "substeps", "settle_steps", "encoder_lsb", "encoder_noise_counts", "imu_noise",
+             "imu_bias", "imu_drift", "velocity_filter_tau", "motor_limit", "mu", "strict_contact"]
+    layout = [(n, i) for i, n in enumerate(names)]
+    base = len(names)
+    layout += [("tol_q", base), ("tol_v", base + nq), ("fall_q", base + 2 * nq)]
+    return layout, base + 3 * nq
+
+
+def _metrics_layout(nx: int):
+    layout = [(n, i) for i, n in enumerate(METRICS)]
+    layout.append(("final_error", len(METRICS)))
+    return layout, len(METRICS) + nx
+
+
+def cache_dir() -> Path:
+    d = Path(os.environ.get("MODELGEN_CACHE", Path(tempfile.gettempdir()) / "modelgen-cache"))
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def compile_sources(sources: dict) -> Path:
+    """Compile {filename: text} (sim.c + headers) into a shared library, cached by content."""
+    key = hashlib.sha256("\0".join(f"{k}\0{v}" for k, v in sorted(sources.items())).encode()).hexdigest()[:20]
+    lib = cache_dir() / f"sim_{key}.so"
+    if lib.exists():
+        return lib
+    with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:
+        for name, text in sources.items():
+            Path(tmp, name).write_text(text)
+        out = Path(tmp) / "sim.so"
+        cmd = ["gcc", "-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-Werror", "-I", tmp,
+               str(Path(tmp) / "sim.c"), "-o", str(out), "-lm"]
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        if r.returncode != 0:
+            raise RuntimeError(f"compiling the simulation failed:\n{r.stderr}")
+        os.replace(out, lib)  # atomic: concurrent workers may race to the same key
+    return lib
+
+
+@dataclass(frozen=True)
+class SimProgram:
+    """Everything needed to run simulations: C sources and the numeric settings vector.
+    Picklable, so any executor (processes, Dask) can run it; workers compile on demand."""
+    sources: tuple            # ((filename, text), ...)
+    settings: tuple           # the double vector passed to mg_simulate
+    nx: int
+    nu: int
+    steps: int
+    n_metrics: int
+    metric_names: tuple
+    trace_names: tuple
+    dt: float
+
+    def run(self, x0: np.ndarray, seeds: np.ndarray, trace: bool = False):
+        lib = ctypes.CDLL(str(compile_sources(dict(self.sources))))
+        x0 = np.ascontiguousarray(x0, dtype=np.float64).reshape(-1, self.nx)
+        n = x0.shape[0]
+        seeds = np.ascontiguousarray(seeds, dtype=np.uint64).reshape(n)
+        s = np.ascontiguousarray(self.settings, dtype=np.float64)
+        outcome = np.zeros(n, dtype=np.int32)
+        metrics = np.zeros((n, self.n_metrics))
+        tr = np.zeros((n, self.steps, len(self.trace_names))) if trace else None
+        dp = ctypes.POINTER(ctypes.c_double)
+        lib.mg_simulate(ctypes.c_int(n), x0.ctypes.data_as(dp), seeds.ctypes.data_as(ctypes.POINTER(ctypes.c_uint64)),
+                        s.ctypes.data_as(dp), outcome.ctypes.data_as(ctypes.POINTER(ctypes.c_int32)),
+                        metrics.ctypes.data_as(dp), tr.ctypes.data_as(dp) if trace else None)
+        return outcome, metrics, tr
+
+
+def program(model, ctrl_config, plant_parameters: dict | None = None, settings: SimSettings = SimSettings(),
+            controller_gains: str | None = None) -> SimProgram:
+    """The simulation of ``model`` under the controller built from ``ctrl_config``, with the
+    plant's true parameters ``plant_parameters`` (default: the nominal ones).
+    ``controller_gains``: None (as the config says) or "reduced" (derivative gains capped)."""
+    from modelgen.build import build_outputs
+    from modelgen.config import load
+
+    settings.sensors.check()
+    cfg = ctrl_config
+    if controller_gains == "reduced":
+        if cfg.derivative_gain_cap is None:
+            raise InputError(f"{cfg.source}: reduced gains need 'lqr.derivative_gain_cap'")
+        cfg = dataclasses.replace(cfg, apply_cap=True)
+    files, report = build_outputs(model, cfg)
+    ctrl_header = files[f"{cfg.prefix}.h"]
+    true = dict(cfg.parameters)
+    for k, v in (plant_parameters or {}).items():
+        if k not in true:
+            raise InputError(f"plant parameter {k!r} is not a parameter of {model.name}")
+        true[k] = float(v)
+    plant_cfg = dataclasses.replace(cfg, scalar="double", prefix=PLANT_PREFIX, parameters=true, apply_cap=False,
+                                    u_min=np.full(len(model.inputs), -1e300), u_max=np.full(len(model.inputs), 1e300))
+    from modelgen.codegen import c_header
+    # The plant header needs no gains; its equilibrium is the nominal one (what "converged" means).
+    x_eq = report["equilibrium"]["x_eq"]
+    plant_header, _ = c_header(model, plant_cfg, np.zeros((len(model.inputs), len(model.states))),
+                               x_eq, report["equilibrium"]["u_eq"])
+    nq, nu = len(model.coordinates), len(model.inputs)
+    nx = 2 * nq
+    s_layout, n_settings = _settings_layout(nq)
+    m_layout, n_metrics = _metrics_layout(nx)
+    leg = bool(model.extras.get("leg"))
+    grf = model.com is not None and model.total_mass is not None
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(ROOT / "templates")), undefined=jinja2.StrictUndefined,
+                             trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=True)
+    trace_names = tuple([s.name for s in model.states] + [u.name for u in model.inputs] + ["grf_x", "grf_y"]
+                        + [f"{s.name}_est" for s in model.states])
+    sim_c = env.get_template("sim.c.j2").render(
+        version=__version__, plant=PLANT_PREFIX, ctrl=cfg.prefix, ctrl_scalar=cfg.scalar, nx=nx, nq=nq, nu=nu,
+        settings=s_layout, metrics=m_layout, n_metrics=n_metrics, n_trace=len(trace_names), leg=leg, grf=grf)
+    tol_q, tol_v, fall_q = settings.criteria(model)
+    dt = cfg.dt
+    steps = int(round(settings.t_final / dt))
+    sen = settings.sensors
+    lsb = 2 * np.pi / 2**sen.encoder_bits if sen.encoder_bits else 0.0
+    noise_counts = (2 ** (sen.encoder_bits - sen.encoder_useful_bits)) // 2 if sen.encoder_bits else 0
+    values = dict(dt=dt, steps=steps, substeps=settings.substeps, settle_steps=int(round(settings.settle_time / dt)),
+                  encoder_lsb=lsb, encoder_noise_counts=noise_counts, imu_noise=sen.imu_noise_rms,
+                  imu_bias=sen.imu_bias, imu_drift=sen.imu_drift, velocity_filter_tau=sen.velocity_filter_tau,
+                  motor_limit=cfg.motor_torque_limit or 0.0, mu=settings.mu,
+                  strict_contact=1.0 if settings.strict_contact else 0.0)
+    vec = np.zeros(n_settings)
+    for name, idx in s_layout:
+        if name in ("tol_q", "tol_v", "fall_q"):
+            vec[idx: idx + nq] = {"tol_q": tol_q, "tol_v": tol_v, "fall_q": fall_q}[name]
+        else:
+            vec[idx] = values[name]
+    sources = ((f"{PLANT_PREFIX}.h", plant_header), (f"{cfg.prefix}.h", ctrl_header), ("sim.c", sim_c))
+    return SimProgram(sources, tuple(float(v) for v in vec), nx, nu, steps, n_metrics,
+                      tuple(METRICS) + tuple(f"final_error_{s.name}" for s in model.states), trace_names, dt)
+
+
+@dataclass
+class Trajectory:
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    grf: np.ndarray
+    x_est: np.ndarray
+    outcome: str
+    metrics: dict
+
+
+def simulate(prog: SimProgram, x0, seed: int = 0) -> Trajectory:
+    """One trajectory with its time series (cut where it fell)."""
+    outcome, metrics, tr = prog.run(np.asarray(x0, float)[None, :], np.array([seed], np.uint64), trace=True)
+    m = dict(zip(prog.metric_names, metrics[0]))
+    n = int(round(m["t_end"] / prog.dt))
+    tr = tr[0, :n]
+    nx, nu = prog.nx, prog.nu
+    return Trajectory(np.arange(n) * prog.dt, tr[:, :nx], tr[:, nx:nx + nu], tr[:, nx + nu:nx + nu + 2],
+                      tr[:, nx + nu + 2:], OUTCOMES[outcome[0]], m)
+
+
+def _chunk(prog: SimProgram, x0, seeds):
+    outcome, metrics, _ = prog.run(x0, seeds)
+    return outcome, metrics
+
+
+def run_many(prog: SimProgram, x0: np.ndarray, seeds: np.ndarray, executor=None, chunk: int = 250,
+             progress=None):
+    """All trajectories, split into chunks over ``executor`` (any concurrent.futures
+    executor; None runs in this process). Results are in input order."""
+    x0 = np.asarray(x0, float).reshape(-1, prog.nx)
+    seeds = np.asarray(seeds, np.uint64)
+    parts = [(i, min(i + chunk, len(x0))) for i in range(0, len(x0), chunk)]
+    outcome = np.zeros(len(x0), np.int32)
+    metrics = np.zeros((len(x0), prog.n_metrics))
+    if executor is None:
+        for a, b in parts:
+            outcome[a:b], metrics[a:b] = _chunk(prog, x0[a:b], seeds[a:b])
+            if progress:
+                progress(b - a)
+        return outcome, metrics
+    futures = {executor.submit(_chunk, prog, x0[a:b], seeds[a:b]): (a, b) for a, b in parts}
+    from concurrent.futures import as_completed
+    for fut in as_completed(futures):
+        a, b = futures[fut]
+        outcome[a:b], metrics[a:b] = fut.result()
+        if progress:
+            progress(b - a)
+    return outcome, metrics
