@@ -31,7 +31,44 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--model", dest="model_file", help="a Python model file defining MODEL")
     b.add_argument("--out", default=None, help="output directory (default generated/)")
     b.add_argument("--check", action="store_true", help="write nothing; exit 1 if DIR is not current")
+
+    def sim_options(q):
+        q.add_argument("config", nargs="?", help="TOML config (default: built-in Minitaur)")
+        q.add_argument("--model", dest="model_file", help="a Python model file defining MODEL")
+        q.add_argument("--t-final", type=float, default=2.0, help="simulated time per run (s, default 2)")
+        q.add_argument("--sensors", choices=["ideal", "paper"], default="ideal",
+                       help="ideal sensors, or the paper's (12-bit/9 useful encoders, IMU noise, filtered rates)")
+        q.add_argument("--strict-contact", action="store_true", help="classify runs whose toe lifts off as lifted_off")
+        q.add_argument("--seed", type=int, default=2016)
+
+    s_ = sub.add_parser("simulate", help="simulate one closed-loop trajectory and plot it")
+    sim_options(s_)
+    s_.add_argument("--gamma0", type=float, default=4.0, help="initial gamma error (deg)")
+    s_.add_argument("--phi0", type=float, default=-4.0, help="initial phi error from upright (deg)")
+    s_.add_argument("--l0", type=float, default=0.0, help="initial leg-length error (m)")
+    s_.add_argument("--mass-error", type=float, default=0.0, help="plant mass error (%%)")
+    s_.add_argument("--leg-error", type=float, default=0.0, help="plant lower-link (L2) length error (%%)")
+    s_.add_argument("--reduced-gains", action="store_true", help="cap the derivative gains (lqr.derivative_gain_cap)")
+    s_.add_argument("--out", default="simulation", help="output path stem: writes STEM.png and STEM.csv")
+
+    st = sub.add_parser("study", help="run one of the paper's robustness studies")
+    st.add_argument("name", help="table1, table2, fig2, gains, fig7 or sensors")
+    sim_options(st)
+    scale_options(st)
+
+    r = sub.add_parser("reproduce", help="run all of the paper's studies into one report directory")
+    sim_options(r)
+    scale_options(r)
     return p
+
+
+def scale_options(q):
+    q.add_argument("--grid", type=int, default=31, help="basin map cells per axis (default 31)")
+    q.add_argument("--span", type=float, default=20.0, help="basin map half-width (deg, default 20)")
+    q.add_argument("--out", default="reports", help="report directory (default reports/)")
+    g = q.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
+    g.add_argument("--scheduler", help="Dask distributed scheduler address, e.g. tcp://127.0.0.1:8786")
 
 
 def cmd_verify(args) -> int:
@@ -113,7 +150,106 @@ def cmd_build(args) -> int:
     return run_build(args.config, args.model_file, args.out, args.check)
 
 
-COMMANDS = {"verify": cmd_verify, "derive": cmd_derive, "build": cmd_build}
+def _settings(args):
+    from modelgen.simulation import SimSettings, paper_sensors, Sensors
+    if not args.t_final > 0.3:
+        raise InputError(f"--t-final must exceed the 0.25 s settle window, got {args.t_final:g}")
+    return SimSettings(t_final=args.t_final, sensors=paper_sensors() if args.sensors == "paper" else Sensors(),
+                       strict_contact=args.strict_contact)
+
+
+def cmd_simulate(args) -> int:
+    import numpy as np
+
+    from modelgen.config import load_for
+    from modelgen.simulation import program, simulate
+    from modelgen.studies import x0_grid
+    from modelgen.plots import write_trajectory
+
+    model, config = load_for(args.config, args.model_file)
+    plant = {}
+    if args.mass_error:
+        plant["m"] = config.parameters["m"] * (1 + args.mass_error / 100)
+    if args.leg_error:
+        if "L2" not in config.parameters:
+            raise InputError(f"--leg-error needs a model with a 5-bar leg (model {model.name} has none)")
+        plant["L2"] = config.parameters["L2"] * (1 + args.leg_error / 100)
+    prog = program(model, config, plant, _settings(args), "reduced" if args.reduced_gains else None)
+    x0 = x0_grid(model, config, [args.gamma0], [args.phi0], args.l0)[0] if len(model.coordinates) == 3 else None
+    if x0 is None:
+        from modelgen.build import design_for
+        _, x_eq, _ = design_for(model, config)
+        x0 = np.array(x_eq, float)
+        x0[0] += np.radians(args.gamma0)
+    tr = simulate(prog, x0, args.seed)
+    png, csv_path = write_trajectory(tr, model, args.out)
+    m = tr.metrics
+    liftoff = "none" if m["liftoff_time"] < 0 else f"at {m['liftoff_time']:.3f} s"
+    print(f"{model.name}: {tr.outcome} (t_end {m['t_end']:.3f} s, min normal force {m['min_normal_force']:.3g} N, "
+          f"liftoff {liftoff}, saturated steps {int(m['saturated_steps'])}) -> {png}, {csv_path}")
+    return 0
+
+
+def _executor(args):
+    import contextlib
+    if args.scheduler:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise InputError("--scheduler needs dask distributed: pip install -e '.[dask]'") from None
+        try:
+            client = Client(args.scheduler, timeout=10)
+        except Exception as exc:  # connection problems are the user's input
+            raise InputError(f"--scheduler {args.scheduler}: cannot connect: {exc}") from None
+        return contextlib.closing(client), client.get_executor()
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers must be at least 1, got {args.workers}")
+    from concurrent.futures import ProcessPoolExecutor
+    ex = ProcessPoolExecutor(max_workers=args.workers)
+    return ex, ex
+
+
+def _study_options(args, progress):
+    from modelgen.studies import StudyOptions
+    return StudyOptions(grid=args.grid, span=args.span, seed=args.seed, settings=_settings(args), progress=progress)
+
+
+def cmd_study(args, names=None) -> int:
+    from pathlib import Path
+
+    from modelgen import studies
+    from modelgen.config import load_for
+    from modelgen.progress import Progress
+
+    if names is None and args.name not in studies.STUDIES:
+        raise InputError(f"unknown study {args.name!r} (studies: {', '.join(studies.STUDIES)})")
+    model, config = load_for(args.config, args.model_file)
+    progress = Progress()
+    opts = _study_options(args, progress)
+    opts.check()
+    opts.settings.criteria(model)
+    owner, executor = _executor(args)
+    with owner:
+        opts.executor = executor
+        out = Path(args.out)
+        if names is None:
+            results = [studies.run_study(args.name, model, config, opts, out)]
+        else:
+            results = studies.reproduce(model, config, opts, out)
+    progress.done()
+    for r in results:
+        print(f"{r.title}: {', '.join(str(out / f) for f in r.files)}")
+    if names is not None:
+        print(f"index: {out / 'index.md'}")
+    return 0
+
+
+def cmd_reproduce(args) -> int:
+    return cmd_study(args, names="all")
+
+
+COMMANDS = {"verify": cmd_verify, "derive": cmd_derive, "build": cmd_build, "simulate": cmd_simulate,
+            "study": cmd_study, "reproduce": cmd_reproduce}
 
 
 def main(argv=None) -> int:

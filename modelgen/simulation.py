@@ -65,6 +65,7 @@ class SimSettings:
     tol_v: tuple | None = None         # and |q'| per coordinate, over the settle window
     settle_time: float = 0.25
     fall_q: tuple | None = None        # fell: |q - q_eq| beyond this
+    open_loop: bool = False            # u = 0: the plant's free response (no controller)
 
     def criteria(self, model):
         n = len(model.coordinates)
@@ -84,7 +85,7 @@ class SimSettings:
 
 def _settings_layout(nq: int):
     names = ["dt", "steps", "substeps", "settle_steps", "encoder_lsb", "encoder_noise_counts", "imu_noise",
-             "imu_bias", "imu_drift", "velocity_filter_tau", "motor_limit", "mu", "strict_contact"]
+             "imu_bias", "imu_drift", "velocity_filter_tau", "motor_limit", "mu", "strict_contact", "open_loop"]
     layout = [(n, i) for i, n in enumerate(names)]
     base = len(names)
     layout += [("tol_q", base), ("tol_v", base + nq), ("fall_q", base + 2 * nq)]
@@ -203,7 +204,8 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
                   encoder_lsb=lsb, encoder_noise_counts=noise_counts, imu_noise=sen.imu_noise_rms,
                   imu_bias=sen.imu_bias, imu_drift=sen.imu_drift, velocity_filter_tau=sen.velocity_filter_tau,
                   motor_limit=cfg.motor_torque_limit or 0.0, mu=settings.mu,
-                  strict_contact=1.0 if settings.strict_contact else 0.0)
+                  strict_contact=1.0 if settings.strict_contact else 0.0,
+                  open_loop=1.0 if settings.open_loop else 0.0)
     vec = np.zeros(n_settings)
     for name, idx in s_layout:
         if name in ("tol_q", "tol_v", "fall_q"):

@@ -1,0 +1,344 @@
+"""The paper's robustness studies (section 3), done systematically as basin maps.
+
+A basin map is a grid over the initial errors (gamma0, phi0 - pi/2) in degrees, each
+cell classified by the outcome of a closed-loop simulation (simulation.py). Every
+study writes a Markdown table, a CSV and a PNG figure into a report directory, with
+the weights, criteria and seeds stated and the paper's numbers beside ours.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from modelgen import plots
+from modelgen.errors import InputError
+from modelgen.simulation import OUTCOMES, SimSettings, paper_sensors, program, run_many, simulate
+
+PAPER_TABLE1 = {0: (15, 75), 1: (15, 75), 2: (10, 80), 5: None}   # mass error % -> (gamma0, phi0) deg
+PAPER_TABLE2 = {0: (15, 75), 1: (15, 75), 3: (12, 78), 5: (5, 85)}  # lower-link error %
+
+
+@dataclass
+class StudyOptions:
+    grid: int = 31               # cells per axis of a basin map
+    span: float = 20.0           # deg: the map covers [-span, span]^2 of (gamma0, phi0 - pi/2)
+    diagonal_max: float = 30.0   # deg: the paper's test line gamma0 = e, phi0 = 90 - e
+    seed: int = 2016
+    settings: SimSettings = field(default_factory=SimSettings)
+    executor: object = None
+    progress: object = None
+
+    def check(self):
+        if not isinstance(self.grid, int) or self.grid < 2:
+            raise InputError(f"study: grid size must be an integer >= 2, got {self.grid!r}")
+        if self.grid > 1000:
+            raise InputError(f"study: grid size {self.grid} is too large (at most 1000)")
+        if not (0 < self.span < 90):
+            raise InputError(f"study: span must be in (0, 90) degrees, got {self.span!r}")
+        if not (0 < self.diagonal_max < 90):
+            raise InputError(f"study: diagonal_max must be in (0, 90) degrees")
+
+
+def seeds_for(base: int, n: int) -> np.ndarray:
+    return np.random.SeedSequence(base).generate_state(n, dtype=np.uint64)
+
+
+@dataclass
+class Basin:
+    gamma0: np.ndarray     # deg, axis
+    dphi0: np.ndarray      # deg, axis (phi0 - 90)
+    outcome: np.ndarray    # (len(dphi0), len(gamma0)) int
+    metrics: np.ndarray
+
+    @property
+    def converged(self):
+        return self.outcome == 0
+
+    def radius(self) -> float:
+        """Largest r (deg) such that every cell within distance r of the origin converged."""
+        G, P = np.meshgrid(self.gamma0, self.dphi0)
+        r = np.hypot(G, P)
+        bad = r[~self.converged]
+        return float(bad.min()) if bad.size else float(r.max())
+
+    def fraction(self) -> float:
+        return float(self.converged.mean())
+
+
+def x0_grid(model, cfg, gamma0_deg, dphi0_deg, l0_error=0.0):
+    """Initial states: leg at delta (+ error), zero velocities, angle errors in degrees."""
+    from modelgen.build import design_for
+    _, x_eq, _ = design_for(model, cfg)
+    n = len(gamma0_deg)
+    X = np.tile(x_eq, (n, 1))
+    X[:, 0] += l0_error
+    X[:, 1] += np.radians(gamma0_deg)
+    X[:, 2] += np.radians(dphi0_deg)
+    return X
+
+
+def basin_map(model, cfg, opts: StudyOptions, plant=None, gains=None, l0_error=0.0, settings=None) -> Basin:
+    settings = settings or opts.settings
+    prog = program(model, cfg, plant, settings, gains)
+    axis = np.linspace(-opts.span, opts.span, opts.grid)
+    G, P = np.meshgrid(axis, axis)
+    X = x0_grid(model, cfg, G.ravel(), P.ravel(), l0_error)
+    out, met = run_many(prog, X, seeds_for(opts.seed, len(X)), opts.executor, progress=opts.progress)
+    return Basin(axis, axis, out.reshape(G.shape), met.reshape(G.shape + (-1,)))
+
+
+def diagonal(model, cfg, opts: StudyOptions, plant=None, gains=None, settings=None, step=1.0):
+    """The paper's test line (gamma0, phi0) = (e, 90 - e): the largest e (deg) with every
+    e' <= e converging, or None if even the smallest fails."""
+    settings = settings or opts.settings
+    prog = program(model, cfg, plant, settings, gains)
+    es = np.arange(step, opts.diagonal_max + step / 2, step)
+    X = x0_grid(model, cfg, es, -es)
+    out, _ = run_many(prog, X, seeds_for(opts.seed + 1, len(X)), opts.executor, progress=opts.progress)
+    ok = out == 0
+    if not ok[0]:
+        return None
+    last = np.argmin(ok) - 1 if not ok.all() else len(es) - 1
+    return float(es[last])
+
+
+# ---------------------------------------------------------------- outputs
+
+def _markdown_table(header, rows) -> str:
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def _write_csv(path: Path, header, rows):
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    w.writerows(rows)
+    path.write_text(buf.getvalue())
+
+
+def _ic(e):
+    return "none" if e is None else f"({e:g}, {90 - e:g})"
+
+
+def _pair(p):
+    return "none" if p is None else f"({p[0]:g}, {p[1]:g})"
+
+
+def _preamble(cfg, opts: StudyOptions, model) -> str:
+    s = opts.settings
+    tol_q, tol_v, fall_q = s.criteria(model)
+    return "\n".join([
+        f"- controller: `{cfg.source}` ({cfg.gains} gains, {cfg.scalar} firmware header in the loop at "
+        f"{cfg.rate_hz:g} Hz); weights {cfg.weights_rule}",
+        f"- Q = diag({', '.join(f'{v:g}' for v in np.diag(cfg.Q))}), R = diag({', '.join(f'{v:g}' for v in np.diag(cfg.R))})",
+        f"- simulation: {s.t_final:g} s, RK4 with {s.substeps} substeps per period; converged = "
+        f"|q - q_eq| <= {tol_q} and |q'| <= {tol_v} over the last {s.settle_time:g} s; fell = |q - q_eq| > {fall_q}",
+        f"- basin grid: {opts.grid} x {opts.grid} over +-{opts.span:g} deg of (gamma0, phi0 - 90); "
+        f"diagonal (e, 90 - e) in 1 deg steps to {opts.diagonal_max:g} deg; seed {opts.seed}",
+    ])
+
+
+@dataclass
+class StudyResult:
+    name: str
+    title: str
+    files: list
+
+
+def _error_table_study(name, title, model, cfg, opts, out: Path, errors, perturb, paper, what):
+    rows, basins = [], []
+    for e in errors:
+        plant = perturb(e)
+        b = basin_map(model, cfg, opts, plant)
+        d = diagonal(model, cfg, opts, plant)
+        basins.append((f"{what} {e:g}%", b))
+        rows.append([f"{e:g}", _ic(d), _pair(paper[e]) if e in paper else "-", f"{b.radius():.1f}",
+                     f"{100 * b.fraction():.1f}"])
+    header = [f"{what} (%)", "largest converging (gamma0, phi0) deg, ours", "paper", "basin radius (deg)",
+              "converging cells (%)"]
+    _write_csv(out / f"{name}.csv", header, rows)
+    plots.basins(basins, title, out / f"{name}.png")
+    md = [f"# {title}", "", _preamble(cfg, opts, model), "", _markdown_table(header, rows), "",
+          f"![{name}]({name}.png)", ""]
+    (out / f"{name}.md").write_text("\n".join(md))
+    return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png"])
+
+
+def study_table1(model, cfg, opts, out):
+    m = cfg.parameters["m"]
+    return _error_table_study("table1_mass_error", "Table 1: basin of attraction vs mass error", model, cfg, opts,
+                              out, [0, 1, 2, 5], lambda e: {"m": m * (1 + e / 100)}, PAPER_TABLE1, "mass error")
+
+
+def study_table2(model, cfg, opts, out):
+    L2 = cfg.parameters["L2"]
+    return _error_table_study("table2_leg_error", "Table 2: basin of attraction vs lower-link length error", model,
+                              cfg, opts, out, [0, 1, 3, 5], lambda e: {"L2": L2 * (1 + e / 100)}, PAPER_TABLE2,
+                              "lower-link error")
+
+
+def study_fig2(model, cfg, opts, out):
+    name, title = "fig2_leg_length_error", "Fig. 2: initial leg-length error"
+    l_errors_cm = [0.0, 0.12, 1.0, 5.0]
+    angle_errors = [(4, -4), (4, -2), (4, 0)]
+    series = []
+    x_eq = x0_grid(model, cfg, [0.0], [0.0])[0]
+    prog = program(model, cfg, None, opts.settings)
+    rows = []
+    for le in l_errors_cm:
+        for g0, p0 in angle_errors:
+            x0 = x_eq.copy()
+            x0[0] += le / 100
+            x0[1] += np.radians(g0)
+            x0[2] += np.radians(p0)
+            tr = simulate(prog, x0, seed=opts.seed)
+            series.append((f"l0 +{le:g} cm, ({g0}, {p0}) deg", tr))
+            rows.append([f"{le:g}", f"({g0}, {p0})", tr.outcome, f"{tr.metrics['t_end']:.3f}"])
+    plots.series(series, title, out / f"{name}.png")
+    # beyond the paper: basin radius as a function of the l(0) error
+    radius_rows = []
+    sweep = [0.0, 0.06, 0.12, 0.25, 0.5, 1.0, 2.0, 3.0, 5.0]
+    for le in sweep:
+        b = basin_map(model, cfg, opts, l0_error=le / 100)
+        radius_rows.append([f"{le:g}", f"{b.radius():.1f}", f"{100 * b.fraction():.1f}"])
+    plots.radius(sweep, [float(r[1]) for r in radius_rows], out / f"{name}_radius.png")
+    header = ["l(0) error (cm)", "(gamma0, phi0) error (deg)", "outcome", "t_end (s)"]
+    rheader = ["l(0) error (cm)", "basin radius (deg)", "converging cells (%)"]
+    _write_csv(out / f"{name}.csv", header, rows)
+    _write_csv(out / f"{name}_radius.csv", rheader, radius_rows)
+    md = [f"# {title}", "", _preamble(cfg, opts, model), "",
+          "Paper: with 1.2 mm of l(0) error the basin in (gamma, phi) is smaller than a ball of radius 3 deg "
+          "(about the IMU error).", "", _markdown_table(header, rows), "", f"![{name}]({name}.png)", "",
+          "## Basin radius vs l(0) error (beyond the paper)", "", _markdown_table(rheader, radius_rows), "",
+          f"![{name} radius]({name}_radius.png)", ""]
+    (out / f"{name}.md").write_text("\n".join(md))
+    return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", f"{name}_radius.csv",
+                                     f"{name}_radius.png"])
+
+
+def study_gains(model, cfg, opts, out):
+    name, title = "fig5_6_reduced_gains", "Fig. 5-6: unrestricted vs reduced derivative gains"
+    if cfg.derivative_gain_cap is None:
+        raise InputError(f"{cfg.source}: the gains study needs 'lqr.derivative_gain_cap'")
+    basins, series, rows = [], [], []
+    x0 = x0_grid(model, cfg, [4.0], [-4.0])[0]
+    for label, gains in (("unrestricted LQR gains", None), (f"derivative gains capped at {cfg.derivative_gain_cap:g}",
+                                                              "reduced")):
+        b = basin_map(model, cfg, opts, gains=gains)
+        d = diagonal(model, cfg, opts, gains=gains)
+        basins.append((label, b))
+        tr = simulate(program(model, cfg, None, opts.settings, gains), x0, seed=opts.seed)
+        series.append((label, tr))
+        rows.append([label, _ic(d), f"{b.radius():.1f}", f"{100 * b.fraction():.1f}", tr.outcome])
+    header = ["gains", "largest converging (gamma0, phi0) deg", "basin radius (deg)", "converging cells (%)",
+              "outcome from (4, -4) deg"]
+    _write_csv(out / f"{name}.csv", header, rows)
+    plots.basins(basins, title, out / f"{name}.png")
+    plots.series(series, title + ": from (gamma0, phi0 - 90) = (4, -4) deg", out / f"{name}_series.png")
+    md = [f"# {title}", "", _preamble(cfg, opts, model), "",
+          "Paper: with reduced gains a basin still exists but is much smaller.", "",
+          _markdown_table(header, rows), "", f"![{name}]({name}.png)", "", f"![{name} series]({name}_series.png)", ""]
+    (out / f"{name}.md").write_text("\n".join(md))
+    return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", f"{name}_series.png"])
+
+
+def study_fig7(model, cfg, opts, out):
+    name, title = "fig7_ground_reaction", "Fig. 7: ground reaction forces, liftoff marked"
+    if model.com is None:
+        raise InputError(f"model {model.name} has no COM: no ground reaction force to study")
+    series, rows = [], []
+    x0 = x0_grid(model, cfg, [4.0], [-4.0])[0]
+    for label, gains in (("unrestricted", None), ("reduced", "reduced")):
+        if gains and cfg.derivative_gain_cap is None:
+            continue
+        tr = simulate(program(model, cfg, None, opts.settings, gains), x0, seed=opts.seed)
+        series.append((label, tr))
+        lo = tr.metrics["liftoff_time"]
+        rows.append([label, tr.outcome, f"{tr.metrics['min_normal_force']:.2f}",
+                     "none" if lo < 0 else f"{lo:.3f}",
+                     "none" if tr.metrics["slip_time"] < 0 else f"{tr.metrics['slip_time']:.3f}"])
+    header = ["gains", "outcome (pinned toe)", "min normal force (N)", "liftoff at (s)",
+              f"slip (mu = {opts.settings.mu:g}) at (s)"]
+    _write_csv(out / f"{name}.csv", header, rows)
+    plots.series(series, title + ": from (4, -4) deg", out / f"{name}.png", grf=True)
+    md = [f"# {title}", "", _preamble(cfg, opts, model), "",
+          "Paper: with reduced gains the normal component of the ground reaction force crosses zero: the toe "
+          "lifts off and the pinned-toe model stops holding.", "", _markdown_table(header, rows), "",
+          f"![{name}]({name}.png)", ""]
+    (out / f"{name}.md").write_text("\n".join(md))
+    return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png"])
+
+
+def study_sensors(model, cfg, opts, out):
+    name, title = "sensors", "Sensor study: quantized encoders and IMU noise"
+    cases = [
+        ("ideal sensors", dataclasses.replace(opts.settings)),
+        ("encoders 12 bit, 10 useful", dataclasses.replace(opts.settings, sensors=dataclasses.replace(
+            paper_sensors(10), imu_noise_rms=0.0, velocity_filter_tau=-1.0))),
+        ("encoders 12 bit, 9 useful", dataclasses.replace(opts.settings, sensors=dataclasses.replace(
+            paper_sensors(9), imu_noise_rms=0.0, velocity_filter_tau=-1.0))),
+        ("IMU noise 0.0723 rad RMS", dataclasses.replace(opts.settings, sensors=dataclasses.replace(
+            paper_sensors(9), encoder_bits=0, encoder_useful_bits=0, velocity_filter_tau=-1.0))),
+        ("paper's sensors, filtered rates", dataclasses.replace(opts.settings, sensors=paper_sensors(9))),
+    ]
+    basins, rows = [], []
+    L1 = cfg.parameters.get("L1", 0.1)
+    for label, st in cases:
+        b = basin_map(model, cfg, opts, settings=st)
+        d = diagonal(model, cfg, opts, settings=st)
+        basins.append((label, b))
+        sen = st.sensors
+        res = f"{1000 * L1 * 2 * np.pi / 2 ** sen.encoder_useful_bits:.2f}" if sen.encoder_bits else "-"
+        rows.append([label, res, f"{sen.imu_noise_rms:g}", _ic(d), f"{b.radius():.1f}", f"{100 * b.fraction():.1f}"])
+    header = ["sensors", "l resolution (mm)", "IMU RMS (rad)", "largest converging (gamma0, phi0) deg",
+              "basin radius (deg)", "converging cells (%)"]
+    _write_csv(out / f"{name}.csv", header, rows)
+    plots.basins(basins, title, out / f"{name}.png")
+    md = [f"# {title}", "", _preamble(cfg, opts, model), "",
+          "Paper 3.1.3: 9 useful encoder bits give a worst-case l resolution of 0.6 to 1.2 mm; the IMU pitch "
+          "error is 0.0723 rad RMS at 10 Hz motion; filter lag limits derivative gains to about 10.", "",
+          _markdown_table(header, rows), "", f"![{name}]({name}.png)", ""]
+    (out / f"{name}.md").write_text("\n".join(md))
+    return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png"])
+
+
+STUDIES = {
+    "table1": study_table1,
+    "table2": study_table2,
+    "fig2": study_fig2,
+    "gains": study_gains,
+    "fig7": study_fig7,
+    "sensors": study_sensors,
+}
+NEEDS_LEG = {"table2", "sensors", "fig2"}
+
+
+def run_study(name, model, cfg, opts: StudyOptions, out: Path) -> StudyResult:
+    if name not in STUDIES:
+        raise InputError(f"unknown study {name!r} (studies: {', '.join(STUDIES)})")
+    opts.check()
+    if name in NEEDS_LEG and not model.extras.get("leg"):
+        raise InputError(f"study {name!r} needs a model with a 5-bar leg (model {model.name} has none)")
+    out.mkdir(parents=True, exist_ok=True)
+    return STUDIES[name](model, cfg, opts, out)
+
+
+def reproduce(model, cfg, opts: StudyOptions, out: Path) -> list[StudyResult]:
+    opts.check()
+    out.mkdir(parents=True, exist_ok=True)
+    results = [run_study(n, model, cfg, opts, out) for n in STUDIES]
+    lines = ["# Reproduction of Topping et al., SPIE 2016, section 3", "",
+             "Generated by `modelgen reproduce`. Each study: a Markdown page, its table as CSV, its figure.", ""]
+    for r in results:
+        links = ", ".join(f"[{f}]({f})" for f in r.files)
+        lines.append(f"- **{r.title}**: {links}")
+    (out / "index.md").write_text("\n".join(lines) + "\n")
+    return results

@@ -1,0 +1,176 @@
+"""Closed-loop simulation with the generated firmware controller in the loop."""
+import dataclasses
+
+import numpy as np
+import pytest
+import scipy.integrate as si
+import sympy as sp
+
+from modelgen import ROOT, models
+from modelgen.build import build_outputs, design_for
+from modelgen.config import builtin, load, read_text
+from modelgen.numerics import casadi_model
+from modelgen.simulation import Sensors, SimSettings, program, run_many, simulate
+from modelgen.studies import x0_grid
+
+
+@pytest.fixture(scope="module")
+def minitaur():
+    return models.get("minitaur"), builtin("minitaur")
+
+
+@pytest.fixture(scope="module")
+def acrobot():
+    model = models.get("acrobot")
+    return model, builtin("acrobot")
+
+
+def near_upright(model, cfg, gamma_deg, dphi_deg, l_err=0.0):
+    return x0_grid(model, cfg, [gamma_deg], [dphi_deg], l_err)[0]
+
+
+def test_nominal_design_converges_from_small_error(minitaur):
+    model, cfg = minitaur
+    tr = simulate(program(model, cfg), near_upright(model, cfg, 3.0, -3.0))
+    assert tr.outcome == "converged"
+    assert np.abs(tr.x[-1] - [0.2, 0, np.pi / 2, 0, 0, 0]).max() < 1e-3
+    assert tr.metrics["liftoff_time"] < 0 and tr.metrics["min_normal_force"] > 0
+
+
+def test_fallen_run_is_classified_not_raised(minitaur):
+    model, cfg = minitaur
+    tr = simulate(program(model, cfg), near_upright(model, cfg, 40.0, 30.0))
+    assert tr.outcome == "fell" and tr.metrics["t_end"] < 2.0
+
+
+def test_energy_conserved_with_zero_input_and_no_damping(acrobot):
+    model, cfg = acrobot
+    cfg = dataclasses.replace(cfg, parameters={**cfg.parameters, "b1": 0.0, "b2": 0.0})
+    st = SimSettings(t_final=2.0, open_loop=True, fall_q=(1e3, 1e3))
+    tr = simulate(program(model, cfg, settings=st), [np.pi - 0.6, 0.4, 0.0, 0.0])
+    values = {model.symbol(k): v for k, v in cfg.parameters.items()}
+    E = sp.lambdify(model.states, (model.kinetic + model.potential).subs(values), "numpy")
+    energy = E(*tr.x.T)
+    swing = np.ptp(tr.x[:, 0])
+    assert swing > 0.5  # it really moved
+    assert np.abs(energy - energy[0]).max() < 1e-8 * (abs(energy[0]) + 10)
+
+
+def test_trajectory_matches_scipy_reference(acrobot):
+    """Same ZOH loop computed independently: scipy solve_ivp on CasADi dynamics, the LQR law
+    in numpy (double controller so the comparison is not limited by float)."""
+    model, cfg = acrobot
+    cfg = cfg.with_scalar("double")
+    st = SimSettings(t_final=0.5)
+    x0 = np.array([np.pi + 0.05, -0.05, 0.0, 0.0])
+    tr = simulate(program(model, cfg, settings=st), x0)
+    files, rep = build_outputs(model, cfg)
+    K = np.array(rep["K_discrete"])
+    x_eq, u_eq = np.array(rep["equilibrium"]["x_eq"]), np.array(rep["equilibrium"]["u_eq"])
+    cm = casadi_model(model)
+    p = [cfg.parameters[k] for k in cm.parameter_names]
+    x = x0.copy()
+    for k in range(len(tr.t)):
+        np.testing.assert_allclose(tr.x[k], x, rtol=0, atol=1e-7)
+        u = np.clip(u_eq - K @ (x - x_eq), cfg.u_min, cfg.u_max)
+        sol = si.solve_ivp(lambda t, y: np.array(cm.forward_dynamics(y, u, p)).ravel(), (0, cfg.dt), x,
+                           rtol=1e-12, atol=1e-13)
+        x = sol.y[:, -1]
+
+
+def test_mass_error_leaves_the_static_leg_offset(minitaur):
+    """Feedforward F = m_hat g with a heavier plant: at rest F = m g, so the leg settles
+    (m - m_hat) g / K_ll short of delta."""
+    model, cfg = minitaur
+    m_true = cfg.parameters["m"] * 1.05
+    tr = simulate(program(model, cfg, {"m": m_true}), near_upright(model, cfg, 0.0, 0.0))
+    K = np.array(build_outputs(model, cfg)[1]["K_discrete"])
+    expected = -(m_true - cfg.parameters["m"]) * cfg.parameters["g"] / K[0, 0]
+    assert tr.x[-1, 0] - 0.2 == pytest.approx(expected, rel=1e-3)
+
+
+def test_ground_reaction_force_and_liftoff(minitaur):
+    model, cfg = minitaur
+    tr = simulate(program(model, cfg), near_upright(model, cfg, 5.0, -2.0))
+    values = {model.symbol(k): v for k, v in cfg.parameters.items()}
+    cm = casadi_model(model)
+    p = [cfg.parameters[k] for k in cm.parameter_names]
+    from modelgen.model import time_derivative
+    acc = [time_derivative(c, model.coordinates, 2).subs(values) for c in model.com]
+    f = sp.lambdify(list(model.states) + list(model.accelerations), acc, "numpy")
+    m, g = cfg.parameters["m"], cfg.parameters["g"]
+    for k in range(0, len(tr.t), 97):
+        qdd = np.array(cm.forward_dynamics(tr.x[k], tr.u[k], p)).ravel()[3:]
+        ax, ay = f(*tr.x[k], *qdd)
+        np.testing.assert_allclose(tr.grf[k], [m * ax, m * (ay + g)], rtol=1e-9, atol=1e-9)
+    # no leg force, no hip torque: nothing pushes on the ground, liftoff at once
+    st = SimSettings(open_loop=True, strict_contact=True)
+    tr = simulate(program(model, cfg, settings=st), near_upright(model, cfg, 0.0, 0.0))
+    assert tr.metrics["liftoff_time"] == 0.0 and tr.outcome in ("lifted_off", "fell")
+
+
+def test_imu_noise_and_bias_statistics(minitaur):
+    model, cfg = minitaur
+    cfg = cfg.with_scalar("double")
+    sen = Sensors(imu_noise_rms=0.02, imu_bias=0.01)
+    tr = simulate(program(model, cfg, settings=SimSettings(t_final=1.0, sensors=sen)),
+                  near_upright(model, cfg, 1.0, -1.0), seed=5)
+    err = tr.x_est[:, 2] - tr.x[:, 2]
+    assert err.mean() == pytest.approx(0.01, abs=3 * 0.02 / np.sqrt(len(err)))
+    assert err.std() == pytest.approx(0.02, rel=0.06)
+
+
+def test_encoder_quantization_step_and_noise(acrobot):
+    model, cfg = acrobot
+    cfg = cfg.with_scalar("double")
+    x0 = np.array([np.pi + 0.05, -0.05, 0.0, 0.0])
+    lsb = 2 * np.pi / 2**12
+    # all 12 bits useful: pure quantization, readings are whole counts within half a count
+    tr = simulate(program(model, cfg, settings=SimSettings(
+        t_final=0.5, sensors=Sensors(encoder_bits=12, encoder_useful_bits=12))), x0)
+    counts = tr.x_est[:, :2] / lsb
+    np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)
+    assert np.abs(tr.x_est[:, :2] - tr.x[:, :2]).max() <= lsb / 2 + 1e-12
+    # 9 useful bits: 3 noisy counts, i.e. a uniform integer spread of +-4 counts
+    tr = simulate(program(model, cfg, settings=SimSettings(
+        t_final=1.0, sensors=Sensors(encoder_bits=12, encoder_useful_bits=9))), x0, seed=3)
+    noise = np.round(tr.x_est[:, :2] / lsb) - np.round(tr.x[:, :2] / lsb)
+    assert noise.min() == -4 and noise.max() == 4
+    assert noise.std() == pytest.approx(np.sqrt((9**2 - 1) / 12), rel=0.06)
+
+
+def test_same_seed_same_result_and_seeds_matter(minitaur):
+    model, cfg = minitaur
+    st = SimSettings(t_final=0.5, sensors=Sensors(imu_noise_rms=0.01, velocity_filter_tau=0.005))
+    prog = program(model, cfg, settings=st)
+    x0 = near_upright(model, cfg, 3.0, -3.0)
+    a, b, c = simulate(prog, x0, 1), simulate(prog, x0, 1), simulate(prog, x0, 2)
+    np.testing.assert_array_equal(a.x, b.x)
+    assert not np.array_equal(a.x, c.x)
+
+
+def test_parallel_executor_bit_for_bit(minitaur):
+    from concurrent.futures import ProcessPoolExecutor
+    model, cfg = minitaur
+    prog = program(model, cfg, settings=SimSettings(t_final=0.5, sensors=Sensors(imu_noise_rms=0.005)))
+    X = x0_grid(model, cfg, np.linspace(-8, 8, 40), np.linspace(8, -8, 40))
+    seeds = np.arange(40, dtype=np.uint64)
+    o1, m1 = run_many(prog, X, seeds, None, chunk=7)
+    with ProcessPoolExecutor(2) as ex:
+        o2, m2 = run_many(prog, X, seeds, ex, chunk=7)
+    np.testing.assert_array_equal(o1, o2)
+    np.testing.assert_array_equal(m1, m2)
+
+
+def test_dask_local_cluster_bit_for_bit(minitaur):
+    distributed = pytest.importorskip("distributed")
+    model, cfg = minitaur
+    prog = program(model, cfg, settings=SimSettings(t_final=0.5, sensors=Sensors(imu_noise_rms=0.005)))
+    X = x0_grid(model, cfg, np.linspace(-8, 8, 24), np.linspace(8, -8, 24))
+    seeds = np.arange(24, dtype=np.uint64)
+    o1, m1 = run_many(prog, X, seeds, None, chunk=5)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None,
+                                  processes=True) as cluster, distributed.Client(cluster) as client:
+        o2, m2 = run_many(prog, X, seeds, client.get_executor(), chunk=5)
+    np.testing.assert_array_equal(o1, o2)
+    np.testing.assert_array_equal(m1, m2)
