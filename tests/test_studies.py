@@ -1,0 +1,83 @@
+"""Studies and their CLI: outputs written, paper numbers beside ours, bad parameters refused."""
+import csv
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from modelgen import ROOT, models
+from modelgen.config import builtin
+from modelgen.studies import Basin, StudyOptions, run_study
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "modelgen.cli", *args], capture_output=True, text=True, cwd=ROOT)
+
+
+def test_basin_radius_and_fraction():
+    axis = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
+    G, P = np.meshgrid(axis, axis)
+    outcome = np.where(np.hypot(G, P) <= 1.5, 0, 1)
+    b = Basin(axis, axis, outcome, None)
+    assert b.radius() == pytest.approx(np.hypot(2, 0))  # nearest failing cell
+    assert b.fraction() == pytest.approx(9 / 25)
+
+
+def test_table1_study_outputs(tmp_path):
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    res = run_study("table1", model, cfg, StudyOptions(grid=5, diagonal_max=12), tmp_path)
+    for f in res.files:
+        assert (tmp_path / f).stat().st_size > 0
+    rows = list(csv.reader((tmp_path / "table1_mass_error.csv").open()))
+    assert rows[0][0] == "mass error (%)" and [r[0] for r in rows[1:]] == ["0", "1", "2", "5"]
+    assert [r[2] for r in rows[1:]] == ["(15, 75)", "(15, 75)", "(10, 80)", "none"]  # the paper's column
+    md = (tmp_path / "table1_mass_error.md").read_text()
+    assert "Q = diag(" in md and "seed 2016" in md and "converged =" in md
+
+
+def test_cli_study_and_reproduce(tmp_path):
+    r = run("study", "fig7", "--grid", "3", "--out", str(tmp_path / "s"), "--workers", "2")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "s" / "fig7_ground_reaction.png").is_file()
+    r = run("reproduce", "--grid", "3", "--out", str(tmp_path / "r"), "--workers", "2", "--t-final", "1.0")
+    assert r.returncode == 0, r.stderr
+    index = (tmp_path / "r" / "index.md").read_text()
+    for name in ("table1_mass_error", "table2_leg_error", "fig2_leg_length_error", "fig5_6_reduced_gains",
+                 "fig7_ground_reaction", "sensors"):
+        assert f"({name}.md)" in index and (tmp_path / "r" / f"{name}.png").is_file()
+
+
+def test_cli_simulate(tmp_path):
+    r = run("simulate", "--gamma0", "3", "--phi0", "-3", "--out", str(tmp_path / "traj"))
+    assert r.returncode == 0 and "converged" in r.stdout, r.stderr
+    lines = (tmp_path / "traj.csv").read_text().splitlines()
+    assert lines[0].startswith("t,l,gamma,phi") and len(lines) == 2001
+
+
+@pytest.mark.parametrize("args,fragment", [
+    (["study", "table9"], "unknown study 'table9'"),
+    (["study", "table1", "--grid", "-4"], "grid size must be an integer >= 2"),
+    (["study", "table1", "--grid", "0"], "grid size"),
+    (["study", "table1", "--span", "120"], "span must be in (0, 90)"),
+    (["study", "table1", "--workers", "0"], "--workers must be at least 1"),
+    (["study", "table1", "--t-final", "0.1"], "--t-final must exceed"),
+    (["study", "table1", "--grid", "abc"], "invalid int value"),
+    (["study", "table2", "examples/acrobot.toml"], "needs a model with a 5-bar leg"),
+    (["simulate", "--t-final", "-1"], "--t-final must exceed"),
+])
+def test_bad_study_parameters(args, fragment):
+    r = run(*args)
+    assert r.returncode == 2, r.stdout + r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and fragment in lines[0] and "Traceback" not in r.stderr
+
+
+def test_impossible_tolerances_refused():
+    from modelgen.errors import InputError
+    from modelgen.simulation import SimSettings
+    model = models.get("minitaur")
+    with pytest.raises(InputError, match="impossible tolerances"):
+        SimSettings(tol_q=(0.5, 2.0, 2.0)).criteria(model)
+    with pytest.raises(InputError, match="positive"):
+        SimSettings(tol_v=(0.1, -1, 0.1)).criteria(model)
