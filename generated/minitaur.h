@@ -18,6 +18,7 @@
  *   minitaur_ground_reaction_force: 13 add, 23 mul, 2 neg, 2 sin, 2 cos
  *   minitaur_leg_from_motors: 6 add, 5 mul, 1 neg, 1 sqrt, 1 sin, 1 cos
  *   minitaur_motors_from_leg: 7 add, 2 mul, 1 div, 3 neg, 1 acos
+ *   minitaur_virtual_inputs: 5 add, 13 mul, 2 div, 1 sqrt
  *   minitaur_motor_torques: 5 add, 10 mul, 2 div, 1 neg, 1 sqrt
  */
 #ifndef MINITAUR_H
@@ -155,6 +156,22 @@ static inline int minitaur_motors_from_leg(minitaur_real l, minitaur_real gamma,
     const minitaur_real t0 = acosf(5.0f*(l*l - 0.03f)/l);
     theta[0] = -gamma + phi - t0 + 1.5707964f;
     theta[1] = -gamma + phi + t0 + 1.5707964f;
+    return 0;
+}
+
+/* Virtual (F, tau) delivered by per-leg motor torques (tau1, tau2) on 2 leg(s) in
+ * parallel (paper eq. 5-6, summed over the legs). Returns 0, or -1 outside the reach. */
+static inline int minitaur_virtual_inputs(minitaur_real l, minitaur_real tau1, minitaur_real tau2, minitaur_real virtual[2])
+{
+    if (!(l > 0.1f && l < 0.3f)) return -1;
+    const minitaur_real t0 = 2.0f*tau1;
+    const minitaur_real t1 = l*l;
+    const minitaur_real t2 = 1.0f/t1;
+    const minitaur_real t3 = t1 - 0.03f;
+    const minitaur_real t4 = 1.0f/sqrtf(-25.0f*t2*t3*t3 + 1.0f);
+    const minitaur_real t5 = -5.0f*t2*t3 + 10.0f;
+    virtual[0] = -t0*t4*t5 + 2.0f*t4*t5*tau2;
+    virtual[1] = t0 + 2.0f*tau2;
     return 0;
 }
 

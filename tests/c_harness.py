@@ -28,6 +28,8 @@ def wrapper_source(header: Path, prefix: str, functions: list[str]) -> str:
                             f"return {prefix}_motors_from_leg(l, gamma, phi, theta);"),
         "motor_torques": (f"int w_motor_torques({r} l, {r} F, {r} tau, {r} *mt)",
                           f"return {prefix}_motor_torques(l, F, tau, mt);"),
+        "virtual_inputs": (f"int w_virtual_inputs({r} l, {r} t1, {r} t2, {r} *v)",
+                           f"return {prefix}_virtual_inputs(l, t1, t2, v);"),
     }
     for name in functions:
         sig, call = sigs[name]
@@ -97,3 +99,6 @@ class CLib:
 
     def motor_torques(self, l, F, tau):
         return self._leg("w_motor_torques", l, F, tau)
+
+    def virtual_inputs(self, l, t1, t2):
+        return self._leg("w_virtual_inputs", l, t1, t2)

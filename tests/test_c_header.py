@@ -57,7 +57,7 @@ def functions_of(model):
     if model.com is not None:
         f.append("ground_reaction_force")
     if model.extras.get("leg"):
-        f += ["leg_from_motors", "motors_from_leg", "motor_torques"]
+        f += ["leg_from_motors", "motors_from_leg", "motor_torques", "virtual_inputs"]
     return f
 
 
@@ -174,6 +174,10 @@ def test_leg_functions_agree_with_kinematics(built, scalar, tmp_path):
         status, mt = lib.motor_torques(l, F, tau)
         assert status == 0
         _close(mt, np.ravel(leg.motor_torques_numeric(F, tau, l, legs=config.legs)), scalar, "motor_torques")
+        # the round trip through both legs gives back the commanded (F, tau)
+        status, v = lib.virtual_inputs(l, float(mt[0]), float(mt[1]))
+        assert status == 0
+        _close(v, [F, tau], scalar, "virtual_inputs")
     # outside the reach: status -1 and outputs untouched
     for bad_l in (0.05, 0.1, 0.3000001, 0.35, float("nan")):
         assert lib.motors_from_leg(bad_l, 0.0, 1.5)[0] == -1
