@@ -157,12 +157,17 @@ def summary(report: dict, files: dict, out: Path) -> str:
     return "\n".join(lines)
 
 
-def run_build(config_path, model_file, out, check: bool) -> int:
+def run_build(config_path, model_file, out, check: bool, resources: bool = False) -> int:
     from modelgen.config import load_for
 
     model, config = load_for(config_path, model_file)
     out = Path(out) if out is not None else ROOT / "generated"
     files, report = build_outputs(model, config)
+    if resources:
+        from modelgen.firmware import resource_report
+        res = {"model": model.name, "ops": report["ops"],
+               **resource_report(model, config, files[f"{config.prefix}.h"])}
+        files["resources.json"] = json.dumps(res, indent=2) + "\n"
     if check:
         stale = stale_files(out, files)
         if stale:
@@ -173,4 +178,10 @@ def run_build(config_path, model_file, out, check: bool) -> int:
         return 0
     write_atomically(out, files)
     print(summary(report, files, out))
+    if resources:
+        r = json.loads(files["resources.json"])
+        calls = ", ".join(f"{k} {v}" for k, v in r["instructions_per_call"].items())
+        print(f"  Cortex-M4F: instructions per call: {calls}; image {r['image_bytes']['text']} B flash, "
+              f"{r['image_bytes']['data'] + r['image_bytes']['bss']} B RAM; "
+              f"{r['double_precision_instructions']} double-precision instructions")
     return 0

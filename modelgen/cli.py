@@ -31,6 +31,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--model", dest="model_file", help="a Python model file defining MODEL")
     b.add_argument("--out", default=None, help="output directory (default generated/)")
     b.add_argument("--check", action="store_true", help="write nothing; exit 1 if DIR is not current")
+    b.add_argument("--report", action="store_true",
+                   help="also write resources.json: Cortex-M4F flash/RAM, stack, instructions per call (emulated)")
 
     def sim_options(q):
         q.add_argument("config", nargs="?", help="TOML config (default: built-in Minitaur)")
@@ -147,7 +149,7 @@ def cmd_derive(args) -> int:
 
 def cmd_build(args) -> int:
     from modelgen.build import run_build
-    return run_build(args.config, args.model_file, args.out, args.check)
+    return run_build(args.config, args.model_file, args.out, args.check, args.report)
 
 
 def _settings(args):

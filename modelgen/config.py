@@ -24,7 +24,8 @@ SCHEMA = {
     "parameters": dict,
     "lqr": {"Q": list, "Q_diag": list, "x_max": list, "R": list, "R_diag": list, "u_max": list,
             "derivative_gain_cap": float, "gains": str, "apply_cap": bool},
-    "firmware": {"rate_hz": float, "scalar": str, "prefix": str, "u_min": list, "u_max": list},
+    "firmware": {"rate_hz": float, "scalar": str, "prefix": str, "u_min": list, "u_max": list,
+                 "velocity_filter_tau": float},
     "leg": {"legs": int, "motor_torque_limit": float},
 }
 
@@ -48,6 +49,7 @@ class Config:
     u_max: np.ndarray
     legs: int | None
     motor_torque_limit: float | None
+    velocity_filter_tau: float = 0.0  # s, the header's rate estimator (0: raw differences)
 
     @property
     def dt(self) -> float:
@@ -231,6 +233,9 @@ def load(model: Model, text: str, where: str) -> Config:
         if not u_min[i] <= u_eq <= u_max[i]:
             raise InputError(f"{where}: holding input {u.name} = {u_eq:g} lies outside "
                              f"[firmware.u_min[{i}], firmware.u_max[{i}]] = [{u_min[i]:g}, {u_max[i]:g}]")
+    tau_f = _number(fw.get("velocity_filter_tau", 0.0), where, "firmware.velocity_filter_tau")
+    if tau_f < 0:
+        raise InputError(f"{where}: 'firmware.velocity_filter_tau' must be >= 0, got {tau_f:g}")
     leg = data.get("leg", {})
     legs = leg.get("legs")
     if legs is not None and legs < 1:
@@ -242,7 +247,7 @@ def load(model: Model, text: str, where: str) -> Config:
         raise InputError(f"{where}: [leg] given but model {model.name} has no 5-bar leg")
     return Config(where, text, model.name, params, Q, R, f"Q: {q_rule}, R: {r_rule}",
                   None if cap is None else float(cap), apply_cap, gains, rate, fw["scalar"], prefix,
-                  u_min, u_max, legs, None if limit is None else float(limit))
+                  u_min, u_max, legs, None if limit is None else float(limit), tau_f)
 
 
 def model_name_in(text: str, where: str) -> str | None:

@@ -132,8 +132,10 @@ def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq) -> tuple[str, 
         K=[[lit(v) for v in row] for row in gains], dt=lit(config.dt), rate=lit(config.rate_hz),
         Q=_matrix_text(config.Q), R=_matrix_text(config.R), funcs=funcs, leg=leg, ops_text=_ops_text,
         param_text=", ".join(f"{p.name} = {config.parameters[p.name]!r} {p.unit}" for p in model.parameters),
-        function_name=function_name)
-    return text, {function_name(f): {k: v for k, v in sorted(f.ops.items())} for f in funcs + leg}
+        function_name=function_name, zero=lit(0.0),
+        alpha=lit(config.dt / (config.velocity_filter_tau + config.dt)),
+        motor_limit=config.motor_torque_limit, motor_limit_lit=lit(config.motor_torque_limit or 1e30))
+    return text, {function_name(f): {k: v for k, v in sorted(f.ops.items()) if v} for f in funcs + leg}
 
 
 def _matrix_text(M: np.ndarray) -> str:

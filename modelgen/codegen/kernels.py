@@ -87,11 +87,52 @@ def normalize_numbers(expr):
     return expr.xreplace(subs) if subs else expr
 
 
-def cse_kernel(targets, exprs, prefix: str = "t") -> Kernel:
-    """Common subexpressions across all outputs, in a deterministic canonical order."""
-    replacements, reduced = sp.cse([normalize_numbers(e) for e in exprs], symbols=sp.numbered_symbols(prefix, real=True),
-                                   order="canonical")
-    return Kernel(list(replacements), list(zip(targets, reduced)))
+def share_trig(expr):
+    """Rewrite sin/cos of sums and differences of symbols (sin(gamma - phi)) by the
+    angle-sum identities, so every angle needs one sin and one cos call, shared by CSE."""
+    expr = sp.sympify(expr)
+    repl = {}
+    for f in expr.atoms(sp.sin, sp.cos):
+        arg = f.args[0]
+        if arg.is_Add and all(a.is_Symbol or (a.is_Mul and len(a.args) == 2 and a.args[0] == -1 and a.args[1].is_Symbol)
+                              for a in arg.args):
+            repl[f] = sp.expand_trig(f)
+    return expr.xreplace(repl) if repl else expr
+
+
+def cse_kernel(targets, exprs, prefix: str = "t", trig_identities: bool = True) -> Kernel:
+    """Common subexpressions across all outputs, in a deterministic canonical order.
+
+    Bases of small integer powers that are not symbols (sin(x)^2) become temporaries too,
+    since the printer writes x^2 as x*x."""
+    exprs = [normalize_numbers(e) for e in exprs]
+    if trig_identities:
+        exprs = [share_trig(e) for e in exprs]
+    names = sp.numbered_symbols(prefix, real=True)
+    replacements, reduced = sp.cse(exprs, symbols=names, order="canonical")
+    replacements, reduced = _hoist_power_bases(list(replacements), list(reduced), names)
+    return Kernel(replacements, list(zip(targets, reduced)))
+
+
+def _hoist_power_bases(replacements, reduced, names):
+    found = set()
+    for e in [e for _, e in replacements] + list(reduced):
+        found |= {p.base for p in e.atoms(sp.Pow)
+                  if p.exp.is_Integer and 2 <= abs(int(p.exp)) <= 4 and not p.base.is_Symbol}
+    if not found:
+        return replacements, reduced
+    # inner bases first, so a base that contains another refers to its temporary
+    order = sorted(found, key=lambda b: (sp.count_ops(b), sp.default_sort_key(b)))
+    subs = {b: next(names) for b in order}
+    defs = [(subs[b], b.xreplace({k: v for k, v in subs.items() if k != b})) for b in order]
+    out, pending = [], list(defs)
+    for sym, e in replacements:
+        e = e.xreplace(subs)
+        for item in [d for d in pending if d[0] in e.free_symbols]:
+            out.append(item)  # defined right before its first use; its inputs precede it
+            pending.remove(item)
+        out.append((sym, e))
+    return out + pending, [e.xreplace(subs) for e in reduced]
 
 
 def ldl_solve(M: sp.Matrix, rhs: sp.Matrix, prefix: str = "s"):

@@ -1,0 +1,11 @@
+/* A board for bring-up and emulation: sensors and motors are words in RAM (a "mailbox")
+ * that a debugger or an emulator reads and writes. Replace with the real drivers. */
+#include "board.h"
+
+volatile uint16_t mailbox_encoder[BOARD_LEGS][2];
+volatile float mailbox_pitch;
+volatile float mailbox_torque[BOARD_LEGS][2];
+
+uint16_t board_encoder_count(int leg, int motor) { return mailbox_encoder[leg][motor]; }
+float board_imu_pitch(void) { return mailbox_pitch; }
+void board_set_motor_torque(int leg, int motor, float tau) { mailbox_torque[leg][motor] = tau; }

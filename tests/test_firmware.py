@@ -1,0 +1,140 @@
+"""The float header on the Minitaur's MCU class: Cortex-M4F cross-build, emulated
+execution against the host reference, no double precision, resource targets."""
+import subprocess
+
+import numpy as np
+import pytest
+
+from modelgen import ROOT, models
+from modelgen.build import build_outputs
+from modelgen.config import builtin
+from modelgen.firmware import CortexM4, cross_build, double_precision_uses, resource_report, toolchain_missing
+from modelgen.kinematics import FiveBarLeg
+from modelgen.numerics import casadi_model
+
+FLOAT_TOL = 2e-4  # the float bound of tests/test_c_header.py
+
+
+@pytest.fixture(scope="module")
+def image(tmp_path_factory):
+    missing = toolchain_missing()
+    if missing:
+        pytest.fail(missing + " (tools/apt-packages.txt lists them)")
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    files, report = build_outputs(model, cfg)
+    d = tmp_path_factory.mktemp("arm")
+    header = d / "minitaur.h"
+    header.write_text(files["minitaur.h"])
+    cb = cross_build(header, "minitaur", True, d)
+    return model, cfg, report, cb, CortexM4(cb.elf)
+
+
+def test_example_firmware_cross_builds(tmp_path):
+    r = subprocess.run(["make", "--no-print-directory", "-C", str(ROOT / "examples" / "firmware"), f"BUILD={tmp_path}"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "-mfpu=fpv4-sp-d16" in r.stdout and "-Wdouble-promotion" in r.stdout and "-Werror" in r.stdout
+    dis = subprocess.run(["arm-none-eabi-objdump", "-d", str(tmp_path / "control.o")], capture_output=True,
+                         text=True).stdout
+    assert "<control_tick>" in dis
+    assert double_precision_uses(dis) == []
+    text = int(r.stdout.strip().splitlines()[-1].split()[0])
+    assert 0 < text < 256 * 1024
+
+
+def test_no_double_precision_in_controller_code(image):
+    *_, cb, _ = image
+    assert "<emu_controller_step>" in cb.objdump and "<emu_forward_dynamics>" in cb.objdump
+    assert double_precision_uses(cb.objdump) == []
+
+
+def test_double_precision_check_can_fail(tmp_path):
+    """The check finds what it looks for: a double computation compiled for the same target."""
+    src = tmp_path / "d.c"
+    src.write_text("double twice(double x); double twice(double x) { return 2.0 * x + 1e-3; }\n"
+                   "float f(float x); float f(float x) { return (float)twice((double)x); }\n")
+    subprocess.run(["arm-none-eabi-gcc", "-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard",
+                    "-O2", "-c", str(src), "-o", str(tmp_path / "d.o")], check=True)
+    dis = subprocess.run(["arm-none-eabi-objdump", "-d", str(tmp_path / "d.o")], capture_output=True, text=True).stdout
+    assert any("__aeabi_d" in line for line in double_precision_uses(dis))
+
+
+def test_emulated_functions_agree_with_host_reference(image, rng):
+    model, cfg, report, cb, cpu = image
+    cm = casadi_model(model)
+    p = [cfg.parameters[k] for k in cm.parameter_names]
+    K = np.array(report["K_discrete"])
+    x_eq, u_eq = np.array(report["equilibrium"]["x_eq"]), np.array(report["equilibrium"]["u_eq"])
+    px, pu, pout = cpu.scratch, cpu.scratch + 256, cpu.scratch + 512
+    for _ in range(1000):
+        x = x_eq + np.concatenate([rng.uniform(-0.08, 0.08, 1), rng.uniform(-0.5, 0.5, 2), rng.normal(0, 1, 3)])
+        u = rng.uniform(cfg.u_min, cfg.u_max)
+        x, u = x.astype(np.float32).astype(float), u.astype(np.float32).astype(float)
+        cpu.write_floats(0, x)
+        cpu.write_floats(256, u)
+        cpu.call("emu_forward_dynamics", px, pu, pout)
+        ref = np.array(cm.forward_dynamics(x, u, p)).ravel()
+        assert np.abs(cpu.read_floats(pout, 6) - ref).max() <= FLOAT_TOL * np.abs(ref).max()
+        cpu.call("emu_lqr_control", px, pout)
+        ref = np.clip(u_eq - K @ (x - x_eq), cfg.u_min, cfg.u_max)
+        scale = np.max(np.abs(u_eq) + np.abs(K) @ (np.abs(x) + np.abs(x_eq)))
+        assert np.abs(cpu.read_floats(pout, 2) - ref).max() <= FLOAT_TOL * scale
+
+
+def test_emulated_controller_step_sequence(image, rng):
+    """Encoder angles to motor torques over 50 ticks (the rate estimator included), against a
+    Python re-implementation from the kinematics and the report's gains."""
+    model, cfg, report, cb, cpu = image
+    leg = FiveBarLeg(cfg.parameters["L1"], cfg.parameters["L2"])
+    K = np.array(report["K_discrete"])
+    x_eq, u_eq = np.array(report["equilibrium"]["x_eq"]), np.array(report["equilibrium"]["u_eq"])
+    a = cfg.dt / (cfg.velocity_filter_tau + cfg.dt)
+    for trial in range(20):
+        est, pin, pout = cpu.zero(768, 64), cpu.scratch + 1024, cpu.scratch + 512
+        q = x_eq[:3] + rng.uniform(-0.05, 0.05, 3) * [0.2, 1, 1]
+        qd = rng.normal(0, 0.3, 3)
+        q_prev, v = None, np.zeros(3)
+        for tick in range(50):
+            qt = q + qd * tick * cfg.dt
+            th = np.ravel(leg.inverse_numeric(*qt)).astype(np.float32).astype(float)
+            phi = float(np.float32(qt[2]))
+            cpu.write_floats(1024, [th[0], th[1], phi])
+            status = cpu.call("emu_controller_step", est, pin, pout)
+            l, g = (float(z) for z in leg.forward_numeric(th[0], th[1], phi))
+            meas = np.array([l, g, phi])
+            if q_prev is None:
+                q_prev = meas.copy()
+            v += a * ((meas - q_prev) / cfg.dt - v)
+            q_prev = meas
+            x = np.concatenate([meas, v])
+            u = np.clip(u_eq - K @ (x - x_eq), cfg.u_min, cfg.u_max)
+            mt = np.ravel(leg.motor_torques_numeric(u[0], u[1], l, legs=cfg.legs))
+            ref = np.clip(mt, -cfg.motor_torque_limit, cfg.motor_torque_limit)
+            scale = np.max(np.abs(u_eq) + np.abs(K) @ (np.abs(x) + np.abs(x_eq)))
+            got = cpu.read_floats(pout, 2)
+            # the rate estimate differences float angles: allow the difference quotient's rounding
+            assert np.abs(got - ref).max() <= FLOAT_TOL * scale + 2e-3, (trial, tick, got, ref)
+            lim = cfg.motor_torque_limit
+            saturated = bool(np.any(np.abs(mt) > lim) or np.any(u <= cfg.u_min) or np.any(u >= cfg.u_max))
+            borderline = np.abs(np.abs(mt) - lim).min() < 1e-3  # float and double may disagree there
+            assert status == int(saturated) or borderline
+
+
+def test_resource_targets():
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    files, _ = build_outputs(model, cfg)
+    r = resource_report(model, cfg, files["minitaur.h"])
+    assert 0 < r["instructions_per_call"]["controller_step"] <= 1500
+    assert r["heap_bytes"] == 0 and r["double_precision_instructions"] == 0
+    assert r["image_bytes"]["text"] < 32 * 1024
+    assert 0 < r["stack_bytes"]["controller_step"] < 256
+
+
+def test_build_report_cli(tmp_path):
+    r = subprocess.run([str(ROOT / ".venv" / "bin" / "python"), "-m", "modelgen.cli", "build", "--report", "--out",
+                        str(tmp_path)], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    import json
+    res = json.loads((tmp_path / "resources.json").read_text())
+    assert set(res["instructions_per_call"]) == {"forward_dynamics", "lqr_control", "energy", "controller_step"}
+    assert res["ops"]["minitaur_forward_dynamics"]["div"] == 2
