@@ -13,13 +13,13 @@
  * State x = (l, gamma, phi, l_dot, gamma_dot, phi_dot), input u = (F, tau), absolute values, SI units.
  *
  * Operation counts per call:
- *   minitaur_forward_dynamics: 17 add, 37 mul, 2 div, 2 neg, 2 sin, 2 cos
- *   minitaur_energy: 8 add, 17 mul, 2 sin, 2 cos
- *   minitaur_ground_reaction_force: 13 add, 23 mul, 2 neg, 2 sin, 2 cos
- *   minitaur_leg_from_motors: 6 add, 5 mul, 1 neg, 1 sqrt, 1 sin, 1 cos
- *   minitaur_motors_from_leg: 7 add, 2 mul, 1 div, 3 neg, 1 acos
- *   minitaur_virtual_inputs: 5 add, 13 mul, 2 div, 1 sqrt
- *   minitaur_motor_torques: 5 add, 10 mul, 2 div, 1 neg, 1 sqrt
+ *   minitaur_forward_dynamics: 15 add, 36 mul, 1 div, 2 neg, 2 sincos
+ *   minitaur_energy: 8 add, 17 mul, 2 sincos
+ *   minitaur_ground_reaction_force: 13 add, 23 mul, 2 neg, 2 sincos
+ *   minitaur_leg_from_motors: 6 add, 5 mul, 1 neg, 1 sqrt, 1 sincos
+ *   minitaur_motors_from_leg: 7 add, 3 mul, 1 div, 3 neg, 1 acos
+ *   minitaur_virtual_inputs: 5 add, 14 mul, 2 div, 1 sqrt
+ *   minitaur_motor_torques: 5 add, 12 mul, 2 div, 1 neg, 1 sqrt
  */
 #ifndef MINITAUR_H
 #define MINITAUR_H
@@ -58,50 +58,72 @@ static const minitaur_real minitaur_K[2][6] = {
     { 0.0f, 690.0729f, 746.67804f, 0.0f, 138.1127f, 174.30084f }
 };
 
+/* sinf and cosf of one angle in one go: reduction by pi/2 in three parts and Cephes'
+ * minimax polynomials on [-pi/4, pi/4] (about 1 ulp). Beyond |x| = 8192 the reduction
+ * would lose bits, so the C library takes over. */
+static inline void minitaur_sincos(minitaur_real x, minitaur_real *s_out, minitaur_real *c_out)
+{
+    if (!(fabsf(x) < 8192.0f)) {
+        *s_out = sinf(x);
+        *c_out = cosf(x);
+        return;
+    }
+    {
+        const int q = (int)(x * 0.63661977f + (x >= 0.0f ? 0.5f : -0.5f));
+        const minitaur_real n = (minitaur_real)q;
+        const minitaur_real r = ((x - n * 1.5703125f) - n * 4.83751297e-4f) - n * 7.54978995e-8f;
+        const minitaur_real z = r * r;
+        const minitaur_real sr = ((-1.9515296e-4f * z + 8.3321609e-3f) * z - 1.6666655e-1f) * z * r + r;
+        const minitaur_real cr = ((2.4433157e-5f * z - 1.3887316e-3f) * z + 4.1666646e-2f) * z * z - 0.5f * z + 1.0f;
+        switch (q & 3) {
+        case 0: *s_out = sr; *c_out = cr; break;
+        case 1: *s_out = cr; *c_out = -sr; break;
+        case 2: *s_out = -sr; *c_out = -cr; break;
+        default: *s_out = -cr; *c_out = sr; break;
+        }
+    }
+}
+
 /* Forward dynamics x' = f(x, u): M(q) q'' = Q(q, u) - h(q, q') solved by a straight-line LDL^T. */
 static inline void minitaur_forward_dynamics(const minitaur_real x[6], const minitaur_real u[2], minitaur_real xdot[6])
 {
-    const minitaur_real t0 = sinf(x[1]);
-    const minitaur_real t1 = sinf(x[2]);
-    const minitaur_real t2 = cosf(x[1]);
-    const minitaur_real t3 = cosf(x[2]);
-    const minitaur_real t4 = t0*t1 + t2*t3;
-    const minitaur_real t5 = t0*t3 - t1*t2;
-    const minitaur_real t6 = x[4]*x[4]*x[0];
-    const minitaur_real t7 = x[5]*x[5];
-    const minitaur_real t8 = -u[1];
-    const minitaur_real t9 = x[4]*x[3];
-    const minitaur_real s0 = 0.2f*t4;
-    const minitaur_real s1 = 5.0f*x[0]*x[0];
-    const minitaur_real s2 = 1.0f/s1;
-    const minitaur_real s3 = -x[0]*s2*t5;
-    const minitaur_real s4 = -5.0f*s0*s0 - s1*s3*s3 + 0.331f;
-    const minitaur_real s5 = 1.0f/s4;
-    const minitaur_real s6 = u[0] - 49.05f*t2 - t5*t7 + 5.0f*t6;
-    const minitaur_real s7 = 49.05f*x[0]*t0 - x[0]*t4*t7 - 10.0f*x[0]*t9 - t8;
-    const minitaur_real s8 = -s0*s6 - s3*s7 - 9.81f*t3 + t4*t6 + 2.0f*t5*t9 + t8;
-    const minitaur_real s9 = s5*s8;
-    const minitaur_real s10 = s2*s7 - s3*s9;
-    const minitaur_real s11 = -s0*s9 + 0.2f*s6;
+    const minitaur_real t7 = (x[4]*x[4])*x[0];
+    const minitaur_real t8 = (x[5]*x[5]);
+    const minitaur_real t9 = -u[1];
+    const minitaur_real t10 = x[4]*x[3];
+    minitaur_real t2, t3;
+    minitaur_sincos(x[1], &t2, &t3);
+    minitaur_real t4, t5;
+    minitaur_sincos(x[2], &t4, &t5);
+    const minitaur_real t6 = 1.0f/x[0];
+    const minitaur_real t0 = t2*t5 - t3*t4;
+    const minitaur_real t1 = t2*t4 + t3*t5;
+    const minitaur_real s0 = u[0] - t0*t8 - 49.05f*t3 + 5.0f*t7;
+    const minitaur_real s1 = -x[0]*t1*t8 - 10.0f*x[0]*t10 + 49.05f*x[0]*t2 - t9;
+    const minitaur_real s2 = -0.2f*s0*t1 + 0.2f*s1*t0*t6 + 2.0f*t0*t10 + t1*t7 - 9.81f*t5 + t9;
+    const minitaur_real s3 = 7.633588f*s2;
+    const minitaur_real s4 = 0.2f*(s1*(t6*t6)) + 0.2f*s3*t0*t6;
+    const minitaur_real s5 = 0.2f*s0 - 0.2f*s3*t1;
     xdot[0] = x[3];
     xdot[1] = x[4];
     xdot[2] = x[5];
-    xdot[3] = s11;
-    xdot[4] = s10;
-    xdot[5] = s9;
+    xdot[3] = s5;
+    xdot[4] = s4;
+    xdot[5] = s3;
 }
 
 /* Total energy T + U (J): conserved with zero input and no damping. */
 static inline minitaur_real minitaur_energy(const minitaur_real x[6])
 {
-    const minitaur_real t0 = sinf(x[2]);
-    const minitaur_real t1 = cosf(x[1]);
-    const minitaur_real t2 = 0.2f*x[5];
-    const minitaur_real t3 = sinf(x[1]);
-    const minitaur_real t4 = x[4]*x[0];
-    const minitaur_real t5 = x[3]*t1 + t2*cosf(x[2]) - t3*t4;
-    const minitaur_real t6 = -x[3]*t3 - t0*t2 - t1*t4;
-    return 49.05f*x[0]*t1 + 0.0655f*x[5]*x[5] + 9.81f*t0 + 2.5f*t5*t5 + 2.5f*t6*t6;
+    const minitaur_real t4 = 0.2f*x[5];
+    const minitaur_real t5 = x[4]*x[0];
+    minitaur_real t0, t1;
+    minitaur_sincos(x[1], &t0, &t1);
+    minitaur_real t2, t3;
+    minitaur_sincos(x[2], &t2, &t3);
+    const minitaur_real t6 = x[3]*t1 - t0*t5 + t3*t4;
+    const minitaur_real t7 = -x[3]*t0 - t1*t5 - t2*t4;
+    return 49.05f*x[0]*t1 + 0.0655f*(x[5]*x[5]) + 9.81f*t2 + 2.5f*(t6*t6) + 2.5f*(t7*t7);
 }
 
 /* Ground reaction force at the toe (N), massless legs: GRF = m (a_com + g).
@@ -110,19 +132,19 @@ static inline void minitaur_ground_reaction_force(const minitaur_real x[6], cons
 {
     minitaur_real xdot[6];
     minitaur_forward_dynamics(x, u, xdot);
-    const minitaur_real t0 = sinf(x[2]);
-    const minitaur_real t1 = sinf(x[1]);
-    const minitaur_real t2 = 5.0f*xdot[3];
-    const minitaur_real t3 = cosf(x[2]);
-    const minitaur_real t4 = x[5]*x[5];
-    const minitaur_real t5 = cosf(x[1]);
+    const minitaur_real t4 = 5.0f*xdot[3];
+    const minitaur_real t5 = (x[5]*x[5]);
     const minitaur_real t6 = 5.0f*xdot[4]*x[0];
-    const minitaur_real t7 = x[3]*t5;
     const minitaur_real t8 = 5.0f*x[4];
     const minitaur_real t9 = x[4]*x[0];
-    const minitaur_real t10 = x[3]*t1;
-    grf[0] = 5.0f*x[4]*(t1*t9 - t7) - xdot[5]*t0 - t1*t2 - t3*t4 - t5*t6 - t7*t8;
-    grf[1] = xdot[5]*t3 - t0*t4 - t1*t6 - t10*t8 + t2*t5 + t8*(-t10 - t5*t9) + 49.05f;
+    minitaur_real t0, t1;
+    minitaur_sincos(x[1], &t0, &t1);
+    minitaur_real t2, t3;
+    minitaur_sincos(x[2], &t2, &t3);
+    const minitaur_real t7 = x[3]*t1;
+    const minitaur_real t10 = x[3]*t0;
+    grf[0] = 5.0f*x[4]*(t0*t9 - t7) - xdot[5]*t2 - t0*t4 - t1*t6 - t3*t5 - t7*t8;
+    grf[1] = xdot[5]*t3 - t0*t6 + t1*t4 - t10*t8 - t2*t5 + t8*(-t1*t9 - t10) + 49.05f;
 }
 
 /* LQR state feedback u = u_eq - K (x - x_eq), each input saturated to [u_min, u_max].
@@ -145,12 +167,13 @@ static inline int minitaur_leg_from_motors(minitaur_real theta1, minitaur_real t
 {
     const minitaur_real half = (theta2 - theta1) * 0.5f;
     if (!(half > 0.0f && half < 3.1415927f)) return -1;
-    const minitaur_real t0 = 0.5f*theta1;
-    const minitaur_real t1 = -0.5f*theta2;
-    const minitaur_real t2 = t0 + t1;
-    const minitaur_real t3 = sinf(t2);
-    *l_out = sqrtf(0.04f - 0.01f*t3*t3) + 0.1f*cosf(t2);
-    *gamma_out = phi - t0 + t1 + 1.5707964f;
+    const minitaur_real t2 = 0.5f*theta1;
+    const minitaur_real t3 = -0.5f*theta2;
+    const minitaur_real t4 = t2 + t3;
+    minitaur_real t0, t1;
+    minitaur_sincos(t4, &t0, &t1);
+    *l_out = 0.1f*t1 + sqrtf(0.04f - 0.01f*(t0*t0));
+    *gamma_out = phi - t2 + t3 + 1.5707964f;
     return 0;
 }
 
@@ -159,9 +182,10 @@ static inline int minitaur_leg_from_motors(minitaur_real theta1, minitaur_real t
 static inline int minitaur_motors_from_leg(minitaur_real l, minitaur_real gamma, minitaur_real phi, minitaur_real theta[2])
 {
     if (!(l > 0.1f && l < 0.3f)) return -1;
-    const minitaur_real t0 = acosf(5.0f*(l*l - 0.03f)/l);
-    theta[0] = -gamma + phi - t0 + 1.5707964f;
-    theta[1] = -gamma + phi + t0 + 1.5707964f;
+    const minitaur_real t0 = 1.0f/l;
+    const minitaur_real t1 = acosf(5.0f*t0*((l*l) - 0.03f));
+    theta[0] = -gamma + phi - t1 + 1.5707964f;
+    theta[1] = -gamma + phi + t1 + 1.5707964f;
     return 0;
 }
 
@@ -170,14 +194,14 @@ static inline int minitaur_motors_from_leg(minitaur_real l, minitaur_real gamma,
 static inline int minitaur_virtual_inputs(minitaur_real l, minitaur_real tau1, minitaur_real tau2, minitaur_real virtual[2])
 {
     if (!(l > 0.1f && l < 0.3f)) return -1;
-    const minitaur_real t0 = 2.0f*tau1;
-    const minitaur_real t1 = l*l;
-    const minitaur_real t2 = 1.0f/t1;
-    const minitaur_real t3 = t1 - 0.03f;
-    const minitaur_real t4 = 1.0f/sqrtf(-25.0f*t2*t3*t3 + 1.0f);
+    const minitaur_real t1 = 2.0f*tau1;
+    const minitaur_real t3 = (l*l) - 0.03f;
+    const minitaur_real t0 = 1.0f/l;
+    const minitaur_real t2 = (t0*t0);
+    const minitaur_real t4 = 1.0f/sqrtf(-25.0f*t2*(t3*t3) + 1.0f);
     const minitaur_real t5 = -5.0f*t2*t3 + 10.0f;
-    virtual[0] = -t0*t4*t5 + 2.0f*t4*t5*tau2;
-    virtual[1] = t0 + 2.0f*tau2;
+    virtual[0] = -t1*t4*t5 + 2.0f*t4*t5*tau2;
+    virtual[1] = t1 + 2.0f*tau2;
     return 0;
 }
 
@@ -186,12 +210,13 @@ static inline int minitaur_virtual_inputs(minitaur_real l, minitaur_real tau1, m
 static inline int minitaur_motor_torques(minitaur_real l, minitaur_real F, minitaur_real tau, minitaur_real motor_tau[2])
 {
     if (!(l > 0.1f && l < 0.3f)) return -1;
-    const minitaur_real t0 = l*l;
-    const minitaur_real t1 = 1.0f/t0;
-    const minitaur_real t2 = t0 - 0.03f;
-    const minitaur_real t3 = 0.25f*(F*sqrtf(-25.0f*t1*t2*t2 + 1.0f)/(-5.0f*t1*t2 + 10.0f));
-    motor_tau[0] = -t3 + 0.25f*tau;
-    motor_tau[1] = t3 + 0.25f*tau;
+    const minitaur_real t3 = (l*l) - 0.03f;
+    const minitaur_real t0 = 1.0f/l;
+    const minitaur_real t2 = (t0*t0);
+    const minitaur_real t4 = 1.0f/(-5.0f*t2*t3 + 10.0f);
+    const minitaur_real t5 = 0.25f*(F*t4*sqrtf(-25.0f*t2*(t3*t3) + 1.0f));
+    motor_tau[0] = -t5 + 0.25f*tau;
+    motor_tau[1] = t5 + 0.25f*tau;
     return 0;
 }
 

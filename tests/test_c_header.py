@@ -229,3 +229,33 @@ int main(void) {{
     subprocess.run(cmd, check=True, capture_output=True)
     r = subprocess.run([str(exe)], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.strip() == "0", r.stdout + r.stderr
+
+
+@pytest.mark.parametrize("scalar", ["float", "double"])
+def test_sincos_accuracy(built, scalar, tmp_path):
+    """The header's sincos against the C library over small, medium and huge angles."""
+    model, config, header, _ = built["minitaur", scalar]
+    r_ = config.prefix + "_real"
+    src = tmp_path / "sc.c"
+    src.write_text(f'#include "{header.name}"\n'
+                   f"void w_sincos(const {r_} *x, {r_} *s, {r_} *c, int n);\n"
+                   f"void w_sincos(const {r_} *x, {r_} *s, {r_} *c, int n) "
+                   f"{{ int i; for (i = 0; i < n; ++i) {config.prefix}_sincos(x[i], &s[i], &c[i]); }}\n")
+    lib_path = tmp_path / "libsc.so"
+    subprocess.run(["gcc", *STRICT, "-O2", "-fPIC", "-shared", "-I", str(header.parent), str(src), "-o",
+                    str(lib_path), "-lm"], check=True)
+    import ctypes
+    lib = ctypes.CDLL(str(lib_path))
+    dt = np.float32 if scalar == "float" else np.float64
+    rng = np.random.default_rng(11)
+    x = np.concatenate([rng.uniform(-4, 4, 20000), rng.uniform(-1e3, 1e3, 5000), rng.uniform(-1e7, 1e7, 500),
+                        np.arange(-40, 41) * np.pi / 4, [0.0, -0.0, 1e-30]]).astype(dt)
+    s, c = np.zeros_like(x), np.zeros_like(x)
+    ptr = lambda a: a.ctypes.data_as(ctypes.c_void_p)
+    lib.w_sincos(ptr(x), ptr(s), ptr(c), ctypes.c_int(len(x)))
+    xd = x.astype(np.float64)
+    # error bound: a few units in the last place of the scalar type, relative to 1
+    ulp = np.finfo(dt).eps
+    bound = 4 * ulp * np.maximum(1.0, np.abs(xd) * ulp * 2 ** 4) if scalar == "float" else 4 * ulp
+    assert np.all(np.abs(s - np.sin(xd)) <= bound)
+    assert np.all(np.abs(c - np.cos(xd)) <= bound)

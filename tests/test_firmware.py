@@ -137,4 +137,5 @@ def test_build_report_cli(tmp_path):
     import json
     res = json.loads((tmp_path / "resources.json").read_text())
     assert set(res["instructions_per_call"]) == {"forward_dynamics", "lqr_control", "energy", "controller_step"}
-    assert res["ops"]["minitaur_forward_dynamics"]["div"] == 2
+    assert res["ops"]["minitaur_forward_dynamics"]["sincos"] == 2  # one per angle: gamma, phi
+    assert "sin" not in res["ops"]["minitaur_forward_dynamics"]

@@ -15,7 +15,7 @@ import sympy as sp
 
 from modelgen import ROOT, __version__
 from modelgen.codegen.c_printer import CPrinter, c_literal
-from modelgen.codegen.kernels import Kernel, cse_kernel, fold, ldl_solve
+from modelgen.codegen.kernels import Kernel, cse_kernel, fold, ldl_substitution, symbolic_ldl
 from modelgen.mechanics import derive
 from modelgen.model import Model, ddot, time_derivative
 
@@ -39,33 +39,68 @@ class CFunction:
     ops: dict
 
 
-def _render_kernel(kernel: Kernel, printer: CPrinter, real: str, indent: str = "    ") -> str:
+def _sincos_pairs(kernel: Kernel) -> dict:
+    """Temporaries s := sin(a), c := cos(a) of the same angle: {s: (a, s, c)}."""
+    sins = {e.args[0]: sym for sym, e in kernel.temporaries if isinstance(e, sp.sin)}
+    coss = {e.args[0]: sym for sym, e in kernel.temporaries if isinstance(e, sp.cos)}
+    pairs = {}
+    for a in sins.keys() & coss.keys():
+        pairs[sins[a]] = pairs[coss[a]] = (a, sins[a], coss[a])
+    return pairs
+
+
+def _render_kernel(kernel: Kernel, printer: CPrinter, real: str, indent: str = "    ", sincos: str | None = None) -> str:
     lines = []
+    pairs = _sincos_pairs(kernel) if sincos else {}
+    emitted = set()
     for sym, expr in kernel.temporaries:
+        if sym in pairs:
+            a, s, c = pairs[sym]
+            if s not in emitted:
+                lines.append(f"{indent}{real} {s.name}, {c.name};")
+                lines.append(f"{indent}{sincos}({printer.doprint(a)}, &{s.name}, &{c.name});")
+                emitted |= {s, c}
+            continue
         lines.append(f"{indent}const {real} {sym.name} = {printer.doprint(expr)};")
     for target, expr in kernel.outputs:
         lines.append(f"{indent}{target} = {printer.doprint(expr)};")
     return "\n".join(lines)
 
 
+def _ops(kernel: Kernel, sincos) -> dict:
+    """Operation counts, with each paired sin/cos counted as one sincos call."""
+    ops = dict(kernel.ops)
+    n = len({p[0] for p in _sincos_pairs(kernel).values()}) if sincos else 0
+    if n:
+        ops["sin"] -= n
+        ops["cos"] -= n
+        ops["sincos"] = n
+    return ops
+
+
 def _ops_text(ops) -> str:
-    order = ["add", "mul", "div", "neg", "sqrt", "sin", "cos", "acos", "pow"]
+    order = ["add", "mul", "div", "neg", "sqrt", "sincos", "sin", "cos", "acos", "pow"]
     keys = order + sorted(k for k in ops if k not in order)
     return ", ".join(f"{ops[k]} {k}" for k in keys if ops.get(k))
 
 
 def _forward_dynamics_kernel(model: Model, values: dict) -> Kernel:
+    """M q'' = Q - h by a symbolic LDL^T of M (pivots simplified before folding), then CSE
+    over the right-hand side and the non-constant factors, then straight-line substitution."""
     eom = derive(model)
     n = len(model.coordinates)
-    M = fold(eom.M, values)
-    rhs = fold(eom.Q - eom.h, values)
-    lower = [(i, j) for i in range(n) for j in range(i + 1)]
-    k = cse_kernel([None] * (len(lower) + n), [M[i, j] for i, j in lower] + list(rhs))
-    Mred = sp.zeros(n, n)
-    for (i, j), (_, e) in zip(lower, k.outputs[: len(lower)]):
-        Mred[i, j] = Mred[j, i] = e
-    rred = sp.Matrix([e for _, e in k.outputs[len(lower):]])
-    steps, qdd = ldl_solve(Mred, rred)
+    L, D = symbolic_ldl(eom.M)
+    rhs = list(fold(eom.Q - eom.h, values))
+    lower = [(i, j) for i in range(n) for j in range(i) if L[i, j] != 0]
+    exprs = rhs + [fold(L[i, j], values) for i, j in lower] + [fold(1 / d, values) for d in D]
+    k = cse_kernel([None] * len(exprs), exprs)
+    reduced = [e for _, e in k.outputs]
+    r = reduced[:n]
+    Lr = sp.zeros(n, n)
+    for (i, j), e in zip(lower, reduced[n: n + len(lower)]):
+        Lr[i, j] = e
+    invD = reduced[n + len(lower):]
+    steps, qdd = ldl_substitution(Lr, invD, r)
     outputs = [(f"xdot[{i}]", sp.Symbol(f"x[{n + i}]")) for i in range(n)]
     outputs += [(f"xdot[{n + i}]", qdd[i]) for i in range(n)]
     return Kernel(k.temporaries + steps, outputs)
@@ -92,18 +127,19 @@ def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq) -> tuple[str, 
     lit = lambda v: c_literal(v, config.scalar)
     P = config.prefix
     funcs = []
+    sincos = f"{P}_sincos"
 
     fd = _forward_dynamics_kernel(model, values)
     funcs.append(CFunction(
         "Forward dynamics x' = f(x, u): M(q) q'' = Q(q, u) - h(q, q') solved by a straight-line LDL^T.",
         f"static inline void {P}_forward_dynamics(const {real} x[{2 * n}], const {real} u[{nu}], {real} xdot[{2 * n}])",
-        _render_kernel(fd, printer, real), dict(fd.ops)))
+        _render_kernel(fd, printer, real, sincos=sincos), _ops(fd, sincos)))
 
     e_expr = cse_kernel([None], [fold(model.kinetic + model.potential, values)])
-    body = _render_kernel(Kernel(e_expr.temporaries, []), printer, real)
+    body = _render_kernel(Kernel(e_expr.temporaries, []), printer, real, sincos=sincos)
     body += ("\n" if body else "") + f"    return {printer.doprint(e_expr.outputs[0][1])};"
     funcs.append(CFunction("Total energy T + U (J): conserved with zero input and no damping.",
-                           f"static inline {real} {P}_energy(const {real} x[{2 * n}])", body, dict(e_expr.ops)))
+                           f"static inline {real} {P}_energy(const {real} x[{2 * n}])", body, _ops(e_expr, sincos)))
 
     if model.com is not None and model.total_mass is not None and model.gravity is not None:
         acc = [time_derivative(c, model.coordinates, order=2) for c in model.com]
@@ -111,14 +147,15 @@ def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq) -> tuple[str, 
         k = cse_kernel(["grf[0]", "grf[1]"], [fold(e, values) for e in grf])
         gp = CPrinter(config.scalar, {**_symbol_names(model),
                                       **{ddot(q): f"xdot[{n + i}]" for i, q in enumerate(model.coordinates)}})
-        body = f"    {real} xdot[{2 * n}];\n    {P}_forward_dynamics(x, u, xdot);\n" + _render_kernel(k, gp, real)
+        body = f"    {real} xdot[{2 * n}];\n    {P}_forward_dynamics(x, u, xdot);\n" + _render_kernel(k, gp, real,
+                                                                                                sincos=sincos)
         funcs.append(CFunction(
             "Ground reaction force at the toe (N), massless legs: GRF = m (a_com + g).\n"
             " * The toe lifts off when grf[1] <= 0 and slips when |grf[0]| > mu grf[1].",
             f"static inline void {P}_ground_reaction_force(const {real} x[{2 * n}], const {real} u[{nu}], "
-            f"{real} grf[2])", body, dict(k.ops)))
+            f"{real} grf[2])", body, _ops(k, sincos)))
 
-    leg = _leg_functions(model, config, values, real) if model.extras.get("leg") else []
+    leg = _leg_functions(model, config, values, real, sincos) if model.extras.get("leg") else []
 
     params = [(p.name, lit(config.parameters[p.name]), p.unit, p.description) for p in model.parameters]
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)), undefined=jinja2.StrictUndefined,
@@ -132,7 +169,7 @@ def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq) -> tuple[str, 
         K=[[lit(v) for v in row] for row in gains], dt=lit(config.dt), rate=lit(config.rate_hz),
         Q=_matrix_text(config.Q), R=_matrix_text(config.R), funcs=funcs, leg=leg, ops_text=_ops_text,
         param_text=", ".join(f"{p.name} = {config.parameters[p.name]!r} {p.unit}" for p in model.parameters),
-        function_name=function_name, zero=lit(0.0),
+        function_name=function_name, zero=lit(0.0), uses_sincos=any("sincos" in f.ops for f in funcs + leg),
         alpha=lit(config.dt / (config.velocity_filter_tau + config.dt)),
         motor_limit=config.motor_torque_limit, motor_limit_lit=lit(config.motor_torque_limit or 1e30))
     return text, {function_name(f): {k: v for k, v in sorted(f.ops.items()) if v} for f in funcs + leg}
@@ -144,7 +181,7 @@ def _matrix_text(M: np.ndarray) -> str:
     return "[" + "; ".join(", ".join(repr(float(v)) for v in row) for row in M) + "]"
 
 
-def _leg_functions(model: Model, config, values, real) -> list[CFunction]:
+def _leg_functions(model: Model, config, values, real, sincos) -> list[CFunction]:
     """5-bar leg maps for firmware, from the same symbolic kinematics (kinematics.py)."""
     from modelgen.kinematics import FiveBarLeg
 
@@ -161,12 +198,12 @@ def _leg_functions(model: Model, config, values, real) -> list[CFunction]:
     k = cse_kernel(["*l_out", "*gamma_out"], list(leg.forward(th1, th2, ph)))
     half_lo, half_hi = lit(0.0), lit(np.pi)
     body = (f"    const {real} half = (theta2 - theta1) * {lit(0.5)};\n"
-            f"    if (!(half > {half_lo} && half < {half_hi})) return -1;\n" + _render_kernel(k, pr, real)
+            f"    if (!(half > {half_lo} && half < {half_hi})) return -1;\n" + _render_kernel(k, pr, real, sincos=sincos)
             + "\n    return 0;")
     out.append(CFunction("Leg length and angle from motor angles and body pitch (paper eq. 1; eq. 2 corrected).\n"
                          " * Returns 0, or -1 (outputs untouched) unless 0 < (theta2 - theta1)/2 < pi.",
                          f"static inline int {P}_leg_from_motors({real} theta1, {real} theta2, {real} phi, "
-                         f"{real} *l_out, {real} *gamma_out)", body, dict(k.ops)))
+                         f"{real} *l_out, {real} *gamma_out)", body, _ops(k, sincos)))
 
     reach = (f"    if (!(l > {lit(L2n - L1n)} && l < {lit(L1n + L2n)})) return -1;\n")
     k = cse_kernel(["theta[0]", "theta[1]"], list(leg.inverse(l, g, ph)))

@@ -95,7 +95,7 @@ class CPrinter(C99CodePrinter):
         base, e = expr.args
         b = self.parenthesize(base, sp.printing.precedence.PRECEDENCE["Mul"] + 1)
         if e.is_Integer and 2 <= int(e) <= 4:
-            return "*".join([b] * int(e))
+            return "(" + "*".join([b] * int(e)) + ")"
         if e == -1:
             return f"{self._lit(1)}/{b}"
         if e.is_Integer and -4 <= int(e) <= -2:
