@@ -139,3 +139,14 @@ def test_build_report_cli(tmp_path):
     assert set(res["instructions_per_call"]) == {"forward_dynamics", "lqr_control", "energy", "controller_step"}
     assert res["ops"]["minitaur_forward_dynamics"]["sincos"] == 2  # one per angle: gamma, phi
     assert "sin" not in res["ops"]["minitaur_forward_dynamics"]
+
+
+def test_example_firmware_cmake_interface_library(tmp_path):
+    """The header as a CMake INTERFACE library, cross-built with the example toolchain file."""
+    fw = ROOT / "examples" / "firmware"
+    r = subprocess.run(["cmake", "-S", str(fw), "-B", str(tmp_path), f"-DCMAKE_TOOLCHAIN_FILE={fw / 'arm-none-eabi.cmake'}"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    r = subprocess.run(["cmake", "--build", str(tmp_path)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert (tmp_path / "firmware.elf").is_file()
