@@ -50,6 +50,8 @@ def _parser() -> argparse.ArgumentParser:
     s_.add_argument("--l0", type=float, default=0.0, help="initial leg-length error (m)")
     s_.add_argument("--mass-error", type=float, default=0.0, help="plant mass error (%%)")
     s_.add_argument("--leg-error", type=float, default=0.0, help="plant lower-link (L2) length error (%%)")
+    s_.add_argument("--plant", action="append", default=[], metavar="NAME=VALUE",
+                    help="a true plant parameter differing from the config (e.g. I_b=0.156); repeatable")
     s_.add_argument("--reduced-gains", action="store_true", help="cap the derivative gains (lqr.derivative_gain_cap)")
     s_.add_argument("--out", default="simulation", help="output path stem: writes STEM.png and STEM.csv")
 
@@ -176,6 +178,16 @@ def cmd_simulate(args) -> int:
         if "L2" not in config.parameters:
             raise InputError(f"--leg-error needs a model with a 5-bar leg (model {model.name} has none)")
         plant["L2"] = config.parameters["L2"] * (1 + args.leg_error / 100)
+    for item in args.plant:
+        name, eq, value = item.partition("=")
+        if not eq or name not in config.parameters:
+            raise InputError(f"--plant {item!r}: expected NAME=VALUE with NAME one of {', '.join(config.parameters)}")
+        try:
+            plant[name] = float(value)
+        except ValueError:
+            raise InputError(f"--plant {item!r}: {value!r} is not a number") from None
+        if not plant[name] > 0 and model.parameter(name).symbol.is_positive:
+            raise InputError(f"--plant {item!r}: {name} must be positive")
     prog = program(model, config, plant, _settings(args), "reduced" if args.reduced_gains else None)
     x0 = x0_grid(model, config, [args.gamma0], [args.phi0], args.l0)[0] if len(model.coordinates) == 3 else None
     if x0 is None:
@@ -186,9 +198,12 @@ def cmd_simulate(args) -> int:
     tr = simulate(prog, x0, args.seed)
     png, csv_path = write_trajectory(tr, model, args.out)
     m = tr.metrics
-    liftoff = "none" if m["liftoff_time"] < 0 else f"at {m['liftoff_time']:.3f} s"
-    print(f"{model.name}: {tr.outcome} (t_end {m['t_end']:.3f} s, min normal force {m['min_normal_force']:.3g} N, "
-          f"liftoff {liftoff}, saturated steps {int(m['saturated_steps'])}) -> {png}, {csv_path}")
+    contact = ""
+    if model.com is not None:
+        liftoff = "none" if m["liftoff_time"] < 0 else f"at {m['liftoff_time']:.3f} s"
+        contact = f"min normal force {m['min_normal_force']:.3g} N, liftoff {liftoff}, "
+    print(f"{model.name}: {tr.outcome} (t_end {m['t_end']:.3f} s, {contact}"
+          f"saturated steps {int(m['saturated_steps'])}) -> {png}, {csv_path}")
     return 0
 
 

@@ -318,21 +318,24 @@ STUDIES = {
     "fig7": study_fig7,
     "sensors": study_sensors,
 }
-NEEDS_LEG = {"table2", "sensors", "fig2"}
 
 
 def run_study(name, model, cfg, opts: StudyOptions, out: Path) -> StudyResult:
     if name not in STUDIES:
         raise InputError(f"unknown study {name!r} (studies: {', '.join(STUDIES)})")
     opts.check()
-    if name in NEEDS_LEG and not model.extras.get("leg"):
-        raise InputError(f"study {name!r} needs a model with a 5-bar leg (model {model.name} has none)")
+    # The basin maps are over (gamma0, phi0) with the leg at delta: the paper's stance model.
+    if not model.extras.get("leg") or "m" not in cfg.parameters:
+        raise InputError(f"study {name!r} needs a model with a 5-bar leg, leg angle and body pitch, like minitaur "
+                         f"(model {model.name} has none)")
     out.mkdir(parents=True, exist_ok=True)
     return STUDIES[name](model, cfg, opts, out)
 
 
 def reproduce(model, cfg, opts: StudyOptions, out: Path) -> list[StudyResult]:
     opts.check()
+    if not model.extras.get("leg"):
+        raise InputError(f"reproduce needs the paper's stance model with a 5-bar leg (model {model.name} has none)")
     out.mkdir(parents=True, exist_ok=True)
     results = [run_study(n, model, cfg, opts, out) for n in STUDIES]
     lines = ["# Reproduction of Topping et al., SPIE 2016, section 3", "",

@@ -49,7 +49,7 @@ def test_cli_study_and_reproduce(tmp_path):
 
 
 def test_cli_simulate(tmp_path):
-    r = run("simulate", "--gamma0", "3", "--phi0", "-3", "--out", str(tmp_path / "traj"))
+    r = run("simulate", "--gamma0", "3", "--phi0", "-3", "--plant", "I_b=0.156", "--out", str(tmp_path / "traj"))
     assert r.returncode == 0 and "converged" in r.stdout, r.stderr
     lines = (tmp_path / "traj.csv").read_text().splitlines()
     assert lines[0].startswith("t,l,gamma,phi") and len(lines) == 2001
@@ -65,6 +65,9 @@ def test_cli_simulate(tmp_path):
     (["study", "table1", "--grid", "abc"], "invalid int value"),
     (["study", "table2", "examples/acrobot.toml"], "needs a model with a 5-bar leg"),
     (["simulate", "--t-final", "-1"], "--t-final must exceed"),
+    (["simulate", "--plant", "mass=3"], "expected NAME=VALUE"),
+    (["simulate", "--plant", "I_b=heavy"], "is not a number"),
+    (["simulate", "--plant", "I_b=-1"], "I_b must be positive"),
 ])
 def test_bad_study_parameters(args, fragment):
     r = run(*args)
