@@ -33,6 +33,14 @@ class StudyOptions:
     settings: SimSettings = field(default_factory=SimSettings)
     executor: object = None
     progress: object = None
+    programs: dict = field(default_factory=dict, repr=False)  # built simulations, reused across a study
+
+    def program(self, model, cfg, plant=None, gains=None, settings=None):
+        settings = settings or self.settings
+        key = (id(model), id(cfg), tuple(sorted((plant or {}).items())), gains, settings)
+        if key not in self.programs:  # the value keeps model and cfg alive, so their ids stay theirs
+            self.programs[key] = (model, cfg, program(model, cfg, plant, settings, gains))
+        return self.programs[key][2]
 
     def check(self):
         if not isinstance(self.grid, int) or self.grid < 2:
@@ -84,8 +92,7 @@ def x0_grid(model, cfg, gamma0_deg, dphi0_deg, l0_error=0.0):
 
 
 def basin_map(model, cfg, opts: StudyOptions, plant=None, gains=None, l0_error=0.0, settings=None) -> Basin:
-    settings = settings or opts.settings
-    prog = program(model, cfg, plant, settings, gains)
+    prog = opts.program(model, cfg, plant, gains, settings)
     axis = np.linspace(-opts.span, opts.span, opts.grid)
     G, P = np.meshgrid(axis, axis)
     X = x0_grid(model, cfg, G.ravel(), P.ravel(), l0_error)
@@ -96,8 +103,7 @@ def basin_map(model, cfg, opts: StudyOptions, plant=None, gains=None, l0_error=0
 def diagonal(model, cfg, opts: StudyOptions, plant=None, gains=None, settings=None, step=1.0):
     """The paper's test line (gamma0, phi0) = (e, 90 - e): the largest e (deg) with every
     e' <= e converging, or None if even the smallest fails."""
-    settings = settings or opts.settings
-    prog = program(model, cfg, plant, settings, gains)
+    prog = opts.program(model, cfg, plant, gains, settings)
     es = np.arange(step, opts.diagonal_max + step / 2, step)
     X = x0_grid(model, cfg, es, -es)
     out, _ = run_many(prog, X, seeds_for(opts.seed + 1, len(X)), opts.executor, progress=opts.progress)
@@ -191,7 +197,7 @@ def study_fig2(model, cfg, opts, out):
     angle_errors = [(4, -4), (4, -2), (4, 0)]
     series = []
     x_eq = x0_grid(model, cfg, [0.0], [0.0])[0]
-    prog = program(model, cfg, None, opts.settings)
+    prog = opts.program(model, cfg)
     rows = []
     for le in l_errors_cm:
         for g0, p0 in angle_errors:
@@ -235,7 +241,7 @@ def study_gains(model, cfg, opts, out):
         b = basin_map(model, cfg, opts, gains=gains)
         d = diagonal(model, cfg, opts, gains=gains)
         basins.append((label, b))
-        tr = simulate(program(model, cfg, None, opts.settings, gains), x0, seed=opts.seed)
+        tr = simulate(opts.program(model, cfg, gains=gains), x0, seed=opts.seed)
         series.append((label, tr))
         rows.append([label, _ic(d), f"{b.radius():.1f}", f"{100 * b.fraction():.1f}", tr.outcome])
     header = ["gains", "largest converging (gamma0, phi0) deg", "basin radius (deg)", "converging cells (%)",
@@ -259,7 +265,7 @@ def study_fig7(model, cfg, opts, out):
     for label, gains in (("unrestricted", None), ("reduced", "reduced")):
         if gains and cfg.derivative_gain_cap is None:
             continue
-        tr = simulate(program(model, cfg, None, opts.settings, gains), x0, seed=opts.seed)
+        tr = simulate(opts.program(model, cfg, gains=gains), x0, seed=opts.seed)
         series.append((label, tr))
         lo = tr.metrics["liftoff_time"]
         rows.append([label, tr.outcome, f"{tr.metrics['min_normal_force']:.2f}",

@@ -111,8 +111,9 @@ def kinematics_round_trip(model: Model, values: dict, samples: int = 2000, tol: 
 def default_values(model: Model) -> dict | None:
     """Numeric parameter values for the numeric checks: the model's built-in config."""
     from modelgen import config
-    if config.builtin_path(model.name).is_file():
-        return config.builtin(model.name).parameters
+    path = config.builtin_path(model.name)
+    if path.is_file():
+        return config.load(model, path.read_text(encoding="utf-8"), str(path)).parameters
     if model.name == "lemma_acrobot":
         p = config.builtin("minitaur").parameters
         return {"m": p["m"], "I_b": p["I_b"], "L": p["L"], "g": p["g"], "r": p["delta"]}

@@ -20,6 +20,8 @@ def test_verify_all_pass_for_every_builtin_model():
         lines = r.stdout.strip().splitlines()
         assert lines and all(line.startswith("PASS") for line in lines)
     assert len(run("verify").stdout.strip().splitlines()) == 8
+    r = run("verify", "--model", "examples/cartpole.py")  # a user model, values from examples/cartpole.toml
+    assert r.returncode == 0 and "CasADi" in r.stdout, r.stdout + r.stderr
 
 
 def test_derive_json_parses_back_to_the_paper(capsys):
