@@ -1,6 +1,7 @@
 """The float header on the Minitaur's MCU class: Cortex-M4F cross-build, emulated
 execution against the host reference, no double precision, resource targets."""
 import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -131,7 +132,7 @@ def test_resource_targets():
 
 
 def test_build_report_cli(tmp_path):
-    r = subprocess.run([str(ROOT / ".venv" / "bin" / "python"), "-m", "modelgen.cli", "build", "--report", "--out",
+    r = subprocess.run([sys.executable, "-m", "modelgen.cli", "build", "--report", "--out",
                         str(tmp_path)], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     import json
