@@ -11,7 +11,6 @@ import tempfile
 from pathlib import Path
 
 import casadi as ca
-import numpy as np
 import sympy as sp
 
 from modelgen import models
@@ -118,10 +117,10 @@ def main():
                                       check=True).stdout.split()[0])
             rows.append((name, ir, ns))
     base = rows[0][1]
-    print(f"minitaur forward dynamics, gcc -O2, double; instructions per call (callgrind, libm included)")
+    print("minitaur forward dynamics, gcc -O2, double; instructions per call (callgrind, libm included)")
     for name, ir, ns in rows:
         print(f"  {name:22s} {ir:8.1f} instructions  {ns:7.1f} ns/call  ratio to CasADi {ir / base:.2f}")
-    print(f"target: modelgen <= 0.5x CasADi's instruction count")
+    print("target: modelgen <= 0.5x CasADi's instruction count")
 
 
 if __name__ == "__main__":

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import re
 import shutil
-import struct
 import subprocess
 import tempfile
 from dataclasses import dataclass
@@ -174,7 +173,7 @@ def resource_report(model, config, header_text: str) -> dict:
         header.write_text(header_text)
         cb = cross_build(header, config.prefix, leg, tmp)
         cpu = CortexM4(cb.elf)
-        nx, nu = len(model.states), len(model.inputs)
+        nx = len(model.states)
         from modelgen.build import design_for
         _, x_eq, u_eq = design_for(model, config)
         x = np.array(x_eq, float)

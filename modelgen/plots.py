@@ -12,7 +12,7 @@ from modelgen.simulation import OUTCOMES
 COLORS = {"converged": "#2e8b57", "fell": "#c0392b", "lifted_off": "#e67e22", "not_converged": "#9e9e9e"}
 
 
-def basins(basins: list[tuple[str, Basin]], title: str, path: Path, mark_diagonal=True):
+def basins(basins: list, title: str, path: Path, mark_diagonal=True):
     plt = _pyplot()
     from matplotlib.colors import ListedColormap
     from matplotlib.patches import Patch

@@ -159,7 +159,6 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
     plant's true parameters ``plant_parameters`` (default: the nominal ones).
     ``controller_gains``: None (as the config says) or "reduced" (derivative gains capped)."""
     from modelgen.build import build_outputs
-    from modelgen.config import load
 
     settings.sensors.check()
     cfg = ctrl_config

@@ -10,7 +10,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,7 +17,7 @@ import numpy as np
 
 from modelgen import plots
 from modelgen.errors import InputError
-from modelgen.simulation import OUTCOMES, SimSettings, paper_sensors, program, run_many, simulate
+from modelgen.simulation import SimSettings, paper_sensors, program, run_many, simulate
 
 PAPER_TABLE1 = {0: (15, 75), 1: (15, 75), 2: (10, 80), 5: None}   # mass error % -> (gamma0, phi0) deg
 PAPER_TABLE2 = {0: (15, 75), 1: (15, 75), 3: (12, 78), 5: (5, 85)}  # lower-link error %
@@ -50,7 +49,7 @@ class StudyOptions:
         if not (0 < self.span < 90):
             raise InputError(f"study: span must be in (0, 90) degrees, got {self.span!r}")
         if not (0 < self.diagonal_max < 90):
-            raise InputError(f"study: diagonal_max must be in (0, 90) degrees")
+            raise InputError("study: diagonal_max must be in (0, 90) degrees")
 
 
 def seeds_for(base: int, n: int) -> np.ndarray:

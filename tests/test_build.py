@@ -7,7 +7,6 @@ import sys
 
 import numpy as np
 import scipy.linalg as la
-import sympy as sp
 
 from modelgen import ROOT, paper
 from modelgen.cli import main

@@ -14,7 +14,7 @@ from modelgen import ROOT, models
 from modelgen.build import build_outputs
 from modelgen.config import load, read_text
 from modelgen.kinematics import FiveBarLeg
-from modelgen.model import ddot, time_derivative
+from modelgen.model import time_derivative
 from modelgen.numerics import casadi_model
 from c_harness import STRICT, CLib, compile_library
 
@@ -156,7 +156,6 @@ def test_leg_functions_agree_with_kinematics(built, scalar, tmp_path):
     lib = CLib(compile_library(header, config.prefix, functions_of(model), tmp_path), scalar)
     leg = FiveBarLeg(config.parameters["L1"], config.parameters["L2"])
     rng = np.random.default_rng(3)
-    tol = TOL[scalar]
     for _ in range(N_SAMPLES):
         l, gamma, phi = rng.uniform(0.11, 0.29), rng.uniform(-0.6, 0.6), rng.uniform(1.0, 2.1)
         F, tau = rng.uniform(0, 120), rng.uniform(-14, 14)

@@ -6,9 +6,9 @@ import pytest
 import scipy.integrate as si
 import sympy as sp
 
-from modelgen import ROOT, models
-from modelgen.build import build_outputs, design_for
-from modelgen.config import builtin, load, read_text
+from modelgen import models
+from modelgen.build import build_outputs
+from modelgen.config import builtin
 from modelgen.numerics import casadi_model
 from modelgen.simulation import Sensors, SimSettings, program, run_many, simulate
 from modelgen.studies import x0_grid
