@@ -333,14 +333,23 @@ def run_study(name, model, cfg, opts: StudyOptions, out: Path) -> StudyResult:
     if not model.extras.get("leg") or "m" not in cfg.parameters:
         raise InputError(f"study {name!r} needs a model with a 5-bar leg, leg angle and body pitch, like minitaur "
                          f"(model {model.name} has none)")
+    _check_study(name, cfg)
     out.mkdir(parents=True, exist_ok=True)
     return STUDIES[name](model, cfg, opts, out)
+
+
+def _check_study(name, cfg):
+    """What a study needs of the config, checked before anything is written."""
+    if name == "gains" and cfg.derivative_gain_cap is None:
+        raise InputError(f"{cfg.source}: the gains study needs 'lqr.derivative_gain_cap'")
 
 
 def reproduce(model, cfg, opts: StudyOptions, out: Path) -> list[StudyResult]:
     opts.check()
     if not model.extras.get("leg"):
         raise InputError(f"reproduce needs the paper's stance model with a 5-bar leg (model {model.name} has none)")
+    for name in STUDIES:
+        _check_study(name, cfg)
     out.mkdir(parents=True, exist_ok=True)
     results = [run_study(n, model, cfg, opts, out) for n in STUDIES]
     lines = ["# Reproduction of Topping et al., SPIE 2016, section 3", "",

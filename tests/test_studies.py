@@ -76,6 +76,15 @@ def test_bad_study_parameters(args, fragment):
     assert len(lines) == 1 and fragment in lines[0] and "Traceback" not in r.stderr
 
 
+def test_reproduce_refuses_before_writing(tmp_path):
+    text = (ROOT / "examples" / "minitaur.toml").read_text()
+    cfg = tmp_path / "nocap.toml"
+    cfg.write_text("\n".join(l for l in text.splitlines() if not l.startswith(("derivative_gain_cap", "apply_cap"))))
+    r = run("reproduce", str(cfg), "--grid", "3", "--out", str(tmp_path / "r"))
+    assert r.returncode == 2 and "derivative_gain_cap" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "r").exists()
+
+
 def test_impossible_tolerances_refused():
     from modelgen.errors import InputError
     from modelgen.simulation import SimSettings
