@@ -231,8 +231,6 @@ def study_fig2(model, cfg, opts, out):
 
 def study_gains(model, cfg, opts, out):
     name, title = "fig5_6_reduced_gains", "Fig. 5-6: unrestricted vs reduced derivative gains"
-    if cfg.derivative_gain_cap is None:
-        raise InputError(f"{cfg.source}: the gains study needs 'lqr.derivative_gain_cap'")
     basins, series, rows = [], [], []
     x0 = x0_grid(model, cfg, [4.0], [-4.0])[0]
     for label, gains in (("unrestricted LQR gains", None), (f"derivative gains capped at {cfg.derivative_gain_cap:g}",
