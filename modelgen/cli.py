@@ -45,7 +45,7 @@ def _parser() -> argparse.ArgumentParser:
 
     s_ = sub.add_parser("simulate", help="simulate one closed-loop trajectory and plot it")
     sim_options(s_)
-    s_.add_argument("--gamma0", type=float, default=4.0, help="initial gamma error (deg)")
+    s_.add_argument("--gamma0", type=float, default=4.0, help="initial gamma error (deg); for a model without the stance leg, of its first coordinate")
     s_.add_argument("--phi0", type=float, default=-4.0, help="initial phi error from upright (deg)")
     s_.add_argument("--l0", type=float, default=0.0, help="initial leg-length error (m)")
     s_.add_argument("--mass-error", type=float, default=0.0, help="plant mass error (%%)")
@@ -189,11 +189,11 @@ def cmd_simulate(args) -> int:
         if not plant[name] > 0 and model.parameter(name).symbol.is_positive:
             raise InputError(f"--plant {item!r}: {name} must be positive")
     prog = program(model, config, plant, _settings(args), "reduced" if args.reduced_gains else None)
-    x0 = x0_grid(model, config, [args.gamma0], [args.phi0], args.l0)[0] if len(model.coordinates) == 3 else None
-    if x0 is None:
-        from modelgen.build import design_for
-        _, x_eq, _ = design_for(model, config)
-        x0 = np.array(x_eq, float)
+    if model.extras.get("leg"):
+        x0 = x0_grid(model, config, [args.gamma0], [args.phi0], args.l0)[0]
+    else:  # a model without the stance leg: --gamma0 perturbs its first coordinate
+        from modelgen.linearization import equilibrium_values
+        x0, _ = equilibrium_values(model, config.parameters)
         x0[0] += np.radians(args.gamma0)
     tr = simulate(prog, x0, args.seed)
     png, csv_path = write_trajectory(tr, model, args.out)

@@ -172,9 +172,9 @@ def _check_parameters(model: Model, values: dict, where: str) -> dict:
             check_geometry(L1, L2)
         except KinematicsError as exc:
             raise InputError(f"{where}: 'parameters': {exc}") from None
-        l_name = model.extras["leg_length"]
-        l_eq = float(dict((k.name, v) for k, v in model.equilibrium)[l_name].subs(
-            {model.symbol(k): v for k, v in out.items()}))
+        from modelgen.linearization import equilibrium_values
+        x_eq, _ = equilibrium_values(model, out)
+        l_eq = float(x_eq[[q.name for q in model.coordinates].index(model.extras["leg_length"])])
         if not (L2 - L1 < l_eq < L1 + L2):
             raise InputError(f"{where}: equilibrium leg length {l_eq:g} m (parameters) is outside the leg's "
                              f"reach ({L2 - L1:g}, {L1 + L2:g}) m")
@@ -226,10 +226,12 @@ def load(model: Model, text: str, where: str) -> Config:
         raise InputError(f"{where}: 'firmware.prefix' {prefix!r} is not a C identifier")
     u_min = _vector(fw["u_min"], k, where, "firmware.u_min")
     u_max = _vector(fw["u_max"], k, where, "firmware.u_max")
+    from modelgen.linearization import equilibrium_values
+    _, u_eqs = equilibrium_values(model, params)
     for i, u in enumerate(model.inputs):
         if not u_min[i] < u_max[i]:
             raise InputError(f"{where}: 'firmware.u_min[{i}]' must be below 'firmware.u_max[{i}]' ({u.name})")
-        u_eq = float(dict(model.equilibrium)[u].subs({model.symbol(a): b for a, b in params.items()}))
+        u_eq = float(u_eqs[i])
         if not u_min[i] <= u_eq <= u_max[i]:
             raise InputError(f"{where}: holding input {u.name} = {u_eq:g} lies outside "
                              f"[firmware.u_min[{i}], firmware.u_max[{i}]] = [{u_min[i]:g}, {u_max[i]:g}]")

@@ -174,8 +174,8 @@ def resource_report(model, config, header_text: str) -> dict:
         cb = cross_build(header, config.prefix, leg, tmp)
         cpu = CortexM4(cb.elf)
         nx = len(model.states)
-        from modelgen.build import design_for
-        _, x_eq, u_eq = design_for(model, config)
+        from modelgen.linearization import equilibrium_values
+        x_eq, u_eq = equilibrium_values(model, config.parameters)
         x = np.array(x_eq, float)
         x[: nx // 2] += 0.05
         px, pu, pout = cpu.write_floats(0, x), cpu.write_floats(256, u_eq), cpu.zero(512, 64)

@@ -33,6 +33,18 @@ class Linearization:
         return (f(self.A), f(self.B), f(sp.Matrix(self.x_eq)).ravel(), f(sp.Matrix(self.u_eq)).ravel())
 
 
+def equilibrium_values(model: Model, values: dict):
+    """The declared operating point as numbers: (x_eq, u_eq) for parameter values {name: float}.
+    No linearization or design needed, just the model's declaration."""
+    import numpy as np
+
+    subs = {model.symbol(k): v for k, v in values.items()}
+    point = model.equilibrium_point
+    x_eq = np.array([float(sp.sympify(point[s]).subs(subs)) for s in model.states])
+    u_eq = np.array([float(sp.sympify(point[u]).subs(subs)) for u in model.inputs])
+    return x_eq, u_eq
+
+
 def equilibrium_residual(eom: EquationsOfMotion, point: dict) -> sp.Matrix:
     """h - Q at a point with zero velocity: zero exactly when the point is an equilibrium."""
     model = eom.model

@@ -79,14 +79,15 @@ class Basin:
 
 
 def x0_grid(model, cfg, gamma0_deg, dphi0_deg, l0_error=0.0):
-    """Initial states: leg at delta (+ error), zero velocities, angle errors in degrees."""
-    from modelgen.build import design_for
-    _, x_eq, _ = design_for(model, cfg)
-    n = len(gamma0_deg)
-    X = np.tile(x_eq, (n, 1))
-    X[:, 0] += l0_error
-    X[:, 1] += np.radians(gamma0_deg)
-    X[:, 2] += np.radians(dphi0_deg)
+    """Initial states of the stance model: leg at delta (+ error), zero velocities, leg
+    angle and pitch errors in degrees (coordinates named by the model's extras)."""
+    from modelgen.linearization import equilibrium_values
+    x_eq, _ = equilibrium_values(model, cfg.parameters)
+    names = [q.name for q in model.coordinates]
+    X = np.tile(x_eq, (len(gamma0_deg), 1))
+    X[:, names.index(model.extras["leg_length"])] += l0_error
+    X[:, names.index(model.extras["leg_angle"])] += np.radians(gamma0_deg)
+    X[:, names.index(model.extras["pitch"])] += np.radians(dphi0_deg)
     return X
 
 

@@ -1,7 +1,6 @@
 """Generated C headers: strict compilation with gcc and clang, float and double, and test
 vectors against the Python references (CasADi forward dynamics, sympy energy and GRF,
 numpy LQR law, the 5-bar kinematics) at 1000 random states each."""
-import json
 import re
 import shutil
 import subprocess
@@ -94,9 +93,9 @@ def test_header_is_self_contained_c99(built, name, scalar):
         assert "double" not in code
 
 
-def _samples(model, config, rng):
+def _samples(model, config, report, rng):
     n = len(model.coordinates)
-    x_eq = np.array(json.loads(json.dumps(build_outputs(model, config)[1]["equilibrium"]["x_eq"])))
+    x_eq = np.array(report["equilibrium"]["x_eq"])
     X = np.tile(x_eq, (N_SAMPLES, 1))
     X[:, :n] += rng.uniform(-0.5, 0.5, (N_SAMPLES, n))
     X[:, n:] = rng.normal(0, 1.0, (N_SAMPLES, n))
@@ -123,7 +122,7 @@ def test_c_agrees_with_python_reference(built, name, scalar, tmp_path):
     model, config, header, report = built[name, scalar]
     lib = CLib(compile_library(header, config.prefix, functions_of(model), tmp_path), scalar)
     rng = np.random.default_rng(7)
-    X, U = _samples(model, config, rng)
+    X, U = _samples(model, config, report, rng)
     cm = casadi_model(model)
     p = [config.parameters[k] for k in cm.parameter_names]
     values = {model.symbol(k): v for k, v in config.parameters.items()}
