@@ -27,7 +27,27 @@ SCHEMA = {
     "firmware": {"rate_hz": float, "scalar": str, "prefix": str, "u_min": list, "u_max": list,
                  "velocity_filter_tau": float},
     "leg": {"legs": int, "motor_torque_limit": float},
+    "safety": {"max_rate": list, "hold_ticks": int, "safe_output": list, "slew_rate": list},
+    "encoder": {"counts_per_rev": int, "zero_count": list, "zero_angle": list, "direction": list},
 }
+
+
+@dataclass(frozen=True)
+class Safety:
+    """The controller step's fault contract (see the header's comment and the README)."""
+    max_rate: np.ndarray | None     # per measured input, units/s: the plausibility gate (None: off)
+    hold_ticks: int                 # rejected ticks that hold the last good state before the safe output
+    safe_output: np.ndarray         # the command on a rejected input (motor torques, or u)
+    slew_rate: np.ndarray | None    # per output, units/s (None: no slew limit)
+
+
+@dataclass(frozen=True)
+class Encoder:
+    """Encoder counts -> angle: angle = zero_angle + direction * wrap(count - zero_count) * 2 pi / counts_per_rev."""
+    counts_per_rev: int
+    zero_count: tuple
+    zero_angle: tuple
+    direction: tuple
 
 
 @dataclass(frozen=True)
@@ -50,6 +70,12 @@ class Config:
     legs: int | None
     motor_torque_limit: float | None
     velocity_filter_tau: float = 0.0  # s, the header's rate estimator (0: raw differences)
+    safety: Safety | None = None      # None: the defaults of _safety (gate off, hold 0, zero output)
+    encoder: Encoder | None = None
+
+    @property
+    def rate_int(self) -> int:
+        return int(self.rate_hz)
 
     @property
     def dt(self) -> float:
@@ -219,6 +245,9 @@ def load(model: Model, text: str, where: str) -> Config:
     rate = _number(fw["rate_hz"], where, "firmware.rate_hz")
     if rate <= 0:
         raise InputError(f"{where}: 'firmware.rate_hz' must be positive, got {rate:g}")
+    if rate != int(rate) or rate > 1e6:
+        raise InputError(f"{where}: 'firmware.rate_hz' must be a whole number of Hz up to 1e6, got {rate:g} "
+                         "(firmware checks its tick rate against <PREFIX>_RATE_HZ at compile time)")
     if fw["scalar"] not in ("float", "double"):
         raise InputError(f"{where}: 'firmware.scalar' must be \"float\" or \"double\", got {fw['scalar']!r}")
     prefix = fw["prefix"]
@@ -247,9 +276,74 @@ def load(model: Model, text: str, where: str) -> Config:
         raise InputError(f"{where}: 'leg.motor_torque_limit' must be a positive number")
     if leg and not model.extras.get("leg"):
         raise InputError(f"{where}: [leg] given but model {model.name} has no 5-bar leg")
+    safety = _safety(data.get("safety", {}), model, u_min, u_max, limit, where)
+    encoder = _encoder(data["encoder"], model, legs, where) if "encoder" in data else None
     return Config(where, text, model.name, params, Q, R, f"Q: {q_rule}, R: {r_rule}",
                   None if cap is None else float(cap), apply_cap, gains, rate, fw["scalar"], prefix,
-                  u_min, u_max, legs, None if limit is None else float(limit), tau_f)
+                  u_min, u_max, legs, None if limit is None else float(limit), tau_f, safety, encoder)
+
+
+def measured_inputs(model: Model) -> list[str]:
+    """What the controller step measures: motor angles and the remaining coordinates for a
+    model with a 5-bar leg (whose (l, gamma) the leg map computes), else the coordinates."""
+    names = [q.name for q in model.coordinates]
+    if model.extras.get("leg"):
+        return ["theta1", "theta2"] + names[2:]
+    return names
+
+
+def step_outputs(model: Model) -> list[str]:
+    """What the controller step commands: per-leg motor torques, or the model's inputs."""
+    return ["tau1", "tau2"] if model.extras.get("leg") else [u.name for u in model.inputs]
+
+
+def _safety(table: dict, model: Model, u_min, u_max, limit, where: str) -> Safety:
+    meas, outs = measured_inputs(model), step_outputs(model)
+    max_rate = None
+    if "max_rate" in table:
+        max_rate = _vector(table["max_rate"], len(meas), where, "safety.max_rate")
+        if np.any(max_rate <= 0) or np.any(max_rate > 1e6):
+            raise InputError(f"{where}: 'safety.max_rate' entries must be in (0, 1e6] (units/s of {', '.join(meas)})")
+    hold = table.get("hold_ticks", 0)
+    if not 0 <= hold <= 1000:
+        raise InputError(f"{where}: 'safety.hold_ticks' must be in [0, 1000], got {hold}")
+    safe = np.zeros(len(outs))
+    if "safe_output" in table:
+        safe = _vector(table["safe_output"], len(outs), where, "safety.safe_output")
+    if model.extras.get("leg"):
+        lim = limit if limit is not None else math.inf
+        if np.any(np.abs(safe) > lim):
+            raise InputError(f"{where}: 'safety.safe_output' (motor torques) exceeds 'leg.motor_torque_limit' {lim:g}")
+    elif np.any(safe < u_min) or np.any(safe > u_max):
+        raise InputError(f"{where}: 'safety.safe_output' lies outside [firmware.u_min, firmware.u_max]")
+    slew = None
+    if "slew_rate" in table:
+        slew = _vector(table["slew_rate"], len(outs), where, "safety.slew_rate")
+        if np.any(slew <= 0):
+            raise InputError(f"{where}: 'safety.slew_rate' entries must be positive (units/s of {', '.join(outs)})")
+    return Safety(max_rate, int(hold), safe, slew)
+
+
+def _encoder(table: dict, model: Model, legs, where: str) -> Encoder:
+    for key in ("counts_per_rev", "zero_count", "direction"):
+        if key not in table:
+            raise InputError(f"{where}: missing key 'encoder.{key}'")
+    cpr = table["counts_per_rev"]
+    if not 2 <= cpr <= 2**24:
+        raise InputError(f"{where}: 'encoder.counts_per_rev' must be in [2, 2^24], got {cpr}")
+    zc = table["zero_count"]
+    n = len(zc) if isinstance(zc, list) else 0
+    if model.extras.get("leg") and n != 2 * (legs or 1):
+        raise InputError(f"{where}: 'encoder.zero_count' must list {2 * (legs or 1)} counts (2 motors per leg)")
+    if n < 1 or not all(isinstance(c, int) and not isinstance(c, bool) and 0 <= c < cpr for c in zc):
+        raise InputError(f"{where}: 'encoder.zero_count' must be a list of integer counts in [0, counts_per_rev)")
+    d = table["direction"]
+    if not isinstance(d, list) or len(d) != n or not all(v in (1, -1) and not isinstance(v, bool) for v in d):
+        raise InputError(f"{where}: 'encoder.direction' must be a list of {n} entries, each 1 or -1")
+    za = _vector(table.get("zero_angle", [math.pi] * n), n, where, "encoder.zero_angle")
+    if np.any(np.abs(za) > 100):
+        raise InputError(f"{where}: 'encoder.zero_angle' entries must be angles in rad (|angle| <= 100)")
+    return Encoder(int(cpr), tuple(int(c) for c in zc), tuple(float(a) for a in za), tuple(int(v) for v in d))
 
 
 def model_name_in(text: str, where: str) -> str | None:

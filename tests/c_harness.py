@@ -30,6 +30,16 @@ def wrapper_source(header: Path, prefix: str, functions: list[str]) -> str:
                           f"return {prefix}_motor_torques(l, F, tau, mt);"),
         "virtual_inputs": (f"int w_virtual_inputs({r} l, {r} t1, {r} t2, {r} *v)",
                            f"return {prefix}_virtual_inputs(l, t1, t2, v);"),
+        "self_test": ("int w_self_test(void)", f"return {prefix}_self_test();"),
+        "estimator": ("unsigned long w_estimator_size(void)", f"return (unsigned long)sizeof({prefix}_estimator);"),
+        "estimator_reset": ("void w_estimator_reset(void *est)", f"{prefix}_estimator_reset(({prefix}_estimator *)est);"),
+        "controller_step_leg": (f"int w_controller_step(void *est, const {r} *m, {r} *out)",
+                                f"return {prefix}_controller_step(({prefix}_estimator *)est, m[0], m[1], m[2], out);"),
+        "controller_step": (f"int w_controller_step(void *est, const {r} *m, {r} *out)",
+                            f"return {prefix}_controller_step(({prefix}_estimator *)est, m, out);"),
+        "encoder_angle": (f"int w_encoder_angle(unsigned int count, int k, {r} *angle)",
+                          f"return {prefix}_encoder_angle((uint32_t)count, &{prefix}_encoder_calibration_default[k], "
+                          "angle);"),
     }
     for name in functions:
         sig, call = sigs[name]
@@ -39,7 +49,7 @@ def wrapper_source(header: Path, prefix: str, functions: list[str]) -> str:
 
 def compile_library(header: Path, prefix: str, functions: list[str], out_dir: Path, compiler: str = "gcc",
                     extra: list[str] = ()) -> Path:
-    src = header.parent / f"wrap_{prefix}.c"
+    src = out_dir / f"wrap_{prefix}.c"
     src.write_text(wrapper_source(header, prefix, functions))
     lib = out_dir / f"lib{prefix}_{compiler}_{abs(hash(tuple(extra)))}.so"
     cmd = [compiler, *STRICT, "-Wmissing-prototypes", "-O2", "-fPIC", "-shared", *extra, "-I", str(header.parent),
@@ -102,3 +112,23 @@ class CLib:
 
     def virtual_inputs(self, l, t1, t2):
         return self._leg("w_virtual_inputs", l, t1, t2)
+
+    def self_test(self) -> int:
+        return int(self.lib.w_self_test())
+
+    def new_estimator(self):
+        self.lib.w_estimator_size.restype = ctypes.c_ulong
+        est = ctypes.create_string_buffer(int(self.lib.w_estimator_size()))
+        self.lib.w_estimator_reset(est)
+        return est
+
+    def controller_step(self, est, m, n_out):
+        m = self.arr(m)
+        out = np.full(n_out, np.nan, self.dtype)
+        status = self.lib.w_controller_step(est, self._ptr(m), self._ptr(out))
+        return out.astype(float), int(status)
+
+    def encoder_angle(self, count, k):
+        out = np.full(1, np.nan, self.dtype)
+        status = self.lib.w_encoder_angle(ctypes.c_uint(count), ctypes.c_int(k), self._ptr(out))
+        return int(status), float(out[0])

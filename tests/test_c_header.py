@@ -15,6 +15,7 @@ from modelgen.config import load, read_text
 from modelgen.kinematics import FiveBarLeg
 from modelgen.model import time_derivative
 from modelgen.numerics import casadi_model
+from modelgen.codegen.selftest import SELF_TEST_BOUND
 from c_harness import STRICT, CLib, compile_library
 
 CASES = {
@@ -23,11 +24,10 @@ CASES = {
     "cartpole": (ROOT / "examples" / "cartpole.py", ROOT / "examples" / "cartpole.toml"),
 }
 N_SAMPLES = 1000
-# double: 1e-12 relative to the size of the sample's output vector.
-# float: the header evaluates ~60 float operations per output with unit roundoff
-# 6e-8, and the LDL^T solve amplifies by cond(M) (<= ~50 over the sampled states);
-# 60 * 6e-8 * 50 = 2e-4, so 2e-4 relative is the stated bound.
-TOL = {"double": 1e-12, "float": 2e-4}
+# Agreement bounds, relative to the size of the summed terms (see _close). Each float bound is
+# at most 10x the largest error measured over 10^4 states and the three models
+# (test_error_bounds_are_measured prints and checks both sides); the double ones likewise.
+TOL = {"double": SELF_TEST_BOUND["double"], "float": SELF_TEST_BOUND["float"]}
 
 
 def load_case(name, scalar):
@@ -51,35 +51,85 @@ def built(tmp_path_factory):
     return out
 
 
-def functions_of(model):
-    f = ["forward_dynamics", "lqr_control", "energy"]
+def functions_of(model, config=None):
+    f = ["forward_dynamics", "lqr_control", "energy", "self_test", "estimator", "estimator_reset"]
+    f.append("controller_step_leg" if model.extras.get("leg") else "controller_step")
     if model.com is not None:
         f.append("ground_reaction_force")
     if model.extras.get("leg"):
         f += ["leg_from_motors", "motors_from_leg", "motor_torques", "virtual_inputs"]
+    if config is not None and config.encoder is not None:
+        f.append("encoder_angle")
     return f
+
+
+# The flag combinations the header states it supports (its comment lists them).
+FLAG_SETS = [["-std=c99"], ["-std=gnu99"], ["-std=c99", "-ffp-contract=fast", "-march=native"],
+             ["-std=gnu99", "-ffp-contract=off"], ["-std=c99", "-fno-math-errno"]]
 
 
 @pytest.mark.parametrize("compiler", ["gcc", "clang"])
 @pytest.mark.parametrize("scalar", ["float", "double"])
 @pytest.mark.parametrize("name", list(CASES))
-def test_compiles_warning_free(built, name, scalar, compiler, tmp_path):
+def test_compiles_warning_free_and_self_test_passes(built, name, scalar, compiler, tmp_path):
+    """Strict warnings under every stated flag set, and the self-test passes in each build
+    (with FMA contraction on, too: -march=native has FMA here)."""
     if shutil.which(compiler) is None:
         pytest.fail(f"{compiler} not installed (tools/apt-packages.txt lists it)")
     model, config, header, _ = built[name, scalar]
     src = tmp_path / "use.c"
+    src.write_text(f'#include "{header.name}"\n#include <stdio.h>\n'
+                   f'int main(void) {{ int r = {config.prefix}_self_test(); printf("%d\\n", r); return r; }}\n')
+    strict = [f for f in STRICT if not f.startswith("-std=")]
+    for flags in FLAG_SETS:
+        exe = tmp_path / "a"
+        r = subprocess.run([compiler, *strict, *flags, "-O2", "-I", str(header.parent), str(src), "-o", str(exe),
+                            "-lm"], capture_output=True, text=True)
+        assert r.returncode == 0 and r.stderr == "", (flags, r.stderr)
+        r = subprocess.run([str(exe)], capture_output=True, text=True)
+        assert r.returncode == 0 and r.stdout.strip() == "0", (flags, r.stdout)
+    compile_library(header, config.prefix, functions_of(model, config), tmp_path, compiler)
+
+
+@pytest.mark.parametrize("scalar", ["float", "double"])
+@pytest.mark.parametrize("name", list(CASES))
+def test_compiles_as_cplusplus(built, name, scalar, tmp_path):
+    """g++ and clang++, C++11 and C++17, -Wall -Wextra -Werror. (The functions are static
+    inline, so C++ gives them internal linkage; the extern "C" block keeps the typedefs and any
+    future non-static function C-linked.)"""
+    model, config, header, _ = built[name, scalar]
+    P = config.prefix
+    src = tmp_path / "use.cpp"
+    src.write_text(f'#include "{header.name}"\n'
+                   f'static_assert(sizeof({P}_real) > 0, "");\n'
+                   f'int main() {{ {P}_estimator est; {P}_estimator_reset(&est); return {P}_self_test(); }}\n')
+    for cxx in ("g++", "clang++"):
+        for std in ("-std=c++11", "-std=c++17"):
+            exe = tmp_path / "a"
+            r = subprocess.run([cxx, std, "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-O2", "-I", str(header.parent),
+                                str(src), "-o", str(exe)], capture_output=True, text=True)
+            assert r.returncode == 0 and r.stderr == "", (cxx, std, r.stderr)
+            assert subprocess.run([str(exe)]).returncode == 0, (cxx, std)
+    text = header.read_text()
+    assert '#ifdef __cplusplus\nextern "C" {' in text
+
+
+def test_fast_math_is_refused(built, tmp_path):
+    """The NaN/inf checks of the fault contract need IEEE semantics: -ffast-math is an error."""
+    _, config, header, _ = built["minitaur", "float"]
+    src = tmp_path / "use.c"
     src.write_text(f'#include "{header.name}"\nint main(void) {{ return 0; }}\n')
-    r = subprocess.run([compiler, *STRICT, "-O2", "-I", str(header.parent), str(src), "-o", str(tmp_path / "a"),
-                        "-lm"], capture_output=True, text=True)
-    assert r.returncode == 0 and r.stderr == "", r.stderr
-    compile_library(header, config.prefix, functions_of(model), tmp_path, compiler)
+    for flag in ("-ffast-math", "-ffinite-math-only"):
+        r = subprocess.run(["gcc", "-std=c99", flag, "-I", str(header.parent), str(src), "-o", str(tmp_path / "a"),
+                            "-lm"], capture_output=True, text=True)
+        assert r.returncode != 0 and "do not compile with -ffast-math" in r.stderr, (flag, r.stderr)
 
 
 @pytest.mark.parametrize("scalar", ["float", "double"])
 @pytest.mark.parametrize("name", list(CASES))
 def test_header_is_self_contained_c99(built, name, scalar):
     text = built[name, scalar][2].read_text()
-    assert re.findall(r"#include\s*<([^>]+)>", text) == ["math.h"]
+    assert set(re.findall(r"#include\s*<([^>]+)>", text)) <= {"math.h", "stdint.h"}
     assert "malloc" not in text and "#include \"" not in text
     # every file-scope object is const: no mutable globals
     for line in text.splitlines():
@@ -93,40 +143,67 @@ def test_header_is_self_contained_c99(built, name, scalar):
         assert "double" not in code
 
 
-def _samples(model, config, report, rng):
+def _samples(model, config, report, rng, n_samples=N_SAMPLES):
     n = len(model.coordinates)
     x_eq = np.array(report["equilibrium"]["x_eq"])
-    X = np.tile(x_eq, (N_SAMPLES, 1))
-    X[:, :n] += rng.uniform(-0.5, 0.5, (N_SAMPLES, n))
-    X[:, n:] = rng.normal(0, 1.0, (N_SAMPLES, n))
+    X = np.tile(x_eq, (n_samples, 1))
+    X[:, :n] += rng.uniform(-0.5, 0.5, (n_samples, n))
+    X[:, n:] = rng.normal(0, 1.0, (n_samples, n))
     if model.extras.get("leg"):
         L1, L2 = (config.parameters[k] for k in model.extras["leg"])
-        X[:, 0] = rng.uniform(L2 - L1 + 0.02, L1 + L2 - 0.02, N_SAMPLES)
-    U = rng.uniform(config.u_min, config.u_max, (N_SAMPLES, len(model.inputs)))
+        X[:, 0] = rng.uniform(L2 - L1 + 0.02, L1 + L2 - 0.02, n_samples)
+    U = rng.uniform(config.u_min, config.u_max, (n_samples, len(model.inputs)))
     return X, U
 
 
-def _close(c, ref, scalar, what, scale=None):
-    """Relative to the size of the output vector, or to ``scale``: the magnitude of the
+def unclamped_states(report, config, rng, n_samples, factor=(0.0, 1.2)):
+    """States x_eq + r d (d a random direction) with r uniform in factor x the radius at which
+    the first input reaches its limit: with factor (0, 1.2) about 83 % are unclamped."""
+    K = np.array(report["K_discrete"])
+    x_eq, u_eq = (np.array(report["equilibrium"][k]) for k in ("x_eq", "u_eq"))
+    room = np.minimum(config.u_max - u_eq, u_eq - config.u_min)
+    D = rng.normal(0, 1, (n_samples, len(x_eq)))
+    r_lim = np.min(room / (np.abs(D @ K.T) + 1e-300), axis=1)
+    return x_eq + D * (rng.uniform(*factor, n_samples) * r_lim)[:, None]
+
+
+def _err(c, ref, scale=None):
+    """Error relative to the size of the output vector, or to ``scale``: the magnitude of the
     terms that are summed, where they cancel (a dot product's condition)."""
     c, ref = np.atleast_1d(c).astype(float), np.atleast_1d(ref).astype(float)
     scale = max(np.max(np.abs(ref)) if scale is None else scale, 1e-300)
-    err = np.max(np.abs(c - ref)) / scale
+    return float(np.max(np.abs(c - ref)) / scale)
+
+
+def _close(c, ref, scalar, what, scale=None):
+    err = _err(c, ref, scale)
     assert err <= TOL[scalar], f"{what}: relative error {err:.3g} > {TOL[scalar]:g}"
     return err
 
 
-@pytest.mark.parametrize("scalar", ["float", "double"])
-@pytest.mark.parametrize("name", list(CASES))
-def test_c_agrees_with_python_reference(built, name, scalar, tmp_path):
-    model, config, header, report = built[name, scalar]
-    lib = CLib(compile_library(header, config.prefix, functions_of(model), tmp_path), scalar)
-    rng = np.random.default_rng(7)
-    X, U = _samples(model, config, report, rng)
+N_MEASURE = 10_000
+# Per-function bounds (relative, as _err), each <= 10x the max measured over N_MEASURE states
+# and the three models; test_error_bounds_are_measured checks both sides.
+BOUNDS = {
+    # measured: 2.8e-6, 2.9e-7, 1.1e-5 (minitaur), 1.6e-7 (cartpole)
+    "float": {"forward_dynamics": 1e-5, "energy": 1e-6, "ground_reaction_force": 5e-5, "lqr_control": 5e-7},
+    # measured: 6.7e-15, 6.7e-16, 2.0e-14, 3.4e-16
+    "double": {"forward_dynamics": 5e-14, "energy": 5e-15, "ground_reaction_force": 1e-13, "lqr_control": 2e-15},
+}
+
+
+def measure_errors(model, config, report, header, tmp_path, n_samples=N_MEASURE, seed=7):
+    """Largest error of each function against the Python references over n_samples states."""
+    scalar = config.scalar
+    lib = CLib(compile_library(header, config.prefix, functions_of(model, config), tmp_path), scalar)
+    rng = np.random.default_rng(seed)
+    X, U = _samples(model, config, report, rng, n_samples)
+    Xu = unclamped_states(report, config, rng, n_samples)
     cm = casadi_model(model)
     p = [config.parameters[k] for k in cm.parameter_names]
     values = {model.symbol(k): v for k, v in config.parameters.items()}
-    energy = sp.lambdify(model.states, (model.kinetic + model.potential).subs(values), "numpy")
+    T = sp.lambdify(model.states, sp.sympify(model.kinetic).subs(values), "numpy")
+    V = sp.lambdify(model.states, sp.sympify(model.potential).subs(values), "numpy")
     K = np.array(report["K_discrete"])
     x_eq, u_eq = (np.array(report["equilibrium"][k]) for k in ("x_eq", "u_eq"))
     grf = None
@@ -135,18 +212,73 @@ def test_c_agrees_with_python_reference(built, name, scalar, tmp_path):
         grf = sp.lambdify(list(model.states) + list(model.accelerations),
                           [(model.total_mass * acc[0]).subs(values),
                            (model.total_mass * (acc[1] + model.gravity)).subs(values)], "numpy")
-    # In float, compare against the reference evaluated at the float-rounded inputs.
-    if scalar == "float":
-        X, U = X.astype(np.float32).astype(float), U.astype(np.float32).astype(float)
-    for x, u in zip(X, U):
+    if scalar == "float":  # compare against the reference at the float-rounded inputs
+        X, U, Xu = (a.astype(np.float32).astype(float) for a in (X, U, Xu))
+    errs = {k: 0.0 for k in BOUNDS[scalar] if k != "ground_reaction_force" or grf is not None}
+    unclamped = 0
+    for x, u, xu in zip(X, U, Xu):
         xdot = np.array(cm.forward_dynamics(x, u, p)).ravel()
-        _close(lib.forward_dynamics(x, u), xdot, scalar, "forward_dynamics")
-        _close(lib.energy(x), energy(*x), scalar, "energy")
-        u_ref = np.clip(u_eq - K @ (x - x_eq), config.u_min, config.u_max)
-        terms = np.abs(u_eq) + np.abs(K) @ (np.abs(x) + np.abs(x_eq))
-        _close(lib.lqr_control(x, len(u)), u_ref, scalar, "lqr_control", scale=np.max(terms))
+        errs["forward_dynamics"] = max(errs["forward_dynamics"], _err(lib.forward_dynamics(x, u), xdot))
+        t_, v_ = float(T(*x)), float(V(*x))
+        errs["energy"] = max(errs["energy"], _err(lib.energy(x), t_ + v_, abs(t_) + abs(v_)))
+        acc_u = u_eq - K @ (xu - x_eq)
+        u_ref = np.clip(acc_u, config.u_min, config.u_max)
+        unclamped += bool(np.all(u_ref == acc_u))
+        terms = np.abs(u_eq) + np.abs(K) @ (np.abs(xu) + np.abs(x_eq))
+        errs["lqr_control"] = max(errs["lqr_control"], _err(lib.lqr_control(xu, len(u)), u_ref, np.max(terms)))
         if grf is not None:
-            _close(lib.ground_reaction_force(x, u), grf(*x, *xdot[len(x) // 2:]), scalar, "ground_reaction_force")
+            errs["ground_reaction_force"] = max(errs["ground_reaction_force"],
+                                                _err(lib.ground_reaction_force(x, u), grf(*x, *xdot[len(x) // 2:])))
+    return errs, unclamped / n_samples
+
+
+@pytest.fixture(scope="module")
+def measured(built, tmp_path_factory):
+    out = {}
+    for key, (model, config, header, report) in built.items():
+        out[key] = measure_errors(model, config, report, header, tmp_path_factory.mktemp("m"))
+    return out
+
+
+@pytest.mark.parametrize("scalar", ["float", "double"])
+@pytest.mark.parametrize("name", list(CASES))
+def test_c_agrees_with_python_reference(measured, name, scalar):
+    errs, unclamped = measured[name, scalar]
+    assert unclamped >= 0.8, f"only {unclamped:.0%} of the LQR samples are unclamped"
+    for func, err in errs.items():
+        assert err <= BOUNDS[scalar][func], f"{name} {scalar} {func}: error {err:.3g} > {BOUNDS[scalar][func]:g}"
+
+
+@pytest.mark.parametrize("scalar", ["float", "double"])
+def test_error_bounds_are_measured(measured, scalar):
+    """Each bound holds and is at most 10x the largest measured error: a bound that hides a
+    real error, or one left loose after the code got better, fails here."""
+    for func, bound in BOUNDS[scalar].items():
+        worst = max(errs[func] for (name, sc), (errs, _) in measured.items() if sc == scalar and func in errs)
+        print(f"{scalar} {func}: max error {worst:.3g} over {N_MEASURE} states x models, bound {bound:g}")
+        assert worst <= bound <= 10 * worst, (func, worst, bound)
+    assert SELF_TEST_BOUND[scalar] == BOUNDS[scalar]["forward_dynamics"]
+
+
+def test_constants_rounded_to_4_digits_fail(tmp_path, monkeypatch):
+    """Power: a header whose constants are printed to 4 significant digits fails the float bound."""
+    from modelgen.codegen import c_printer
+    import modelgen.codegen as cg
+
+    model, config = load_case("minitaur", "float")
+    original = c_printer.c_literal
+
+    def rounded(value, scalar):
+        v = float(value)
+        return original(float(f"{v:.3e}") if np.isfinite(v) and v != 0 else v, scalar)
+
+    monkeypatch.setattr(c_printer, "c_literal", rounded)
+    monkeypatch.setattr(cg, "c_literal", rounded)
+    files, report = build_outputs(model, config)
+    header = tmp_path / "minitaur.h"
+    header.write_text(files["minitaur.h"])
+    errs, _ = measure_errors(model, config, report, header, tmp_path, n_samples=1000)
+    assert errs["forward_dynamics"] > BOUNDS["float"]["forward_dynamics"], errs
 
 
 @pytest.mark.parametrize("scalar", ["float", "double"])

@@ -20,6 +20,9 @@ from modelgen.mechanics import derive
 from modelgen.model import Model, ddot, time_derivative
 
 TEMPLATES = ROOT / "templates"
+# The header's compile-time ABI: signatures, status bits and estimator layout. 2: the fault
+# contract (status bits, estimator with gate and hold, int-returning lqr_control/forward_dynamics).
+ABI_VERSION = 2
 
 
 def model_hash(model: Model) -> str:
@@ -130,15 +133,23 @@ def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq) -> tuple[str, 
     sincos = f"{P}_sincos"
 
     fd = _forward_dynamics_kernel(model, values)
+    PU = P.upper()
     funcs.append(CFunction(
-        "Forward dynamics x' = f(x, u): M(q) q'' = Q(q, u) - h(q, q') solved by a straight-line LDL^T.",
-        f"static inline void {P}_forward_dynamics(const {real} x[{2 * n}], const {real} u[{nu}], {real} xdot[{2 * n}])",
-        _render_kernel(fd, printer, real, sincos=sincos), _ops(fd, sincos)))
+        "Forward dynamics x' = f(x, u): M(q) q'' = Q(q, u) - h(q, q') solved by a straight-line LDL^T.\n"
+        f" * x: absolute state, u: absolute input (SI). Returns {PU}_STATUS_OK, INPUT_NONFINITE if x or u\n"
+        " * holds a NaN or infinity, or NUMERIC_FAULT if the result is not finite (e.g. where M is\n"
+        " * singular); xdot then holds the IEEE results (NaN/inf propagated), never stale values.",
+        f"static inline int {P}_forward_dynamics(const {real} x[{2 * n}], const {real} u[{nu}], {real} xdot[{2 * n}])",
+        _render_kernel(fd, printer, real, sincos=sincos)
+        + f"\n    if (!{P}_all_finite(x, {2 * n}) || !{P}_all_finite(u, {nu})) return {PU}_STATUS_INPUT_NONFINITE;"
+        + f"\n    return {P}_all_finite(xdot, {2 * n}) ? {PU}_STATUS_OK : {PU}_STATUS_NUMERIC_FAULT;",
+        _ops(fd, sincos)))
 
     e_expr = cse_kernel([None], [fold(model.kinetic + model.potential, values)])
     body = _render_kernel(Kernel(e_expr.temporaries, []), printer, real, sincos=sincos)
     body += ("\n" if body else "") + f"    return {printer.doprint(e_expr.outputs[0][1])};"
-    funcs.append(CFunction("Total energy T + U (J): conserved with zero input and no damping.",
+    funcs.append(CFunction("Total energy T + U (J): conserved with zero input and no damping.\n"
+                           " * x: absolute state (SI); a non-finite x gives a non-finite energy.",
                            f"static inline {real} {P}_energy(const {real} x[{2 * n}])", body, _ops(e_expr, sincos)))
 
     if model.com is not None and model.total_mass is not None and model.gravity is not None:
@@ -151,13 +162,29 @@ def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq) -> tuple[str, 
                                                                                                 sincos=sincos)
         funcs.append(CFunction(
             "Ground reaction force at the toe (N), massless legs: GRF = m (a_com + g).\n"
-            " * The toe lifts off when grf[1] <= 0 and slips when |grf[0]| > mu grf[1].",
+            " * The toe lifts off when grf[1] <= 0 and slips when |grf[0]| > mu grf[1].\n"
+            " * x, u as for forward_dynamics; non-finite values propagate (IEEE) to grf.",
             f"static inline void {P}_ground_reaction_force(const {real} x[{2 * n}], const {real} u[{nu}], "
             f"{real} grf[2])", body, _ops(k, sincos)))
 
     leg = _leg_functions(model, config, values, real, sincos) if model.extras.get("leg") else []
 
     params = [(p.name, lit(config.parameters[p.name]), p.unit, p.description) for p in model.parameters]
+    from modelgen.codegen.selftest import self_test_source
+    from modelgen.config import Safety, measured_inputs, step_outputs
+    is_leg = bool(model.extras.get("leg"))
+    outs = step_outputs(model)
+    safety = config.safety or Safety(None, 0, np.zeros(len(outs)), None)
+    fmt = lambda v: ", ".join(f"{x:g}" for x in v)
+    enc = config.encoder
+    leg_doc = {}
+    if is_leg:
+        from modelgen.kinematics import FiveBarLeg
+        L1n, L2n = (config.parameters[k] for k in model.extras["leg"])
+        l_eq = float(x_eq[0])
+        M = np.array([np.ravel(FiveBarLeg(L1n, L2n).motor_torques_numeric(F, t, l_eq, legs=1))
+                      for F, t in ((1.0, 0.0), (0.0, 1.0))]).T
+        leg_doc = dict(k_delta=f"{-1.0 / (2 * M[0, 0]):.6g}", delta_text=f"{l_eq:g}")
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)), undefined=jinja2.StrictUndefined,
                              trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=True)
     text = env.get_template("c_header.h.j2").render(
@@ -171,7 +198,18 @@ def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq) -> tuple[str, 
         param_text=", ".join(f"{p.name} = {config.parameters[p.name]!r} {p.unit}" for p in model.parameters),
         function_name=function_name, zero=lit(0.0), uses_sincos=any("sincos" in f.ops for f in funcs + leg),
         alpha=lit(config.dt / (config.velocity_filter_tau + config.dt)),
-        motor_limit=config.motor_torque_limit, motor_limit_lit=lit(config.motor_torque_limit or 1e30))
+        motor_limit=config.motor_torque_limit, motor_limit_lit=lit(config.motor_torque_limit or 1e30),
+        abi=ABI_VERSION, rate_int=config.rate_int, encoder=enc, fabs="fabsf" if config.scalar == "float" else "fabs",
+        encoder_rows=[(c, d, lit(a)) for c, d, a in zip(enc.zero_count, enc.direction, enc.zero_angle)] if enc else [],
+        encoder_lsb=lit(2 * np.pi / enc.counts_per_rev) if enc else "",
+        u_safe=[lit(v) for v in (np.zeros(nu) if is_leg else safety.safe_output)],
+        meas=measured_inputs(model), outs=outs, coords=[q.name for q in model.coordinates], n_out=len(outs),
+        max_step=[lit(v * config.dt) for v in safety.max_rate] if safety.max_rate is not None else None,
+        max_rate_text=fmt(safety.max_rate) if safety.max_rate is not None else "",
+        hold_ticks=safety.hold_ticks, safe_out=[lit(v) for v in safety.safe_output],
+        slew_step=[lit(v * config.dt) for v in safety.slew_rate] if safety.slew_rate is not None else None,
+        slew_text=fmt(safety.slew_rate) if safety.slew_rate is not None else "",
+        self_test=self_test_source(model, config, gains, x_eq, u_eq), **leg_doc)
     return text, {function_name(f): {k: v for k, v in sorted(f.ops.items()) if v} for f in funcs + leg}
 
 
@@ -195,34 +233,48 @@ def _leg_functions(model: Model, config, values, real, sincos) -> list[CFunction
     names = {th1: "theta1", th2: "theta2", ph: "phi", l: "l", g: "gamma", F: "F", tau: "tau"}
     pr = CPrinter(config.scalar, names)
 
-    k = cse_kernel(["*l_out", "*gamma_out"], list(leg.forward(th1, th2, ph)))
+    fin = lambda *names: " || ".join(f"!isfinite({v})" for v in names)
+    guarded = lambda k, pr_, outs: (_render_kernel(k, pr_, real, sincos=sincos) + "\n"
+                                    f"    if (!isfinite(r[0]) || !isfinite(r[1])) return -1;\n"
+                                    + "".join(f"    {o} = r[{i}];\n" for i, o in enumerate(outs)) + "    return 0;")
+    k = cse_kernel(["r[0]", "r[1]"], list(leg.forward(th1, th2, ph)))
     half_lo, half_hi = lit(0.0), lit(np.pi)
-    body = (f"    const {real} half = (theta2 - theta1) * {lit(0.5)};\n"
-            f"    if (!(half > {half_lo} && half < {half_hi})) return -1;\n" + _render_kernel(k, pr, real, sincos=sincos)
-            + "\n    return 0;")
-    out.append(CFunction("Leg length and angle from motor angles and body pitch (paper eq. 1; eq. 2 corrected).\n"
-                         " * Returns 0, or -1 (outputs untouched) unless 0 < (theta2 - theta1)/2 < pi.",
+    body = (f"    const {real} half = (theta2 - theta1) * {lit(0.5)};\n    {real} r[2];\n"
+            f"    if ({fin('theta1', 'theta2', 'phi')}) return -1;\n"
+            f"    if (!(half > {half_lo} && half < {half_hi})) return -1;\n" + guarded(k, pr, ["*l_out", "*gamma_out"]))
+    out.append(CFunction("Leg length l (m) and angle gamma (rad, from the vertical through the hip) from motor\n"
+                         " * angles theta1, theta2 (rad, clockwise from the hip-to-hip axis) and body pitch phi (rad)\n"
+                         " * (paper eq. 1; eq. 2 corrected). Returns 0, or -1 (outputs untouched) unless the inputs\n"
+                         " * are finite and 0 < (theta2 - theta1)/2 < pi.",
                          f"static inline int {P}_leg_from_motors({real} theta1, {real} theta2, {real} phi, "
                          f"{real} *l_out, {real} *gamma_out)", body, _ops(k, sincos)))
 
-    reach = (f"    if (!(l > {lit(L2n - L1n)} && l < {lit(L1n + L2n)})) return -1;\n")
-    k = cse_kernel(["theta[0]", "theta[1]"], list(leg.inverse(l, g, ph)))
-    out.append(CFunction("Motor angles from leg length, leg angle and pitch (paper eq. 3-4).\n"
-                         " * Returns 0, or -1 (outputs untouched) unless L2 - L1 < l < L1 + L2.",
+    reach = (f"    {real} r[2];\n    if (!(l > {lit(L2n - L1n)} && l < {lit(L1n + L2n)})) return -1;\n")
+    k = cse_kernel(["r[0]", "r[1]"], list(leg.inverse(l, g, ph)))
+    out.append(CFunction("Motor angles theta[0], theta[1] (rad) from leg length l (m), leg angle gamma and pitch\n"
+                         " * phi (rad) (paper eq. 3-4). Returns 0, or -1 (outputs untouched) unless L2 - L1 < l < L1 + L2\n"
+                         " * and every input and output is finite.",
                          f"static inline int {P}_motors_from_leg({real} l, {real} gamma, {real} phi, {real} theta[2])",
-                         reach + _render_kernel(k, pr, real) + "\n    return 0;", dict(k.ops)))
+                         reach + f"    if ({fin('gamma', 'phi')}) return -1;\n" + guarded(k, pr, ["theta[0]", "theta[1]"]),
+                         dict(k.ops)))
 
     t1, t2 = sp.symbols("tau1 tau2", real=True)
     pr_v = CPrinter(config.scalar, {**names, t1: "tau1", t2: "tau2"})
-    k = cse_kernel(["virtual[0]", "virtual[1]"], [legs * e for e in leg.virtual_inputs(t1, t2, l)])
-    out.append(CFunction(f"Virtual (F, tau) delivered by per-leg motor torques (tau1, tau2) on {legs} leg(s) in\n"
-                         " * parallel (paper eq. 5-6, summed over the legs). Returns 0, or -1 outside the reach.",
-                         f"static inline int {P}_virtual_inputs({real} l, {real} tau1, {real} tau2, {real} virtual[2])",
-                         reach + _render_kernel(k, pr_v, real) + "\n    return 0;", dict(k.ops)))
+    k = cse_kernel(["r[0]", "r[1]"], [legs * e for e in leg.virtual_inputs(t1, t2, l)])
+    out.append(CFunction(f"Virtual leg force F (N) and hip torque tau (N m) delivered by per-leg motor torques\n"
+                         f" * (tau1, tau2) (N m) on {legs} leg(s) in parallel at leg length l (m) (paper eq. 5-6, summed\n"
+                         " * over the legs). Returns 0, or -1 (outputs untouched) outside the reach or for a non-finite\n"
+                         " * input or result.",
+                         f"static inline int {P}_virtual_inputs({real} l, {real} tau1, {real} tau2, {real} f_tau[2])",
+                         reach + f"    if ({fin('tau1', 'tau2')}) return -1;\n" + guarded(k, pr_v, ["f_tau[0]", "f_tau[1]"]),
+                         dict(k.ops)))
 
-    k = cse_kernel(["motor_tau[0]", "motor_tau[1]"], list(leg.motor_torques(F, tau, l, legs=legs)))
-    out.append(CFunction(f"Per-leg motor torques (tau1, tau2) realising the virtual (F, tau), shared by {legs} "
-                         "leg(s)\n * in parallel (inverse of paper eq. 5-6). Returns 0, or -1 outside the reach.",
+    k = cse_kernel(["r[0]", "r[1]"], list(leg.motor_torques(F, tau, l, legs=legs)))
+    out.append(CFunction(f"Per-leg motor torques (tau1, tau2) (N m) realising the virtual F (N), tau (N m) at leg\n"
+                         f" * length l (m), shared by {legs} leg(s) in parallel (inverse of paper eq. 5-6). No limit is\n"
+                         " * applied here. Returns 0, or -1 (outputs untouched) outside the reach or for a non-finite\n"
+                         " * input or result.",
                          f"static inline int {P}_motor_torques({real} l, {real} F, {real} tau, {real} motor_tau[2])",
-                         reach + _render_kernel(k, pr, real) + "\n    return 0;", dict(k.ops)))
+                         reach + f"    if ({fin('F', 'tau')}) return -1;\n" + guarded(k, pr, ["motor_tau[0]", "motor_tau[1]"]),
+                         dict(k.ops)))
     return out

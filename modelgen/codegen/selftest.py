@@ -1,0 +1,192 @@
+"""``<prefix>_self_test()``: known-answer vectors computed at build time by the Python
+references (CasADi forward dynamics, sympy energy, the 5-bar maps, the controller-step
+reference), emitted into the header so that firmware can check at boot that the compiled
+code, its flags and its flash image compute what modelgen computed."""
+from __future__ import annotations
+
+import numpy as np
+import sympy as sp
+
+from modelgen.codegen.c_printer import c_literal
+from modelgen.codegen.reference import ControllerStep, StepDesign, lqr_control, motor_map, output_scale
+
+# Agreement bound of the self-test and of the header tests, relative to the size of the summed
+# terms (see each check). Measured (tests/test_c_header.py::test_float_error_bound_is_measured):
+# the largest float error over 10^4 states per function and model is written beside it; the
+# bound is at most 10x that, so a constant printed to 4 significant digits fails.
+SELF_TEST_BOUND = {"float": 1e-5, "double": 5e-14}
+
+
+def _lit(v, scalar):
+    return f"({'float' if scalar == 'float' else 'double'})NAN" if np.isnan(v) else c_literal(v, scalar)
+
+
+class _Emitter:
+    def __init__(self, P, real, scalar):
+        self.P, self.real, self.scalar, self.lines, self.check = P, real, scalar, [], 0
+
+    def arr(self, name, values):
+        vals = ", ".join(_lit(v, self.scalar) for v in np.ravel(values))
+        return f"static const {self.real} {name}[{len(np.ravel(values))}] = {{ {vals} }};"
+
+    def start(self) -> int:
+        """Number the next check (its body's returns name it)."""
+        self.check += 1
+        return self.check
+
+    def status(self, bits: int) -> str:
+        from modelgen.codegen.reference import STATUS
+        names = [f"{self.P.upper()}_STATUS_{k}" for k, v in STATUS.items() if v and bits & v]
+        return " | ".join(names) or f"{self.P.upper()}_STATUS_OK"
+
+    def block(self, comment, body: list[str]):
+        self.lines.append(f"    {{   /* check {self.check}: {comment} */")
+        self.lines += [f"        {b}" for b in body]
+        self.lines.append("    }")
+
+    def close(self, got, want, n, scale):
+        return (f"if (!{self.P}_self_test_close({got}, {want}, {n}, {_lit(scale, self.scalar)})) "
+                f"return {self.check};")
+
+
+def _rounded(v, scalar):
+    v = np.asarray(v, float)
+    return v.astype(np.float32).astype(float) if scalar == "float" else v
+
+
+def self_test_source(model, config, gains, x_eq, u_eq) -> str:
+    from modelgen.numerics import casadi_model
+
+    P, scalar = config.prefix, config.scalar
+    real, PU = f"{P}_real", P.upper()
+    n, nu = len(model.coordinates), len(model.inputs)
+    nx = 2 * n
+    is_leg = bool(model.extras.get("leg"))
+    d = StepDesign.from_config(model, config, gains, x_eq, u_eq)
+    rnd = lambda v: _rounded(v, scalar)
+    e = _Emitter(P, real, scalar)
+    rng = np.random.default_rng(20160417)  # fixed: the vectors are part of the generated file
+    x_eq, u_eq = np.asarray(x_eq, float), np.asarray(u_eq, float)
+
+    def state(spread_q, spread_v):
+        x = x_eq.copy()
+        x[:n] += rng.uniform(-spread_q, spread_q, n)
+        x[n:] += rng.normal(0, spread_v, n)
+        if is_leg:  # leg length within 30 % of its distance to the ends of the reach
+            L1, L2 = d.leg._values()
+            x[0] = x_eq[0] + rng.uniform(-0.3, 0.3) * min(x_eq[0] - (L2 - L1), L1 + L2 - x_eq[0])
+        return rnd(x)
+
+    cm = casadi_model(model)
+    p = [config.parameters[k] for k in cm.parameter_names]
+    for k in range(2):
+        x = state(0.3, 1.0)
+        u = rnd(rng.uniform(config.u_min, config.u_max))
+        ref = np.array(cm.forward_dynamics(x, u, p)).ravel()
+        e.start()
+        e.block(f"forward_dynamics at a random state {k + 1}",
+                [e.arr("x", x), e.arr("u", u), e.arr("want", ref), f"{real} got[{nx}];",
+                 f"if ({P}_forward_dynamics(x, u, got) != {PU}_STATUS_OK) return {e.check};",
+                 e.close("got", "want", nx, np.max(np.abs(ref)))])
+
+    values = {model.symbol(k): v for k, v in config.parameters.items()}
+    T = sp.lambdify(model.states, sp.sympify(model.kinetic).subs(values), "numpy")
+    U = sp.lambdify(model.states, sp.sympify(model.potential).subs(values), "numpy")
+    x = state(0.3, 1.0)
+    t_, u_ = float(T(*x)), float(U(*x))
+    e.start()
+    e.block("energy", [e.arr("x", x), e.arr("want", [t_ + u_]), f"const {real} got = {P}_energy(x);",
+                       e.close("&got", "want", 1, abs(t_) + abs(u_))])
+
+    for what, spread in (("unsaturated", 1e-3), ("saturated", 0.3)):
+        while True:
+            x = state(spread, spread)
+            u, st = lqr_control(d, x)
+            acc = d.u_eq - d.K @ (x - d.x_eq)
+            margin = np.min(np.minimum(np.abs(acc - d.u_min), np.abs(acc - d.u_max)) / (np.abs(acc) + 1))
+            if (st == 0) == (what == "unsaturated") and margin > 1e-3:
+                break
+        scale = float(np.max(np.abs(d.u_eq) + np.abs(d.K) @ (np.abs(x) + np.abs(d.x_eq))))
+        e.start()
+        e.block(f"lqr_control, {what}", [e.arr("x", x), e.arr("want", u), f"{real} got[{nu}];",
+                                        f"if ({P}_lqr_control(x, got) != ({e.status(st)})) return {e.check};",
+                                        e.close("got", "want", nu, scale)])
+
+    if is_leg:
+        L1, L2 = d.leg._values()
+        x = state(0.3, 1.0)
+        th = rnd(np.ravel(d.leg.inverse_numeric(x[0], x[1], x[2])))
+        lg = np.ravel(d.leg.forward_numeric(th[0], th[1], x[2]))
+        e.start()
+        e.block("leg_from_motors", [e.arr("m", [th[0], th[1], x[2]]), e.arr("want", lg), f"{real} got[2];",
+                                    f"if ({P}_leg_from_motors(m[0], m[1], m[2], &got[0], &got[1]) != 0) "
+                                    f"return {e.check};",
+                                    e.close("got", "want", 2, max(L1 + L2, abs(x[2]) + abs(th[0] + th[1]) / 2 + np.pi / 2))])
+        F, tau = rnd(rng.uniform(config.u_min, config.u_max))
+        M = motor_map(d, x[0])
+        ref = M @ [F, tau]
+        e.start()
+        e.block("motor_torques", [e.arr("in", [x[0], F, tau]), e.arr("want", ref), f"{real} got[2];",
+                                  f"if ({P}_motor_torques(in[0], in[1], in[2], got) != 0) return {e.check};",
+                                  e.close("got", "want", 2, float(np.max(np.abs(M) @ np.abs([F, tau]))))])
+
+    # Controller step: seed, a small move, non-finite samples held then the safe output, re-seed;
+    # then a saturated tick on a fresh estimator.
+    def measurement(x):
+        if is_leg:
+            th = np.ravel(d.leg.inverse_numeric(x[0], x[1], x[2]))
+            return rnd([th[0], th[1], *x[2:n]])
+        return rnd(x[:n])
+
+    def sequence(label, xs_or_nan):
+        ref = ControllerStep(d)
+        rows = []
+        for item in xs_or_nan:
+            m = np.full(n, np.nan) if item is None else measurement(item)
+            if item is None and is_leg:
+                m = np.array([np.nan, *rows[0][0][1:]])  # theta1 lost, the rest as before
+            out, st = ref.step(m)
+            rows.append((m, out, st, output_scale(d, ref.last_x)))
+        steps = len(rows)
+        e.start()
+        body = [e.arr("m", [r[0] for r in rows]), e.arr("want", [r[1] for r in rows]),
+                e.arr("scale", [r[3] for r in rows]),
+                f"static const int status[{steps}] = {{ {', '.join(e.status(r[2]) for r in rows)} }};",
+                f"{P}_estimator est;", f"{real} got[{len(d.safe_output)}];", "int k;",
+                f"{P}_estimator_reset(&est);", f"for (k = 0; k < {steps}; ++k) {{"]
+        call = (f"{P}_controller_step(&est, m[{n} * k], m[{n} * k + 1], m[{n} * k + 2], got)" if is_leg
+                else f"{P}_controller_step(&est, &m[{n} * k], got)")
+        no = len(d.safe_output)
+        body += [f"    if ({call} != status[k]) return {e.check};",
+                 f"    if (!{P}_self_test_close(got, &want[{no} * k], {no}, scale[k])) return {e.check};", "}"]
+        e.block(label, body)
+
+    base = x_eq.copy()
+    base[:n] += 1e-3 * np.sign(np.arange(n) % 2 - 0.5)
+    moved = base.copy()
+    moved[:n] += 2e-5
+    while ControllerStep(d).step(measurement(base))[1] & 1:
+        base[:n] = x_eq[:n] + (base[:n] - x_eq[:n]) / 2
+        moved = base + np.r_[np.full(n, 2e-5), np.zeros(n)]
+    sequence(f"controller_step: seed, move, {d.hold_ticks} held + 1 safe tick, re-seed",
+             [base, moved] + [None] * (d.hold_ticks + 1) + [base])
+    sat = x_eq.copy()
+    sat[1 if n > 1 else 0] += 0.2
+    sequence("controller_step: saturated", [sat])
+
+    bound = _lit(SELF_TEST_BOUND[scalar], scalar)
+    fabs = "fabsf" if scalar == "float" else "fabs"
+    return "\n".join([
+        f"/* Self-test bound: agreement relative to the size of the summed terms of each check.",
+        f" * Measured float error, max over 10^4 states: see modelgen/codegen/selftest.py. */",
+        f"#define {PU}_SELF_TEST_BOUND {bound}",
+        "",
+        f"static inline int {P}_self_test_close(const {real} *got, const {real} *want, int n, {real} scale)",
+        "{", "    int i;", "    for (i = 0; i < n; ++i) {",
+        f"        if (!({fabs}(got[i] - want[i]) <= {PU}_SELF_TEST_BOUND * scale)) return 0;", "    }",
+        "    return 1;", "}", "",
+        f"/* Known-answer self-test: vectors computed by modelgen's Python references (double) at",
+        f" * build time, unsaturated and saturated, the fault path included. Returns 0 if the compiled",
+        f" * code agrees within {PU}_SELF_TEST_BOUND, else the number of the first failing check",
+        f" * (1..{e.check}). Call it at boot and do not drive the actuators unless it returns 0. */",
+        f"static inline int {P}_self_test(void)", "{", *e.lines, "    return 0;", "}"])
