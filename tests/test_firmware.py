@@ -12,8 +12,10 @@ from modelgen.config import builtin
 from modelgen.firmware import CortexM4, cross_build, double_precision_uses, resource_report, toolchain_missing
 from modelgen.kinematics import FiveBarLeg
 from modelgen.numerics import casadi_model
+from modelgen.codegen.reference import S, ControllerStep, StepDesign
+from test_c_header import BOUNDS, unclamped_states
+from test_fault_contract import STEP_BOUND, measurement, rel_err, step_states
 
-FLOAT_TOL = 2e-4  # the float bound of tests/test_c_header.py
 
 
 @pytest.fixture(scope="module")
@@ -61,13 +63,17 @@ def test_double_precision_check_can_fail(tmp_path):
 
 
 def test_emulated_functions_agree_with_host_reference(image, rng):
+    """forward_dynamics at random states and lqr_control at mostly unclamped states, on the
+    target, within the host's measured float bounds (tests/test_c_header.py)."""
     model, cfg, report, cb, cpu = image
     cm = casadi_model(model)
     p = [cfg.parameters[k] for k in cm.parameter_names]
     K = np.array(report["K_discrete"])
     x_eq, u_eq = np.array(report["equilibrium"]["x_eq"]), np.array(report["equilibrium"]["u_eq"])
     px, pu, pout = cpu.scratch, cpu.scratch + 256, cpu.scratch + 512
-    for _ in range(1000):
+    Xu = unclamped_states(report, cfg, rng, 1000).astype(np.float32).astype(float)
+    unclamped = 0
+    for xu in Xu:
         x = x_eq + np.concatenate([rng.uniform(-0.08, 0.08, 1), rng.uniform(-0.5, 0.5, 2), rng.normal(0, 1, 3)])
         u = rng.uniform(cfg.u_min, cfg.u_max)
         x, u = x.astype(np.float32).astype(float), u.astype(np.float32).astype(float)
@@ -75,50 +81,40 @@ def test_emulated_functions_agree_with_host_reference(image, rng):
         cpu.write_floats(256, u)
         cpu.call("emu_forward_dynamics", px, pu, pout)
         ref = np.array(cm.forward_dynamics(x, u, p)).ravel()
-        assert np.abs(cpu.read_floats(pout, 6) - ref).max() <= FLOAT_TOL * np.abs(ref).max()
+        assert np.abs(cpu.read_floats(pout, 6) - ref).max() <= BOUNDS["float"]["forward_dynamics"] * np.abs(ref).max()
+        cpu.write_floats(0, xu)
         cpu.call("emu_lqr_control", px, pout)
-        ref = np.clip(u_eq - K @ (x - x_eq), cfg.u_min, cfg.u_max)
-        scale = np.max(np.abs(u_eq) + np.abs(K) @ (np.abs(x) + np.abs(x_eq)))
-        assert np.abs(cpu.read_floats(pout, 2) - ref).max() <= FLOAT_TOL * scale
+        acc = u_eq - K @ (xu - x_eq)
+        ref = np.clip(acc, cfg.u_min, cfg.u_max)
+        unclamped += bool(np.all(ref == acc))
+        scale = np.max(np.abs(u_eq) + np.abs(K) @ (np.abs(xu) + np.abs(x_eq)))
+        assert np.abs(cpu.read_floats(pout, 2) - ref).max() <= BOUNDS["float"]["lqr_control"] * scale
+    assert unclamped >= 800
 
 
-def test_emulated_controller_step_sequence(image, rng):
-    """Encoder angles to motor torques over 50 ticks (the rate estimator included), against a
-    Python re-implementation from the kinematics and the report's gains."""
+def test_emulated_controller_step_sequence(image):
+    """The cross-compiled controller_step over 20 unclamped sequences of 20 ticks against the
+    Python reference, within the host bound (tests/test_fault_contract.py)."""
     model, cfg, report, cb, cpu = image
-    leg = FiveBarLeg(cfg.parameters["L1"], cfg.parameters["L2"])
-    K = np.array(report["K_discrete"])
-    x_eq, u_eq = np.array(report["equilibrium"]["x_eq"]), np.array(report["equilibrium"]["u_eq"])
-    a = cfg.dt / (cfg.velocity_filter_tau + cfg.dt)
-    for trial in range(20):
+    d = StepDesign.from_config(model, cfg, np.array(report["K_discrete"]), report["equilibrium"]["x_eq"],
+                               report["equilibrium"]["u_eq"])
+    rng = np.random.default_rng(4)
+    unclamped = total = 0
+    for x0 in step_states(d, rng, 20, (0.0, 1.0)):
         est, pin, pout = cpu.zero(768, 64), cpu.scratch + 1024, cpu.scratch + 512
-        q = x_eq[:3] + rng.uniform(-0.05, 0.05, 3) * [0.2, 1, 1]
-        qd = rng.normal(0, 0.3, 3)
-        q_prev, v = None, np.zeros(3)
-        for tick in range(50):
-            qt = q + qd * tick * cfg.dt
-            th = np.ravel(leg.inverse_numeric(*qt)).astype(np.float32).astype(float)
-            phi = float(np.float32(qt[2]))
-            cpu.write_floats(1024, [th[0], th[1], phi])
+        ref = ControllerStep(d)
+        v0 = x0[3:] - d.x_eq[3:]
+        for tick in range(20):
+            m = measurement(d, np.r_[x0[:3] + v0 * tick * cfg.dt, np.zeros(3)], "float")
+            cpu.write_floats(1024, m)
             status = cpu.call("emu_controller_step", est, pin, pout)
-            l, g = (float(z) for z in leg.forward_numeric(th[0], th[1], phi))
-            meas = np.array([l, g, phi])
-            if q_prev is None:
-                q_prev = meas.copy()
-            v += a * ((meas - q_prev) / cfg.dt - v)
-            q_prev = meas
-            x = np.concatenate([meas, v])
-            u = np.clip(u_eq - K @ (x - x_eq), cfg.u_min, cfg.u_max)
-            mt = np.ravel(leg.motor_torques_numeric(u[0], u[1], l, legs=cfg.legs))
-            ref = np.clip(mt, -cfg.motor_torque_limit, cfg.motor_torque_limit)
-            scale = np.max(np.abs(u_eq) + np.abs(K) @ (np.abs(x) + np.abs(x_eq)))
+            want, st_ref = ref.step(m)
             got = cpu.read_floats(pout, 2)
-            # the rate estimate differences float angles: allow the difference quotient's rounding
-            assert np.abs(got - ref).max() <= FLOAT_TOL * scale + 2e-3, (trial, tick, got, ref)
-            lim = cfg.motor_torque_limit
-            saturated = bool(np.any(np.abs(mt) > lim) or np.any(u <= cfg.u_min) or np.any(u >= cfg.u_max))
-            borderline = np.abs(np.abs(mt) - lim).min() < 1e-3  # float and double may disagree there
-            assert status == int(saturated) or borderline
+            assert rel_err(got, want, d, ref) <= STEP_BOUND["float"], (tick, got, want)
+            assert status == st_ref, (tick, status, st_ref)
+            total += 1
+            unclamped += not st_ref & S.SATURATED
+    assert unclamped / total >= 0.8
 
 
 def test_resource_targets():

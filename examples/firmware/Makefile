@@ -5,16 +5,17 @@ BUILD ?= build
 CC = arm-none-eabi-gcc
 SIZE = arm-none-eabi-size
 CPU = -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard
-CFLAGS = $(CPU) -std=c99 -O2 -ffunction-sections -fdata-sections -fno-math-errno \
+STD ?= c99
+CFLAGS = $(CPU) -std=$(STD) -O2 -ffunction-sections -fdata-sections -fno-math-errno \
          -Wall -Wextra -Wpedantic -Wconversion -Wshadow -Wdouble-promotion -Werror -fstack-usage \
          -I$(GENERATED) -I.
 LDFLAGS = $(CPU) -T stm32f303vc.ld -nostartfiles -specs=nano.specs -specs=nosys.specs -Wl,--gc-sections
-SRCS = startup.c control.c board_mailbox.c
+SRCS = startup.c system.c control.c board_mailbox.c
 OBJS = $(SRCS:%.c=$(BUILD)/%.o)
 
 all: $(BUILD)/firmware.elf
 
-$(BUILD)/%.o: %.c $(GENERATED)/minitaur.h | $(BUILD)
+$(BUILD)/%.o: %.c $(GENERATED)/minitaur.h board.h control.h system.h | $(BUILD)
 	$(CC) $(CFLAGS) -c $< -o $@
 
 $(BUILD)/firmware.elf: $(OBJS) stm32f303vc.ld

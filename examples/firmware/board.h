@@ -5,11 +5,12 @@
 
 #include <stdint.h>
 
-#define BOARD_LEGS 2            /* hind legs: they act in parallel as the virtual leg */
-#define BOARD_ENCODER_BITS 12   /* AS5145B */
+#define BOARD_LEGS 2             /* hind legs: they act in parallel as the virtual leg */
+#define BOARD_CONTROL_RATE_HZ 1000u  /* SysTick rate; control.c checks it against the header */
 
-uint16_t board_encoder_count(int leg, int motor);   /* raw 12-bit count */
-float board_imu_pitch(void);                        /* body pitch phi (rad), from the IMU's EKF */
+uint16_t board_encoder_count(int leg, int motor);   /* raw count, AS5145B: 12 bits */
+float board_imu_pitch(void);                        /* body pitch phi (rad); NaN if the IMU has no fresh sample */
 void board_set_motor_torque(int leg, int motor, float tau);
+void board_motors_off(void);                        /* zero torque on every motor, safe from a fault handler */
 
 #endif

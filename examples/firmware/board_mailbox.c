@@ -9,3 +9,12 @@ volatile float mailbox_torque[BOARD_LEGS][2];
 uint16_t board_encoder_count(int leg, int motor) { return mailbox_encoder[leg][motor]; }
 float board_imu_pitch(void) { return mailbox_pitch; }
 void board_set_motor_torque(int leg, int motor, float tau) { mailbox_torque[leg][motor] = tau; }
+
+void board_motors_off(void)
+{
+    int leg;
+    for (leg = 0; leg < BOARD_LEGS; ++leg) {
+        mailbox_torque[leg][0] = 0.0f;
+        mailbox_torque[leg][1] = 0.0f;
+    }
+}

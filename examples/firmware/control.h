@@ -1,13 +1,7 @@
 #ifndef CONTROL_H
 #define CONTROL_H
 
-/* Motor-angle zero and direction calibration of one motor: angle = sign * count * lsb + offset. */
-typedef struct {
-    float offset;
-    float sign;
-} motor_calibration;
-
-void control_init(void);
-int control_tick(void);   /* one 1 kHz tick: sensors -> generated controller -> motor torques */
+int control_init(void);   /* runs the header's self-test: 0 if the motors may be driven */
+int control_tick(void);   /* one tick: sensors -> generated controller -> motor torques; status bits */
 
 #endif

@@ -1,25 +1,23 @@
-/* Minimal Cortex-M4F startup for the STM32F303VC: vector table, .data/.bss set-up,
- * FPU enable, SysTick at 1 kHz from the 72 MHz core clock, control tick in its handler. */
+/* Minimal Cortex-M4F startup for the STM32F303VC: vector table, .data/.bss set-up, FPU,
+ * clock tree, self-test, watchdog, SysTick at the header's rate, control tick in its handler. */
 #include <stdint.h>
 
+#include "board.h"
 #include "control.h"
-
-#define CORE_CLOCK_HZ 72000000u
-#define CONTROL_RATE_HZ 1000u
+#include "system.h"
 
 #define SCB_CPACR (*(volatile uint32_t *)0xE000ED88u)
-#define SYST_CSR (*(volatile uint32_t *)0xE000E010u)
-#define SYST_RVR (*(volatile uint32_t *)0xE000E014u)
-#define SYST_CVR (*(volatile uint32_t *)0xE000E018u)
 
 extern uint32_t _sidata, _sdata, _edata, _sbss, _ebss, _estack;
 int main(void);
 void Reset_Handler(void);
-void Default_Handler(void);
+void Fault_Handler(void);
 void SysTick_Handler(void);
 
 volatile uint32_t control_ticks;
 volatile int32_t control_status;
+volatile int32_t control_self_test = -1;  /* the header's self-test result at boot */
+volatile uint32_t control_core_hz;
 
 /* Word 0 is the initial stack pointer, then the 15 system exception handlers. */
 typedef struct {
@@ -30,8 +28,8 @@ typedef struct {
 __attribute__((section(".isr_vector"), used))
 static const vector_table vectors = {
     &_estack,
-    {Reset_Handler, Default_Handler, Default_Handler, Default_Handler, Default_Handler, Default_Handler, 0, 0, 0, 0,
-     Default_Handler, Default_Handler, 0, Default_Handler, SysTick_Handler},
+    {Reset_Handler, Fault_Handler, Fault_Handler, Fault_Handler, Fault_Handler, Fault_Handler, 0, 0, 0, 0,
+     Fault_Handler, Fault_Handler, 0, Fault_Handler, SysTick_Handler},
 };
 
 void Reset_Handler(void)
@@ -42,12 +40,14 @@ void Reset_Handler(void)
     SCB_CPACR |= (0xFu << 20);  /* CP10, CP11 full access: the single-precision FPU */
     __asm volatile("dsb\n\tisb");
     (void)main();
-    for (;;) {
-    }
+    Fault_Handler();
 }
 
-void Default_Handler(void)
+/* NMI, HardFault, MemManage, BusFault, UsageFault and the rest: motors off, then spin without
+ * kicking the watchdog, which resets the MCU (if it was started). */
+void Fault_Handler(void)
 {
+    board_motors_off();
     for (;;) {
     }
 }
@@ -56,14 +56,22 @@ void SysTick_Handler(void)
 {
     control_status = control_tick();
     control_ticks++;
+    system_watchdog_kick();
 }
 
 int main(void)
 {
-    control_init();
-    SYST_RVR = CORE_CLOCK_HZ / CONTROL_RATE_HZ - 1u;
-    SYST_CVR = 0u;
-    SYST_CSR = 7u;  /* core clock, interrupt, enable */
+    const uint32_t hz = system_clock_init();
+    control_core_hz = hz;
+    board_motors_off();
+    control_self_test = control_init();
+    if (control_self_test != 0) {  /* compiled controller disagrees with modelgen: never drive */
+        for (;;) {
+            __asm volatile("wfi");
+        }
+    }
+    system_watchdog_start();
+    system_systick_start(hz / BOARD_CONTROL_RATE_HZ);
     for (;;) {
         __asm volatile("wfi");
     }
