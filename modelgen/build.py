@@ -180,8 +180,17 @@ def run_build(config_path, model_file, out, check: bool, resources: bool = False
     print(summary(report, files, out))
     if resources:
         r = json.loads(files["resources.json"])
-        calls = ", ".join(f"{k} {v}" for k, v in r["instructions_per_call"].items())
+        calls = ", ".join(f"{k} {v} ({r['cycles_per_call'][k]} cycles)" for k, v in r["instructions_per_call"].items())
         print(f"  Cortex-M4F: instructions per call: {calls}; image {r['image_bytes']['text']} B flash, "
               f"{r['image_bytes']['data'] + r['image_bytes']['bss']} B RAM; "
               f"{r['double_precision_instructions']} double-precision instructions")
+        tick = r.get("firmware_tick")
+        if tick:
+            i, c = tick["instructions_per_tick"], tick["cycles_per_tick"]
+            print(f"  firmware tick (examples/firmware, {tick['ticks']} emulated SysTicks): instructions "
+                  f"{i['min']}/{i['median']}/{i['max']} (min/median/max), modelled cycles {c['min']}/{c['median']}/"
+                  f"{c['max']} of {tick['cycle_budget_per_tick']} per tick at {tick['boot']['core_hz'] // 10**6} MHz "
+                  f"({100 * tick['utilisation_max']:.1f} %)")
+        else:
+            print("  firmware tick: not measured (examples/firmware is written for the minitaur prefix and its encoders)")
     return 0

@@ -44,7 +44,9 @@ def emu_source(prefix: str, leg: bool) -> str:
              f"void emu_lqr_control(const {r} *x, {r} *u);",
              f"void emu_lqr_control(const {r} *x, {r} *u) {{ {prefix}_lqr_control(x, u); }}",
              f"void emu_energy(const {r} *x, {r} *e);",
-             f"void emu_energy(const {r} *x, {r} *e) {{ *e = {prefix}_energy(x); }}"]
+             f"void emu_energy(const {r} *x, {r} *e) {{ *e = {prefix}_energy(x); }}",
+             "int emu_self_test(void);",
+             f"int emu_self_test(void) {{ return {prefix}_self_test(); }}"]
     if leg:
         lines += [f"int emu_controller_step({prefix}_estimator *est, const {r} *in, {r} *tau);",
                   f"int emu_controller_step({prefix}_estimator *est, const {r} *in, {r} *tau) "
@@ -74,7 +76,8 @@ def cross_build(header: Path, prefix: str, leg: bool, workdir: Path) -> CrossBui
     r = run(["arm-none-eabi-gcc", *C_FLAGS, "-fstack-usage", "-I", str(header.parent), "-c", str(src), "-o", str(obj)])
     if r.returncode != 0:
         raise RuntimeError(f"cross-compiling {header.name} failed:\n{r.stderr}")
-    undefined = [f"-Wl,--undefined=emu_{n}" for n in ("forward_dynamics", "lqr_control", "energy", "controller_step")]
+    undefined = [f"-Wl,--undefined=emu_{n}" for n in ("forward_dynamics", "lqr_control", "energy", "controller_step",
+                                                                  "self_test")]
     r = run(["arm-none-eabi-gcc", *CPU_FLAGS, "-T", str(LINKER_SCRIPT), "-nostartfiles", "-specs=nano.specs",
              "-specs=nosys.specs", "-Wl,--gc-sections", "-Wl,--entry=emu_lqr_control", *undefined, str(obj), "-o",
              str(elf), "-lm"])
@@ -125,13 +128,19 @@ class CortexM4:
         self.uc.mem_write(STOP, b"\x00\xbe\x00\xbe")  # bkpt
         self.uc.reg_write(A.UC_ARM_REG_FPEXC, 0x40000000)
         self.scratch = RAM + RAM_SIZE // 2
-        self.count = 0
+        self.count = self.cycles = 0
+        self.table, _ = disassembly_table(elf)
+        self.prev_end = None
         # One hook for the whole run: unicorn instruments code when it translates it, so a
         # hook added later would miss blocks translated before.
         self.uc.hook_add(unicorn.UC_HOOK_CODE, self._tick)
 
     def _tick(self, uc, address, size, user):
         self.count += 1
+        self.cycles += self.table.get(address, ("?", 1))[1]
+        if self.prev_end is not None and address != self.prev_end:
+            self.cycles += BRANCH_REFILL + FLASH_WAIT_STATES
+        self.prev_end = address + size
 
     def call(self, name: str, *pointers: int) -> int:
         A = self.A
@@ -157,9 +166,42 @@ class CortexM4:
 
 
 def instructions_per_call(cpu: CortexM4, name: str, *pointers) -> int:
-    cpu.count = 0
+    cpu.count = cpu.cycles = 0
+    cpu.prev_end = None
     cpu.call(name, *pointers)
     return cpu.count
+
+
+def firmware_tick_report(header_text: str, config, x_eq, ticks: int = 1000) -> dict:
+    """The example firmware built against this header, booted and run for ``ticks`` SysTicks of
+    a gentle motion about the equilibrium: instructions and modelled cycles per tick."""
+    from modelgen.kinematics import FiveBarLeg
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        (tmp / "gen").mkdir()
+        (tmp / "gen" / "minitaur.h").write_text(header_text)
+        fw = Firmware(build_example_firmware(tmp / "gen", tmp / "build"))
+        boot = fw.boot()
+        leg = FiveBarLeg(config.parameters["L1"], config.parameters["L2"])
+        enc = config.encoder
+        n_i, n_c = [], []
+        for k in range(ticks):
+            t = k * config.dt
+            l, g, phi = x_eq[0] + 2e-4 * np.sin(2 * np.pi * t), 3e-4 * np.sin(4 * np.pi * t), x_eq[2]
+            th = np.ravel(leg.inverse_numeric(l, g, phi))
+            counts = [[(enc.zero_count[2 * j + i] + int(round(enc.direction[2 * j + i] * (th[i] - enc.zero_angle[2 * j + i])
+                                                                * enc.counts_per_rev / (2 * np.pi)))) % enc.counts_per_rev
+                       for i in range(2)] for j in range(config.legs)]
+            r = fw.tick(counts, float(phi))
+            n_i.append(r["instructions"])
+            n_c.append(r["cycles"])
+    budget = boot["core_hz"] // config.rate_int
+    stats = lambda v: {"min": int(np.min(v)), "median": int(np.median(v)), "max": int(np.max(v))}
+    return {"ticks": ticks, "instructions_per_tick": stats(n_i), "cycles_per_tick": stats(n_c),
+            "cycle_budget_per_tick": int(budget), "utilisation_max": round(float(np.max(n_c)) / budget, 5),
+            "boot": {"instructions": boot["instructions"], "cycles": boot["cycles"], "self_test": boot["self_test"],
+                     "core_hz": boot["core_hz"]},
+            "cycle_model": CYCLE_MODEL}
 
 
 def resource_report(model, config, header_text: str) -> dict:
@@ -179,9 +221,10 @@ def resource_report(model, config, header_text: str) -> dict:
         x = np.array(x_eq, float)
         x[: nx // 2] += 0.05
         px, pu, pout = cpu.write_floats(0, x), cpu.write_floats(256, u_eq), cpu.zero(512, 64)
-        calls = {"forward_dynamics": instructions_per_call(cpu, "emu_forward_dynamics", px, pu, pout),
-                 "lqr_control": instructions_per_call(cpu, "emu_lqr_control", px, pout),
-                 "energy": instructions_per_call(cpu, "emu_energy", px, pout)}
+        calls, cycles = {}, {}
+        for name, args in (("forward_dynamics", (px, pu, pout)), ("lqr_control", (px, pout)), ("energy", (px, pout))):
+            calls[name] = instructions_per_call(cpu, f"emu_{name}", *args)
+            cycles[name] = cpu.cycles
         if leg:
             from modelgen.kinematics import FiveBarLeg
             th = FiveBarLeg(config.parameters["L1"], config.parameters["L2"]).inverse_numeric(x[0], x[1], x[2])
@@ -189,16 +232,24 @@ def resource_report(model, config, header_text: str) -> dict:
             pin = cpu.write_floats(1024, [float(th[0]), float(th[1]), x[2]])
             cpu.call("emu_controller_step", est, pin, pout)  # first tick initialises the estimator
             calls["controller_step"] = instructions_per_call(cpu, "emu_controller_step", est, pin, pout)
+            cycles["controller_step"] = cpu.cycles
         sym = lambda n: cb.symbols.get(n, (0, 0))[1]
-        return {
+        out = {
             "target": "Cortex-M4F (STM32F303VC class), " + " ".join(C_FLAGS[:4]) + " -O2",
             "instructions_per_call": calls,
+            "cycles_per_call": cycles,
             "stack_bytes": {k.replace("emu_", ""): v for k, v in sorted(cb.stack.items())},
             "code_bytes": {k.replace("emu_", ""): sym(k) for k in sorted(cb.symbols) if k.startswith("emu_")},
             "image_bytes": cb.size,
             "heap_bytes": 0 if "malloc" not in cb.symbols else None,
             "double_precision_instructions": len(double_precision_uses(cb.objdump)),
         }
+    if leg and config.prefix == "minitaur" and config.encoder is not None:
+        out["firmware_tick"] = firmware_tick_report(header_text, config, np.asarray(x_eq, float))
+    else:
+        out["firmware_tick"] = None  # examples/firmware is written for the minitaur prefix and its encoders
+    out["cycle_model"] = CYCLE_MODEL
+    return out
 
 
 # --- the whole example firmware under emulation -------------------------------------------

@@ -16,9 +16,9 @@ def wrapper_source(header: Path, prefix: str, functions: list[str]) -> str:
     r = f"{prefix}_real"
     lines = [f'#include "{header.name}"']
     sigs = {
-        "forward_dynamics": (f"void w_forward_dynamics(const {r} *x, const {r} *u, {r} *xdot)",
-                             f"{prefix}_forward_dynamics(x, u, xdot);"),
-        "lqr_control": (f"void w_lqr_control(const {r} *x, {r} *u)", f"{prefix}_lqr_control(x, u);"),
+        "forward_dynamics": (f"int w_forward_dynamics(const {r} *x, const {r} *u, {r} *xdot)",
+                             f"return {prefix}_forward_dynamics(x, u, xdot);"),
+        "lqr_control": (f"int w_lqr_control(const {r} *x, {r} *u)", f"return {prefix}_lqr_control(x, u);"),
         "energy": (f"{r} w_energy(const {r} *x)", f"return {prefix}_energy(x);"),
         "ground_reaction_force": (f"void w_ground_reaction_force(const {r} *x, const {r} *u, {r} *grf)",
                                   f"{prefix}_ground_reaction_force(x, u, grf);"),
@@ -77,13 +77,13 @@ class CLib:
     def forward_dynamics(self, x, u):
         x, u = self.arr(x), self.arr(u)
         out = np.zeros_like(x)
-        self.lib.w_forward_dynamics(self._ptr(x), self._ptr(u), self._ptr(out))
+        self.status = int(self.lib.w_forward_dynamics(self._ptr(x), self._ptr(u), self._ptr(out)))
         return out
 
     def lqr_control(self, x, nu):
         x = self.arr(x)
         out = np.zeros(nu, self.dtype)
-        self.lib.w_lqr_control(self._ptr(x), self._ptr(out))
+        self.status = int(self.lib.w_lqr_control(self._ptr(x), self._ptr(out)))
         return out
 
     def energy(self, x):

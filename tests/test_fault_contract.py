@@ -402,3 +402,47 @@ def test_step_comparison_has_power(tmp_path, mutation):
             got, _ = lib.controller_step(est, m, 2)
             worst = max(worst, rel_err(got, want, d, ref))
     assert worst > 2 * STEP_BOUND["float"], worst  # the comparison test would fail
+
+
+def test_lqr_control_and_forward_dynamics_do_what_they_document(case):
+    model, config, report, lib, d = case
+    nx, nu = len(d.x_eq), len(d.u_eq)
+    for bad in (np.nan, np.inf, -np.inf):
+        for j in range(nx):
+            x = d.x_eq.copy()
+            x[j] = bad
+            u = lib.lqr_control(x, nu)
+            assert lib.status == S.INPUT_NONFINITE and np.array_equal(u, d.u_safe)
+            xdot = lib.forward_dynamics(x, d.u_eq)
+            assert lib.status == S.INPUT_NONFINITE and not np.all(np.isfinite(xdot))  # IEEE results, not stale
+        uu = d.u_eq.copy()
+        uu[0] = bad
+        lib.forward_dynamics(d.x_eq, uu)
+        assert lib.status == S.INPUT_NONFINITE
+    # finite but overflowing: +-FLT_MAX entries whose terms cancel to inf - inf = NaN
+    x = d.x_eq.copy()
+    signs = np.sign(d.K[0])
+    x[signs != 0] = signs[signs != 0] * big(config.scalar) * np.where(np.arange(nx)[signs != 0] % 2, 1, -1)
+    u = lib.lqr_control(x, nu)
+    assert np.all(np.isfinite(u)) and lib.status in (S.SATURATED, S.NUMERIC_FAULT)
+    if lib.status == S.NUMERIC_FAULT:
+        assert np.array_equal(u, d.u_safe)
+    # the equilibrium is a fixed point and holds exactly
+    assert np.array_equal(lib.lqr_control(d.x_eq, nu), d.u_eq.astype(np.float32 if config.scalar == "float" else float))
+    assert lib.status == S.OK
+    xdot = lib.forward_dynamics(d.x_eq, d.u_eq)
+    assert lib.status == S.OK and np.all(np.isfinite(xdot))
+
+
+def test_leg_maps_refuse_non_finite_input(tmp_path):
+    _, config, _, lib, d = _leg_case(tmp_path, "float")
+    for bad in (np.nan, np.inf, -np.inf):
+        for args in ((0.2, bad, 0.0), (0.2, 49.0, bad)):
+            status, out = lib.motor_torques(*args)
+            assert status == -1 and np.all(np.isnan(out))  # outputs untouched
+            status, out = lib.virtual_inputs(*args)
+            assert status == -1 and np.all(np.isnan(out))
+        assert lib.leg_from_motors(1.8, 4.4, bad)[0] == -1 and lib.leg_from_motors(bad, 4.4, 1.5)[0] == -1
+        assert lib.motors_from_leg(0.2, bad, 1.5)[0] == -1 and lib.motors_from_leg(0.2, 0.0, bad)[0] == -1
+    status, out = lib.motor_torques(0.2, big("float"), big("float"))  # finite input, overflowing result
+    assert status == -1 and np.all(np.isnan(out))

@@ -134,6 +134,13 @@ def test_build_report_cli(tmp_path):
     import json
     res = json.loads((tmp_path / "resources.json").read_text())
     assert set(res["instructions_per_call"]) == {"forward_dynamics", "lqr_control", "energy", "controller_step"}
+    assert set(res["cycles_per_call"]) == set(res["instructions_per_call"])
+    tick = res["firmware_tick"]
+    assert tick["ticks"] == 1000 and tick["boot"]["self_test"] == 0 and tick["boot"]["core_hz"] == 72_000_000
+    assert tick["instructions_per_tick"]["min"] > res["instructions_per_call"]["controller_step"]  # glue included
+    assert tick["instructions_per_tick"]["max"] < tick["cycles_per_tick"]["min"]  # loads, FPU and branches cost more
+    assert tick["cycles_per_tick"]["max"] < tick["cycle_budget_per_tick"] == 72_000
+    assert "modelled cycles" in r.stdout and "per tick" in r.stdout and "VDIV/VSQRT 14" in res["cycle_model"]
     assert res["ops"]["minitaur_forward_dynamics"]["sincos"] == 2  # one per angle: gamma, phi
     assert "sin" not in res["ops"]["minitaur_forward_dynamics"]
 
@@ -147,3 +154,35 @@ def test_example_firmware_cmake_interface_library(tmp_path):
     r = subprocess.run(["cmake", "--build", str(tmp_path)], capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
     assert (tmp_path / "firmware.elf").is_file()
+
+
+def test_cycle_model_follows_the_m4_timings():
+    """instruction_cycles against the Cortex-M4 TRM numbers the model states."""
+    from modelgen.firmware import instruction_cycles as c
+    assert c("vdiv.f32", "s0, s1, s2") == c("vsqrt.f32", "s0, s1") == 14
+    assert c("vfma.f32", "s0, s1, s2") == c("vmla.f32", "s0, s1, s2") == 3
+    assert c("vadd.f32", "s0, s1, s2") == c("vmul.f32", "s0, s1, s2") == 1
+    assert c("vldr", "s15, [r3]") == c("ldr.w", "r0, [r1, #4]") == 2
+    assert c("push", "{r4, r5, r6, lr}") == 5 and c("vpush", "{d8-d9}") == 5 and c("vpop", "{s16-s23}") == 9
+    assert c("ldrd", "r0, r1, [r2]") == 3 and c("sdiv", "r0, r1, r2") == 12 and c("movgt", "r3, #1") == 1
+
+
+@pytest.mark.parametrize("name", ["minitaur", "acrobot", "cartpole"])
+def test_self_test_passes_on_the_target(name, tmp_path):
+    """Each shipped model's float header, cross-compiled: its self-test returns 0 under the
+    emulator (IEEE single precision as the M4F's FPU computes it)."""
+    from test_c_header import load_case
+    model, cfg = load_case(name, "float")
+    files, _ = build_outputs(model, cfg)
+    header = tmp_path / f"{cfg.prefix}.h"
+    header.write_text(files[header.name])
+    cb = cross_build(header, cfg.prefix, bool(model.extras.get("leg")), tmp_path)
+    cpu = CortexM4(cb.elf)
+    assert cpu.call("emu_self_test") == 0
+    # and a corrupted known answer is caught: the self-test has power on the target too
+    text = header.read_text()
+    i = text.index("static const " + cfg.prefix + "_real want[")
+    j = text.index("{ ", i) + 2
+    header.write_text(text[:j] + "-" + text[j:] if text[j] != "-" else text[:j] + text[j + 1:])
+    cb = cross_build(header, cfg.prefix, bool(model.extras.get("leg")), tmp_path / "bad")
+    assert CortexM4(cb.elf).call("emu_self_test") == 1

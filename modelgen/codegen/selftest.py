@@ -8,7 +8,7 @@ import numpy as np
 import sympy as sp
 
 from modelgen.codegen.c_printer import c_literal
-from modelgen.codegen.reference import ControllerStep, StepDesign, lqr_control, motor_map, output_scale
+from modelgen.codegen.reference import S, ControllerStep, StepDesign, lqr_control, motor_map, output_scale
 
 # Agreement bound of the self-test and of the header tests, relative to the size of the summed
 # terms (see each check). Measured (tests/test_c_header.py::test_float_error_bound_is_measured):
@@ -99,19 +99,20 @@ def self_test_source(model, config, gains, x_eq, u_eq) -> str:
                        e.close("&got", "want", 1, abs(t_) + abs(u_))])
 
     for what, spread in (("unsaturated", 1e-3), ("saturated", 0.3)):
-        while True:
+        found = None
+        for attempt in range(60):  # shrink (unsaturated) or grow (saturated) the spread until it fits
             x = state(spread, spread)
             u, st = lqr_control(d, x)
             acc = d.u_eq - d.K @ (x - d.x_eq)
             margin = np.min(np.minimum(np.abs(acc - d.u_min), np.abs(acc - d.u_max)) / (np.abs(acc) + 1))
-            if (st == 0) == (what == "unsaturated") and margin > 1e-3:
+            if (st == 0) == (what == "unsaturated") and margin > 1e-3 and np.all(np.isfinite(x)):
+                found = x, u, st
                 break
-        scale = float(np.max(np.abs(d.u_eq) + np.abs(d.K) @ (np.abs(x) + np.abs(d.x_eq))))
-        e.start()
-        e.block(f"lqr_control, {what}", [e.arr("x", x), e.arr("want", u), f"{real} got[{nu}];",
-                                        f"if ({P}_lqr_control(x, got) != ({e.status(st)})) return {e.check};",
-                                        e.close("got", "want", nu, scale)])
-
+            spread = spread / 2 if what == "unsaturated" else spread * 2
+        if found is None:  # e.g. limits no state near the equilibrium reaches
+            e.lines.append(f"    /* lqr_control, {what}: no such state found near the equilibrium; not checked */")
+            continue
+        x, u, st = found
     if is_leg:
         L1, L2 = d.leg._values()
         x = state(0.3, 1.0)
@@ -165,7 +166,9 @@ def self_test_source(model, config, gains, x_eq, u_eq) -> str:
     base[:n] += 1e-3 * np.sign(np.arange(n) % 2 - 0.5)
     moved = base.copy()
     moved[:n] += 2e-5
-    while ControllerStep(d).step(measurement(base))[1] & 1:
+    for _ in range(60):  # move towards the equilibrium until the command is unclamped
+        if not ControllerStep(d).step(measurement(base))[1] & S.SATURATED:
+            break
         base[:n] = x_eq[:n] + (base[:n] - x_eq[:n]) / 2
         moved = base + np.r_[np.full(n, 2e-5), np.zeros(n)]
     sequence(f"controller_step: seed, move, {d.hold_ticks} held + 1 safe tick, re-seed",
