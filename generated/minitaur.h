@@ -497,8 +497,8 @@ static inline int minitaur_controller_step(minitaur_estimator *est, minitaur_rea
     return status;
 }
 
-/* Self-test bound: agreement relative to the size of the summed terms of each check.
- * Measured float error, max over 10^4 states: see modelgen/codegen/selftest.py. */
+/* Self-test bound: agreement relative to the size of the summed terms of each check; at
+ * most 10x the largest forward-dynamics error modelgen's tests measure over 10^4 states. */
 #define MINITAUR_SELF_TEST_BOUND 1.0e-05f
 
 static inline int minitaur_self_test_close(const minitaur_real *got, const minitaur_real *want, int n, minitaur_real scale)
@@ -513,7 +513,7 @@ static inline int minitaur_self_test_close(const minitaur_real *got, const minit
 /* Known-answer self-test: vectors computed by modelgen's Python references (double) at
  * build time, unsaturated and saturated, the fault path included. Returns 0 if the compiled
  * code agrees within MINITAUR_SELF_TEST_BOUND, else the number of the first failing check
- * (1..7). Call it at boot and do not drive the actuators unless it returns 0. */
+ * (1..9). Call it at boot and do not drive the actuators unless it returns 0. */
 static inline int minitaur_self_test(void)
 {
     {   /* check 1: forward_dynamics at a random state 1 */
@@ -538,21 +538,35 @@ static inline int minitaur_self_test(void)
         const minitaur_real got = minitaur_energy(x);
         if (!minitaur_self_test_close(&got, want, 1, 21.003412f)) return 3;
     }
-    {   /* check 4: leg_from_motors */
+    {   /* check 4: lqr_control, unsaturated */
+        static const minitaur_real x[6] = { 0.18808322f, -0.00028782792f, 1.5709528f, 0.00038115034f, -0.0005740555f, 0.00028818307f };
+        static const minitaur_real want[2] = { 84.08227f, 0.11086103f };
+        minitaur_real got[2];
+        if (minitaur_lqr_control(x, got) != (MINITAUR_STATUS_OK)) return 4;
+        if (!minitaur_self_test_close(got, want, 2, 2346.2031f)) return 4;
+    }
+    {   /* check 5: lqr_control, saturated */
+        static const minitaur_real x[6] = { 0.19773236f, 0.16026482f, 1.7712505f, 0.08980375f, 0.095859006f, 0.02430726f };
+        static const minitaur_real want[2] = { 39.434093f, -14.0f };
+        minitaur_real got[2];
+        if (minitaur_lqr_control(x, got) != (MINITAUR_STATUS_SATURATED)) return 5;
+        if (!minitaur_self_test_close(got, want, 2, 2623.5034f)) return 5;
+    }
+    {   /* check 6: leg_from_motors */
         static const minitaur_real m[3] = { 1.5957328f, 4.2134852f, 1.5548774f };
         static const minitaur_real want[2] = { 0.20102344f, 0.2210647f };
         minitaur_real got[2];
-        if (minitaur_leg_from_motors(m[0], m[1], m[2], &got[0], &got[1]) != 0) return 4;
-        if (!minitaur_self_test_close(got, want, 2, 6.030283f)) return 4;
+        if (minitaur_leg_from_motors(m[0], m[1], m[2], &got[0], &got[1]) != 0) return 6;
+        if (!minitaur_self_test_close(got, want, 2, 6.030283f)) return 6;
     }
-    {   /* check 5: motor_torques */
+    {   /* check 7: motor_torques */
         static const minitaur_real in[3] = { 0.20102346f, 48.669754f, 13.036357f };
         static const minitaur_real want[2] = { 1.9100786f, 4.6081f };
         minitaur_real got[2];
-        if (minitaur_motor_torques(in[0], in[1], in[2], got) != 0) return 5;
-        if (!minitaur_self_test_close(got, want, 2, 4.6081f)) return 5;
+        if (minitaur_motor_torques(in[0], in[1], in[2], got) != 0) return 7;
+        if (!minitaur_self_test_close(got, want, 2, 4.6081f)) return 7;
     }
-    {   /* check 6: controller_step: seed, move, 5 held + 1 safe tick, re-seed */
+    {   /* check 8: controller_step: seed, move, 5 held + 1 safe tick, re-seed */
         static const minitaur_real m[27] = { 1.8124306f, 4.466755f, 1.5697963f, 1.8126117f, 4.4665737f, 1.5698164f, (float)NAN, 4.466755f, 1.5697963f, (float)NAN, 4.466755f, 1.5697963f, (float)NAN, 4.466755f, 1.5697963f, (float)NAN, 4.466755f, 1.5697963f, (float)NAN, 4.466755f, 1.5697963f, (float)NAN, 4.466755f, 1.5697963f, 1.8124306f, 4.466755f, 1.5697963f };
         static const minitaur_real want[18] = { -1.4213444f, 1.4496882f, -1.6713191f, 1.163173f, -1.6713191f, 1.163173f, -1.6713191f, 1.163173f, -1.6713191f, 1.163173f, -1.6713191f, 1.163173f, -1.6713191f, 1.163173f, 0.0f, 0.0f, -1.4213444f, 1.4496882f };
         static const minitaur_real scale[9] = { 620.22705f, 620.515f, 620.515f, 620.515f, 620.515f, 620.515f, 620.515f, 0.0f, 620.22705f };
@@ -562,11 +576,11 @@ static inline int minitaur_self_test(void)
         int k;
         minitaur_estimator_reset(&est);
         for (k = 0; k < 9; ++k) {
-            if (minitaur_controller_step(&est, m[3 * k], m[3 * k + 1], m[3 * k + 2], got) != status[k]) return 6;
-            if (!minitaur_self_test_close(got, &want[2 * k], 2, scale[k])) return 6;
+            if (minitaur_controller_step(&est, m[3 * k], m[3 * k + 1], m[3 * k + 2], got) != status[k]) return 8;
+            if (!minitaur_self_test_close(got, &want[2 * k], 2, scale[k])) return 8;
         }
     }
-    {   /* check 7: controller_step: saturated */
+    {   /* check 9: controller_step: saturated */
         static const minitaur_real m[3] = { 1.6234766f, 4.259709f, 1.5707964f };
         static const minitaur_real want[2] = { -3.5f, -2.1430721f };
         static const minitaur_real scale[1] = { 654.8946f };
@@ -576,8 +590,8 @@ static inline int minitaur_self_test(void)
         int k;
         minitaur_estimator_reset(&est);
         for (k = 0; k < 1; ++k) {
-            if (minitaur_controller_step(&est, m[3 * k], m[3 * k + 1], m[3 * k + 2], got) != status[k]) return 7;
-            if (!minitaur_self_test_close(got, &want[2 * k], 2, scale[k])) return 7;
+            if (minitaur_controller_step(&est, m[3 * k], m[3 * k + 1], m[3 * k + 2], got) != status[k]) return 9;
+            if (!minitaur_self_test_close(got, &want[2 * k], 2, scale[k])) return 9;
         }
     }
     return 0;

@@ -44,9 +44,7 @@ def emu_source(prefix: str, leg: bool) -> str:
              f"void emu_lqr_control(const {r} *x, {r} *u);",
              f"void emu_lqr_control(const {r} *x, {r} *u) {{ {prefix}_lqr_control(x, u); }}",
              f"void emu_energy(const {r} *x, {r} *e);",
-             f"void emu_energy(const {r} *x, {r} *e) {{ *e = {prefix}_energy(x); }}",
-             "int emu_self_test(void);",
-             f"int emu_self_test(void) {{ return {prefix}_self_test(); }}"]
+             f"void emu_energy(const {r} *x, {r} *e) {{ *e = {prefix}_energy(x); }}"]
     if leg:
         lines += [f"int emu_controller_step({prefix}_estimator *est, const {r} *in, {r} *tau);",
                   f"int emu_controller_step({prefix}_estimator *est, const {r} *in, {r} *tau) "
@@ -76,10 +74,17 @@ def cross_build(header: Path, prefix: str, leg: bool, workdir: Path) -> CrossBui
     r = run(["arm-none-eabi-gcc", *C_FLAGS, "-fstack-usage", "-I", str(header.parent), "-c", str(src), "-o", str(obj)])
     if r.returncode != 0:
         raise RuntimeError(f"cross-compiling {header.name} failed:\n{r.stderr}")
+    # the self-test in its own object, so that it does not change how emu.o inlines the rest
+    st_src, st_obj = workdir / "emu_self_test.c", workdir / "emu_self_test.o"
+    st_src.write_text(f'#include "{prefix}.h"\nint emu_self_test(void);\n'
+                      f"int emu_self_test(void) {{ return {prefix}_self_test(); }}\n")
+    r = run(["arm-none-eabi-gcc", *C_FLAGS, "-I", str(header.parent), "-c", str(st_src), "-o", str(st_obj)])
+    if r.returncode != 0:
+        raise RuntimeError(f"cross-compiling {header.name} failed:\n{r.stderr}")
     undefined = [f"-Wl,--undefined=emu_{n}" for n in ("forward_dynamics", "lqr_control", "energy", "controller_step",
                                                                   "self_test")]
     r = run(["arm-none-eabi-gcc", *CPU_FLAGS, "-T", str(LINKER_SCRIPT), "-nostartfiles", "-specs=nano.specs",
-             "-specs=nosys.specs", "-Wl,--gc-sections", "-Wl,--entry=emu_lqr_control", *undefined, str(obj), "-o",
+             "-specs=nosys.specs", "-Wl,--gc-sections", "-Wl,--entry=emu_lqr_control", *undefined, str(obj), str(st_obj), "-o",
              str(elf), "-lm"])
     if r.returncode != 0:
         raise RuntimeError(f"linking the emulation image failed:\n{r.stderr}")

@@ -74,9 +74,9 @@ class CLib:
     def arr(self, v):
         return np.ascontiguousarray(v, dtype=self.dtype)
 
-    def forward_dynamics(self, x, u):
+    def forward_dynamics(self, x, u, fill=0.0):
         x, u = self.arr(x), self.arr(u)
-        out = np.zeros_like(x)
+        out = np.full_like(x, fill)
         self.status = int(self.lib.w_forward_dynamics(self._ptr(x), self._ptr(u), self._ptr(out)))
         return out
 

@@ -389,3 +389,33 @@ def test_sincos_accuracy(built, scalar, tmp_path):
     bound = 4 * ulp * np.maximum(1.0, np.abs(xd) * ulp * 2 ** 4) if scalar == "float" else 4 * ulp
     assert np.all(np.abs(s - np.sin(xd)) <= bound)
     assert np.all(np.abs(c - np.cos(xd)) <= bound)
+
+
+@pytest.mark.parametrize("name,scalar", [("minitaur", "float"), ("cartpole", "double")])
+def test_self_test_covers_and_catches_each_check(built, name, scalar, tmp_path):
+    """The self-test holds forward dynamics, energy, unsaturated and saturated LQR, the leg maps
+    and controller-step sequences; corrupting the known answer of check k makes it return k."""
+    model, config, header, _ = built[name, scalar]
+    text = header.read_text()
+    checks = re.findall(r"/\* check (\d+): ([^*]+)\*/", text)
+    labels = " | ".join(label for _, label in checks)
+    for part in ("forward_dynamics", "energy", "lqr_control, unsaturated", "lqr_control, saturated",
+                 "controller_step: seed, move", "controller_step: saturated"):
+        assert part in labels, part
+    if model.extras.get("leg"):
+        assert "leg_from_motors" in labels and "motor_torques" in labels
+    P = config.prefix
+    for number, label in checks:
+        start = text.index(f"/* check {number}: ")
+        m = re.compile(r"want\[\d+\] = \{ ([^}]*)\}").search(text, start)
+        values = m.group(1).strip().split(", ")
+        i = next(i for i, v in enumerate(values) if float(v.rstrip("f")) != 0)  # a non-zero answer
+        v = values[i]
+        values[i] = v[1:] if v.startswith("-") else "-" + v
+        bad = tmp_path / number
+        bad.mkdir()
+        (bad / header.name).write_text(text[:m.start(1)] + ", ".join(values) + " " + text[m.end(1):])
+        src = bad / "t.c"
+        src.write_text(f'#include "{header.name}"\nint main(void) {{ return {P}_self_test(); }}\n')
+        subprocess.run(["gcc", "-std=c99", "-O1", "-I", str(bad), str(src), "-o", str(bad / "t"), "-lm"], check=True)
+        assert subprocess.run([str(bad / "t")]).returncode == int(number), label

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from modelgen.build import build_outputs
-from modelgen.codegen.reference import S, ControllerStep, StepDesign, motor_map, output_scale
+from modelgen.codegen.reference import S, ControllerStep, StepDesign, motor_map
 from c_harness import CLib, compile_library
 from test_c_header import CASES, functions_of, load_case
 
@@ -413,8 +413,8 @@ def test_lqr_control_and_forward_dynamics_do_what_they_document(case):
             x[j] = bad
             u = lib.lqr_control(x, nu)
             assert lib.status == S.INPUT_NONFINITE and np.array_equal(u, d.u_safe)
-            xdot = lib.forward_dynamics(x, d.u_eq)
-            assert lib.status == S.INPUT_NONFINITE and not np.all(np.isfinite(xdot))  # IEEE results, not stale
+            xdot = lib.forward_dynamics(x, d.u_eq, fill=12345.0)
+            assert lib.status == S.INPUT_NONFINITE and not np.any(xdot == 12345.0)  # IEEE results, never stale
         uu = d.u_eq.copy()
         uu[0] = bad
         lib.forward_dynamics(d.x_eq, uu)
@@ -444,5 +444,5 @@ def test_leg_maps_refuse_non_finite_input(tmp_path):
             assert status == -1 and np.all(np.isnan(out))
         assert lib.leg_from_motors(1.8, 4.4, bad)[0] == -1 and lib.leg_from_motors(bad, 4.4, 1.5)[0] == -1
         assert lib.motors_from_leg(0.2, bad, 1.5)[0] == -1 and lib.motors_from_leg(0.2, 0.0, bad)[0] == -1
-    status, out = lib.motor_torques(0.2, big("float"), big("float"))  # finite input, overflowing result
+    status, out = lib.virtual_inputs(0.2, big("float"), big("float"))  # finite input, overflowing result
     assert status == -1 and np.all(np.isnan(out))

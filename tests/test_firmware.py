@@ -10,7 +10,6 @@ from modelgen import ROOT, models
 from modelgen.build import build_outputs
 from modelgen.config import builtin
 from modelgen.firmware import CortexM4, cross_build, double_precision_uses, resource_report, toolchain_missing
-from modelgen.kinematics import FiveBarLeg
 from modelgen.numerics import casadi_model
 from modelgen.codegen.reference import S, ControllerStep, StepDesign
 from test_c_header import BOUNDS, unclamped_states

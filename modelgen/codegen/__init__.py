@@ -235,7 +235,7 @@ def _leg_functions(model: Model, config, values, real, sincos) -> list[CFunction
 
     fin = lambda *names: " || ".join(f"!isfinite({v})" for v in names)
     guarded = lambda k, pr_, outs: (_render_kernel(k, pr_, real, sincos=sincos) + "\n"
-                                    f"    if (!isfinite(r[0]) || !isfinite(r[1])) return -1;\n"
+                                    "    if (!isfinite(r[0]) || !isfinite(r[1])) return -1;\n"
                                     + "".join(f"    {o} = r[{i}];\n" for i, o in enumerate(outs)) + "    return 0;")
     k = cse_kernel(["r[0]", "r[1]"], list(leg.forward(th1, th2, ph)))
     half_lo, half_hi = lit(0.0), lit(np.pi)

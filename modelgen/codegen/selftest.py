@@ -59,7 +59,7 @@ def self_test_source(model, config, gains, x_eq, u_eq) -> str:
 
     P, scalar = config.prefix, config.scalar
     real, PU = f"{P}_real", P.upper()
-    n, nu = len(model.coordinates), len(model.inputs)
+    n = len(model.coordinates)
     nx = 2 * n
     is_leg = bool(model.extras.get("leg"))
     d = StepDesign.from_config(model, config, gains, x_eq, u_eq)
@@ -113,6 +113,12 @@ def self_test_source(model, config, gains, x_eq, u_eq) -> str:
             e.lines.append(f"    /* lqr_control, {what}: no such state found near the equilibrium; not checked */")
             continue
         x, u, st = found
+        scale = float(np.max(np.abs(d.u_eq) + np.abs(d.K) @ (np.abs(x) + np.abs(d.x_eq))))
+        e.start()
+        e.block(f"lqr_control, {what}", [e.arr("x", x), e.arr("want", u), f"{real} got[{len(u)}];",
+                                        f"if ({P}_lqr_control(x, got) != ({e.status(st)})) return {e.check};",
+                                        e.close("got", "want", len(u), scale)])
+
     if is_leg:
         L1, L2 = d.leg._values()
         x = state(0.3, 1.0)
@@ -180,16 +186,16 @@ def self_test_source(model, config, gains, x_eq, u_eq) -> str:
     bound = _lit(SELF_TEST_BOUND[scalar], scalar)
     fabs = "fabsf" if scalar == "float" else "fabs"
     return "\n".join([
-        f"/* Self-test bound: agreement relative to the size of the summed terms of each check.",
-        f" * Measured float error, max over 10^4 states: see modelgen/codegen/selftest.py. */",
+        "/* Self-test bound: agreement relative to the size of the summed terms of each check; at",
+        " * most 10x the largest forward-dynamics error modelgen's tests measure over 10^4 states. */",
         f"#define {PU}_SELF_TEST_BOUND {bound}",
         "",
         f"static inline int {P}_self_test_close(const {real} *got, const {real} *want, int n, {real} scale)",
         "{", "    int i;", "    for (i = 0; i < n; ++i) {",
         f"        if (!({fabs}(got[i] - want[i]) <= {PU}_SELF_TEST_BOUND * scale)) return 0;", "    }",
         "    return 1;", "}", "",
-        f"/* Known-answer self-test: vectors computed by modelgen's Python references (double) at",
-        f" * build time, unsaturated and saturated, the fault path included. Returns 0 if the compiled",
+        "/* Known-answer self-test: vectors computed by modelgen's Python references (double) at",
+        " * build time, unsaturated and saturated, the fault path included. Returns 0 if the compiled",
         f" * code agrees within {PU}_SELF_TEST_BOUND, else the number of the first failing check",
         f" * (1..{e.check}). Call it at boot and do not drive the actuators unless it returns 0. */",
         f"static inline int {P}_self_test(void)", "{", *e.lines, "    return 0;", "}"])
