@@ -245,6 +245,13 @@ def test_out_of_reach_is_held_then_safe(tmp_path):
         assert st & S.OUT_OF_REACH and np.all(np.isfinite(out))
         assert bool(st & S.SAFE_OUTPUT) == (k == d.hold_ticks)
     assert outs[-1][1] == S.ESTIMATOR_RESET
+    # the case that poisoned the old estimator: 20 ticks out of reach, then a 0.02 rad move
+    moved = good[0].copy()
+    moved[2] += 0.02
+    outs, _ = run(lib, d, good[:2] + [bad] * 20 + [moved])
+    fresh, _ = run(lib, d, [moved])
+    assert outs[-1][1] == fresh[0][1] and outs[-1][1] & S.ESTIMATOR_RESET  # re-seeded: zero rates, not -20 rad/s
+    assert np.array_equal(outs[-1][0], fresh[0][0])
 
 
 def _counts_to_angle(config, counts):
@@ -340,11 +347,16 @@ def test_stuck_sensor_gives_bounded_output(case):
     assert all(np.all(np.isfinite(o)) and st & ~S.SATURATED in (0, S.ESTIMATOR_RESET) for o, st in outs)
 
 
-def test_slew_limit(tmp_path):
-    with_slew = lambda t: t.replace("safe_output = [0.0, 0.0]", "safe_output = [0.0, 0.0]\nslew_rate = [500.0, 500.0]")
-    _, config, _, lib, d = _leg_case(tmp_path, "double", with_slew)
-    step = 500.0 / config.rate_hz
-    good = nominal(d, "double", ticks=30)
+@pytest.mark.parametrize("name", ["minitaur", "cartpole"])
+def test_slew_limit(tmp_path, name):
+    slew = {"minitaur": ("safe_output = [0.0, 0.0]", "slew_rate = [500.0, 500.0]", 500.0),
+            "cartpole": ("safe_output = [0.0]", "slew_rate = [200.0]", 200.0)}[name]
+    with_slew = lambda t: t.replace(slew[0], slew[0] + "\n" + slew[1])
+    _, config, _, lib, d = _build(name, "double", tmp_path, with_slew)
+    step = slew[2] / config.rate_hz
+    x = d.x_eq.copy()
+    x[: d.n] += 0.02 if name == "cartpole" else 1e-4   # a command well away from the safe output
+    good = [measurement(d, x, "double")] * 60
     outs, _ = run(lib, d, good)
     ref = ControllerStep(d)
     prev = d.safe_output
@@ -352,7 +364,7 @@ def test_slew_limit(tmp_path):
         want, st_ref = ref.step(good[k])
         assert np.all(np.abs(out - prev) <= step + 1e-12) and st == st_ref and np.allclose(out, want, atol=1e-9)
         prev = out
-    assert outs[0][1] & S.SLEW_LIMITED and not outs[-1][1] & S.SLEW_LIMITED  # ramps from 0 N m, then settles
+    assert outs[0][1] & S.SLEW_LIMITED and not outs[-1][1] & S.SLEW_LIMITED  # ramps from the safe output, settles
 
 
 def test_clamping_one_motor_changes_F_and_tau_as_stated(tmp_path):
