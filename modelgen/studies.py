@@ -78,6 +78,94 @@ class Basin:
         return float(self.converged.mean())
 
 
+N_DIRECTIONS = 16          # rays in the (gamma0, phi0 - 90) plane, every 22.5 deg
+RESOLUTION_DEG = 0.1       # bisection stops when the bracket is this narrow
+SCAN_STEP_DEG = 1.0        # the coarse scan that brackets the first failure along each ray
+PAPER_LINE_DEG = 315.0     # direction of the paper's test line (gamma0, phi0) = (e, 90 - e)
+
+
+@dataclass
+class Radii:
+    """Basin radius along rays from upright, found by bisection (grid-free). Along each ray,
+    ``radius_deg`` is the largest tested r with every scanned r' <= r converging; the first
+    failure lies within ``resolution_deg`` above it (failures thinner than SCAN_STEP_DEG
+    between scan points can be missed). A linearly unstable closed loop has radius 0."""
+    directions_deg: list
+    radius_deg: list
+    resolution_deg: float
+    r_max_deg: float
+    linearly_stable: bool
+    spectral_radius: float
+
+    @property
+    def radius_min(self) -> float:
+        return float(min(self.radius_deg))
+
+    @property
+    def radius_paper_line(self) -> float:
+        return float(self.radius_deg[self.directions_deg.index(PAPER_LINE_DEG)])
+
+    def as_dict(self) -> dict:
+        return {"radius_min_deg": round(self.radius_min, 3), "radius_paper_line_deg": round(self.radius_paper_line, 3),
+                "radius_by_direction_deg": {f"{a:g}": round(r, 3) for a, r in zip(self.directions_deg, self.radius_deg)},
+                "resolution_deg": self.resolution_deg, "r_max_deg": self.r_max_deg,
+                "linearly_stable": self.linearly_stable, "spectral_radius": round(self.spectral_radius, 9)}
+
+
+def closed_loop_spectral_radius(model, cfg, plant=None, gains=None) -> float:
+    """Spectral radius of the sampled loop: the true plant (``plant`` parameters) linearized at its
+    equilibrium, zero-order hold at the loop rate, and the gains the header uses (or the capped
+    ones), with ideal state feedback. >= 1: linearly unstable, no basin."""
+    from modelgen import lqr
+    from modelgen.build import _round, design_for
+    from modelgen.linearization import linearize
+
+    d, _, _ = design_for(model, cfg)
+    K = _round(d.K_discrete) if cfg.gains == "discrete" else _round(d.K)
+    if gains == "reduced" or cfg.apply_cap:
+        K = lqr.cap_derivative_gains(K, len(model.coordinates), cfg.derivative_gain_cap)
+    true = dict(cfg.parameters, **(plant or {}))
+    A, B, _, _ = linearize(model).numeric(true)
+    Ad, Bd = lqr.c2d(A, B, cfg.dt)
+    return float(np.max(np.abs(np.linalg.eigvals(Ad - Bd @ K))))
+
+
+def radii(model, cfg, opts: "StudyOptions", plant=None, gains=None, settings=None, l0_error=0.0,
+          r_max: float = 45.0) -> Radii:
+    """Basin radius along N_DIRECTIONS rays (the paper's line among them) to RESOLUTION_DEG."""
+    angles = [float(a) for a in np.arange(N_DIRECTIONS) * 360.0 / N_DIRECTIONS]
+    rho = closed_loop_spectral_radius(model, cfg, plant, gains)
+    if not rho < 1.0:
+        return Radii(angles, [0.0] * len(angles), RESOLUTION_DEG, r_max, False, rho)
+    prog = opts.program(model, cfg, plant, gains, settings)
+    c, s_ = np.cos(np.radians(angles)), np.sin(np.radians(angles))
+
+    def converges(r):  # r: one radius per direction
+        X = x0_grid(model, cfg, r * c, r * s_, l0_error)
+        out, _ = run_many(prog, X, seeds_for(opts.seed + 2, len(X)), opts.executor, progress=opts.progress)
+        return out == 0
+
+    # coarse scan: the first failing scan point along each ray brackets the boundary
+    scan = np.arange(SCAN_STEP_DEG, r_max + SCAN_STEP_DEG / 2, SCAN_STEP_DEG)
+    ok = np.array([converges(np.full(len(angles), r)) for r in scan])      # (len(scan), directions)
+    lo, hi = np.zeros(len(angles)), np.full(len(angles), np.inf)
+    for j in range(len(angles)):
+        fails = np.flatnonzero(~ok[:, j])
+        if fails.size:
+            hi[j] = scan[fails[0]]
+            lo[j] = scan[fails[0] - 1] if fails[0] > 0 else 0.0
+        else:
+            lo[j] = hi[j] = r_max
+    active = hi - lo > RESOLUTION_DEG
+    while np.any(active):
+        mid = np.where(active, (lo + hi) / 2, lo)
+        good = converges(np.maximum(mid, 1e-9))
+        lo = np.where(active & good, mid, lo)
+        hi = np.where(active & ~good, mid, hi)
+        active = hi - lo > RESOLUTION_DEG
+    return Radii(angles, [float(v) for v in lo], RESOLUTION_DEG, r_max, True, rho)
+
+
 def x0_grid(model, cfg, gamma0_deg, dphi0_deg, l0_error=0.0):
     """Initial states of the stance model: leg at delta (+ error), zero velocities, leg
     angle and pitch errors in degrees (coordinates named by the model's extras)."""
@@ -147,9 +235,43 @@ def _preamble(cfg, opts: StudyOptions, model) -> str:
         f"- Q = diag({', '.join(f'{v:g}' for v in np.diag(cfg.Q))}), R = diag({', '.join(f'{v:g}' for v in np.diag(cfg.R))})",
         f"- simulation: {s.t_final:g} s, RK4 with {s.substeps} substeps per period; converged = "
         f"|q - q_eq| <= {tol_q} and |q'| <= {tol_v} over the last {s.settle_time:g} s; fell = |q - q_eq| > {fall_q}",
-        f"- basin grid: {opts.grid} x {opts.grid} over +-{opts.span:g} deg of (gamma0, phi0 - 90); "
+        f"- basin grid: {opts.grid} x {opts.grid} over +-{opts.span:g} deg of (gamma0, phi0 - 90) (a picture); "
         f"diagonal (e, 90 - e) in 1 deg steps to {opts.diagonal_max:g} deg; seed {opts.seed}",
+        f"- radii: {_criteria(model, opts)['radius']}; a linearly unstable loop (closed-loop spectral radius >= 1) "
+        "has radius 0 whatever a finite simulation shows",
+        "- the paper's line (e, 90 - e) keeps the COM over the toe (delta = L/2); off it the hip torque saturates "
+        "within a few degrees, so the worst-direction radius is far smaller than the paper-line one",
     ])
+
+
+def _criteria(model, opts: StudyOptions) -> dict:
+    st = opts.settings
+    tol_q, tol_v, fall_q = st.criteria(model)
+    return {"converged": f"|q - q_eq| <= {list(tol_q)} and |q'| <= {list(tol_v)} over the last {st.settle_time:g} s "
+                         f"of {st.t_final:g} s",
+            "fell": f"|q - q_eq| > {list(fall_q)}, out of the leg's reach, or non-finite",
+            "radius": f"bisection along {N_DIRECTIONS} rays in (gamma0, phi0 - 90) from a {SCAN_STEP_DEG:g} deg scan, "
+                      f"resolution {RESOLUTION_DEG:g} deg; the paper's line (e, 90 - e) is the {PAPER_LINE_DEG:g} deg ray",
+            "linearly_stable": "spectral radius < 1 of the sampled loop (true plant linearized at its equilibrium, "
+                               "zero-order hold, the gains in use, ideal state feedback); unstable -> radius 0",
+            "map": f"{opts.grid} x {opts.grid} grid over +-{opts.span:g} deg (a picture; its area is the converging "
+                   "fraction)"}
+
+
+def _write_results(out: Path, name: str, model, opts, cases: list) -> str:
+    import json
+    (out / f"{name}.json").write_text(json.dumps({"study": name, "criteria": _criteria(model, opts), "cases": cases},
+                                                 indent=2) + "\n")
+    return f"{name}.json"
+
+
+def _radius_cells(r: Radii) -> list:
+    stable = "yes" if r.linearly_stable else f"no (spectral radius {r.spectral_radius:.6f})"
+    return [f"{r.radius_min:.1f}", f"{r.radius_paper_line:.1f}", stable]
+
+
+RADIUS_HEADER = [f"radius, worst direction (deg, +-{RESOLUTION_DEG:g})", "radius on the paper's line (deg)",
+                 "linearly stable"]
 
 
 @dataclass
@@ -160,22 +282,26 @@ class StudyResult:
 
 
 def _error_table_study(name, title, model, cfg, opts, out: Path, errors, perturb, paper, what):
-    rows, basins = [], []
+    rows, basins, cases = [], [], []
     for e in errors:
         plant = perturb(e)
         b = basin_map(model, cfg, opts, plant)
         d = diagonal(model, cfg, opts, plant)
+        r = radii(model, cfg, opts, plant)
         basins.append((f"{what} {e:g}%", b))
-        rows.append([f"{e:g}", _ic(d), _pair(paper[e]) if e in paper else "-", f"{b.radius():.1f}",
+        rows.append([f"{e:g}", _ic(d), _pair(paper[e]) if e in paper else "-", *_radius_cells(r),
                      f"{100 * b.fraction():.1f}"])
-    header = [f"{what} (%)", "largest converging (gamma0, phi0) deg, ours", "paper", "basin radius (deg)",
+        cases.append({"case": f"{what} {e:g} %", "plant": plant, **r.as_dict(), "map_converging_fraction":
+                      round(b.fraction(), 6), "paper": paper.get(e)})
+    header = [f"{what} (%)", "largest converging (gamma0, phi0) deg, ours", "paper", *RADIUS_HEADER,
               "converging cells (%)"]
     _write_csv(out / f"{name}.csv", header, rows)
+    results = _write_results(out, name, model, opts, cases)
     plots.basins(basins, title, out / f"{name}.png")
     md = [f"# {title}", "", _preamble(cfg, opts, model), "", _markdown_table(header, rows), "",
           f"![{name}]({name}.png)", ""]
     (out / f"{name}.md").write_text("\n".join(md))
-    return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png"])
+    return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", results])
 
 
 def study_table1(model, cfg, opts, out):
@@ -232,26 +358,30 @@ def study_fig2(model, cfg, opts, out):
 
 def study_gains(model, cfg, opts, out):
     name, title = "fig5_6_reduced_gains", "Fig. 5-6: unrestricted vs reduced derivative gains"
-    basins, series, rows = [], [], []
+    basins, series, rows, cases = [], [], [], []
     x0 = x0_grid(model, cfg, [4.0], [-4.0])[0]
     for label, gains in (("unrestricted LQR gains", None), (f"derivative gains capped at {cfg.derivative_gain_cap:g}",
                                                               "reduced")):
         b = basin_map(model, cfg, opts, gains=gains)
         d = diagonal(model, cfg, opts, gains=gains)
+        r = radii(model, cfg, opts, gains=gains)
         basins.append((label, b))
         tr = simulate(opts.program(model, cfg, gains=gains), x0, seed=opts.seed)
         series.append((label, tr))
-        rows.append([label, _ic(d), f"{b.radius():.1f}", f"{100 * b.fraction():.1f}", tr.outcome])
-    header = ["gains", "largest converging (gamma0, phi0) deg", "basin radius (deg)", "converging cells (%)",
-              "outcome from (4, -4) deg"]
+        rows.append([label, _ic(d) if r.linearly_stable else "none (linearly unstable)", *_radius_cells(r),
+                     f"{100 * b.fraction():.1f}", tr.outcome])
+        cases.append({"case": label, **r.as_dict(), "map_converging_fraction": round(b.fraction(), 6)})
+    header = ["gains", "largest converging (gamma0, phi0) deg", *RADIUS_HEADER, "converging cells (%)",
+              f"outcome from (4, -4) deg in {opts.settings.t_final:g} s"]
     _write_csv(out / f"{name}.csv", header, rows)
+    results = _write_results(out, name, model, opts, cases)
     plots.basins(basins, title, out / f"{name}.png")
     plots.series(series, title + ": from (gamma0, phi0 - 90) = (4, -4) deg", out / f"{name}_series.png")
     md = [f"# {title}", "", _preamble(cfg, opts, model), "",
           "Paper: with reduced gains a basin still exists but is much smaller.", "",
           _markdown_table(header, rows), "", f"![{name}]({name}.png)", "", f"![{name} series]({name}_series.png)", ""]
     (out / f"{name}.md").write_text("\n".join(md))
-    return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", f"{name}_series.png"])
+    return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", f"{name}_series.png", results])
 
 
 def study_fig7(model, cfg, opts, out):
@@ -293,25 +423,28 @@ def study_sensors(model, cfg, opts, out):
             paper_sensors(9), encoder_bits=0, encoder_useful_bits=0, velocity_filter_tau=-1.0))),
         ("paper's sensors, filtered rates", dataclasses.replace(opts.settings, sensors=paper_sensors(9))),
     ]
-    basins, rows = [], []
+    basins, rows, results_cases = [], [], []
     L1 = cfg.parameters.get("L1", 0.1)
     for label, st in cases:
         b = basin_map(model, cfg, opts, settings=st)
         d = diagonal(model, cfg, opts, settings=st)
+        r = radii(model, cfg, opts, settings=st)
         basins.append((label, b))
         sen = st.sensors
         res = f"{1000 * L1 * 2 * np.pi / 2 ** sen.encoder_useful_bits:.2f}" if sen.encoder_bits else "-"
-        rows.append([label, res, f"{sen.imu_noise_rms:g}", _ic(d), f"{b.radius():.1f}", f"{100 * b.fraction():.1f}"])
+        rows.append([label, res, f"{sen.imu_noise_rms:g}", _ic(d), *_radius_cells(r), f"{100 * b.fraction():.1f}"])
+        results_cases.append({"case": label, **r.as_dict(), "map_converging_fraction": round(b.fraction(), 6)})
     header = ["sensors", "l resolution (mm)", "IMU RMS (rad)", "largest converging (gamma0, phi0) deg",
-              "basin radius (deg)", "converging cells (%)"]
+              *RADIUS_HEADER, "converging cells (%)"]
     _write_csv(out / f"{name}.csv", header, rows)
+    results = _write_results(out, name, model, opts, results_cases)
     plots.basins(basins, title, out / f"{name}.png")
     md = [f"# {title}", "", _preamble(cfg, opts, model), "",
           "Paper 3.1.3: 9 useful encoder bits give a worst-case l resolution of 0.6 to 1.2 mm; the IMU pitch "
           "error is 0.0723 rad RMS at 10 Hz motion; filter lag limits derivative gains to about 10.", "",
           _markdown_table(header, rows), "", f"![{name}]({name}.png)", ""]
     (out / f"{name}.md").write_text("\n".join(md))
-    return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png"])
+    return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", results])
 
 
 STUDIES = {

@@ -93,3 +93,51 @@ def test_impossible_tolerances_refused():
         SimSettings(tol_q=(0.5, 2.0, 2.0)).criteria(model)
     with pytest.raises(InputError, match="positive"):
         SimSettings(tol_v=(0.1, -1, 0.1)).criteria(model)
+
+
+def test_linearly_unstable_loop_has_radius_zero():
+    """The capped ("reduced") gains destabilise the default design (report.json: eigenvalues
+    outside the unit circle); a 2 s simulation from 1 deg still looks converged, the radius
+    must not: it is 0."""
+    from modelgen.studies import closed_loop_spectral_radius, radii
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    rho = closed_loop_spectral_radius(model, cfg, gains="reduced")
+    import json
+    report = json.loads((ROOT / "generated" / "report.json").read_text())
+    assert (rho >= 1) == (not report["reduced_gains"]["stable_discrete"])
+    r = radii(model, cfg, StudyOptions(), gains="reduced")
+    assert not r.linearly_stable and r.radius_min == 0 and max(r.radius_deg) == 0
+    assert radii(model, cfg, StudyOptions()).linearly_stable
+
+
+def test_bisection_radius_agrees_with_a_fine_scan():
+    """Along the worst ray the bisection radius is within its resolution below the first
+    failure of a 0.02 deg scan."""
+    from modelgen.studies import RESOLUTION_DEG, radii, run_many, seeds_for, x0_grid
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    opts = StudyOptions()
+    r = radii(model, cfg, opts)
+    j = int(np.argmin(r.radius_deg))
+    a = np.radians(r.directions_deg[j])
+    scan = np.arange(0.02, r.radius_deg[j] + 1.0, 0.02)
+    out, _ = run_many(opts.program(model, cfg), x0_grid(model, cfg, scan * np.cos(a), scan * np.sin(a)),
+                      seeds_for(0, len(scan)))
+    first_fail = scan[np.argmax(out != 0)]
+    assert np.any(out != 0)
+    assert r.radius_deg[j] < first_fail <= r.radius_deg[j] + RESOLUTION_DEG + 0.02
+
+
+def test_table1_results_respond_to_the_mass_error(tmp_path):
+    """results.json per case: a study that ignored its parameter would give equal radii."""
+    import json
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    run_study("table1", model, cfg, StudyOptions(grid=3, diagonal_max=3), tmp_path)
+    res = json.loads((tmp_path / "table1_mass_error.json").read_text())
+    cases = {c["case"]: c for c in res["cases"]}
+    assert set(res["criteria"]) >= {"converged", "radius", "linearly_stable"}
+    zero, five = cases["mass error 0 %"], cases["mass error 5 %"]
+    assert five["plant"] == {"m": 5.25} and zero["plant"] == {"m": 5.0}
+    assert five["radius_paper_line_deg"] < zero["radius_paper_line_deg"] - 0.5
+    for c in res["cases"]:
+        assert len(c["radius_by_direction_deg"]) >= 16 and c["resolution_deg"] <= 0.1
+        assert c["radius_min_deg"] == min(c["radius_by_direction_deg"].values())
