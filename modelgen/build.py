@@ -83,12 +83,14 @@ def build_outputs(model, config) -> tuple[dict, dict]:
     gains = K_d if config.gains == "discrete" else K_c
     if config.derivative_gain_cap is not None:
         cap = config.derivative_gain_cap
-        Kc_cap = lqr.cap_derivative_gains(K_c, n, cap)
-        Kd_cap = lqr.cap_derivative_gains(K_d, n, cap)
+        Kc_cap = lqr.cap_derivative_gains(K_c, n, cap, config.derivative_cap_coordinates)
+        Kd_cap = lqr.cap_derivative_gains(K_d, n, cap, config.derivative_cap_coordinates)
         eig_c = np.linalg.eigvals(d.A - d.B @ Kc_cap)
         eig_d = np.linalg.eigvals(d.Ad - d.Bd @ Kd_cap)
         report["reduced_gains"] = {
             "derivative_gain_cap": cap,
+            "capped_rates": [model.coordinates[i].name + "_dot" for i in
+                             (config.derivative_cap_coordinates or range(n))],
             "K": Kc_cap.tolist(), "eig_closed_loop": _eig(eig_c), "stable": bool(np.all(eig_c.real < 0)),
             "K_discrete": Kd_cap.tolist(), "eig_closed_loop_discrete": _eig(eig_d),
             "stable_discrete": bool(np.all(np.abs(eig_d) < 1)),

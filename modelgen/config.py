@@ -23,7 +23,7 @@ SCHEMA = {
     "model": str,
     "parameters": dict,
     "lqr": {"Q": list, "Q_diag": list, "x_max": list, "R": list, "R_diag": list, "u_max": list,
-            "derivative_gain_cap": float, "gains": str, "apply_cap": bool},
+            "derivative_gain_cap": float, "gains": str, "apply_cap": bool, "derivative_cap_coordinates": list},
     "firmware": {"rate_hz": float, "scalar": str, "prefix": str, "u_min": list, "u_max": list,
                  "velocity_filter_tau": float},
     "leg": {"legs": int, "motor_torque_limit": float},
@@ -71,6 +71,7 @@ class Config:
     motor_torque_limit: float | None
     velocity_filter_tau: float = 0.0  # s, the header's rate estimator (0: raw differences)
     safety: Safety | None = None      # None: the defaults of _safety (gate off, hold 0, zero output)
+    derivative_cap_coordinates: tuple | None = None  # indices whose rate gains the cap clips (None: all)
     encoder: Encoder | None = None
 
     @property
@@ -236,6 +237,14 @@ def load(model: Model, text: str, where: str) -> Config:
     apply_cap = lqr.get("apply_cap", False)
     if apply_cap and cap is None:
         raise InputError(f"{where}: 'lqr.apply_cap' needs 'lqr.derivative_gain_cap'")
+    cap_coords = None
+    if "derivative_cap_coordinates" in lqr:
+        names = [q.name for q in model.coordinates]
+        given = lqr["derivative_cap_coordinates"]
+        if not given or not all(isinstance(g, str) and g in names for g in given) or len(set(given)) != len(given):
+            raise InputError(f"{where}: 'lqr.derivative_cap_coordinates' must list distinct coordinates of "
+                             f"{model.name} ({', '.join(names)})")
+        cap_coords = tuple(names.index(g) for g in given)
     gains = lqr.get("gains", "discrete")
     if gains not in ("discrete", "continuous"):
         raise InputError(f"{where}: 'lqr.gains' must be \"discrete\" or \"continuous\", got {gains!r}")
@@ -280,7 +289,8 @@ def load(model: Model, text: str, where: str) -> Config:
     encoder = _encoder(data["encoder"], model, legs, where) if "encoder" in data else None
     return Config(where, text, model.name, params, Q, R, f"Q: {q_rule}, R: {r_rule}",
                   None if cap is None else float(cap), apply_cap, gains, rate, fw["scalar"], prefix,
-                  u_min, u_max, legs, None if limit is None else float(limit), tau_f, safety, encoder)
+                  u_min, u_max, legs, None if limit is None else float(limit), tau_f, safety=safety, encoder=encoder,
+                  derivative_cap_coordinates=cap_coords)
 
 
 def measured_inputs(model: Model) -> list[str]:

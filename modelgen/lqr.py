@@ -148,8 +148,10 @@ def design(A, B, Q, R, dt) -> Design:
     return Design(A, B, Q, R, dt, K, P, E, Ad, Bd, Kd, Pd, Ed, is_controllable(A, B), kalman_rank(A, B))
 
 
-def cap_derivative_gains(K: np.ndarray, n_coordinates: int, cap: float) -> np.ndarray:
-    """Paper 3.1.3 "reduced gains": |K_ij| <= cap on the velocity columns, signs kept."""
+def cap_derivative_gains(K: np.ndarray, n_coordinates: int, cap: float, coordinates=None) -> np.ndarray:
+    """Paper 3.1.3 "reduced gains": |K_ij| <= cap on the velocity columns of ``coordinates``
+    (indices; None: every coordinate), signs kept."""
     Kc = np.array(K, dtype=float)
-    Kc[:, n_coordinates:] = np.clip(Kc[:, n_coordinates:], -cap, cap)
+    cols = [n_coordinates + i for i in (range(n_coordinates) if coordinates is None else coordinates)]
+    Kc[:, cols] = np.clip(Kc[:, cols], -cap, cap)
     return Kc

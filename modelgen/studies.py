@@ -123,7 +123,7 @@ def closed_loop_spectral_radius(model, cfg, plant=None, gains=None) -> float:
     d, _, _ = design_for(model, cfg)
     K = _round(d.K_discrete) if cfg.gains == "discrete" else _round(d.K)
     if gains == "reduced" or cfg.apply_cap:
-        K = lqr.cap_derivative_gains(K, len(model.coordinates), cfg.derivative_gain_cap)
+        K = lqr.cap_derivative_gains(K, len(model.coordinates), cfg.derivative_gain_cap, cfg.derivative_cap_coordinates)
     true = dict(cfg.parameters, **(plant or {}))
     A, B, _, _ = linearize(model).numeric(true)
     Ad, Bd = lqr.c2d(A, B, cfg.dt)

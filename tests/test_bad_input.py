@@ -19,6 +19,8 @@ CASES = {
     "malformed": (BASE + "\n[lqr\n", "malformed TOML"),
     "unknown top key": ('colour = "red"\n' + BASE, "unknown key 'colour'"),
     "unknown key in table": (BASE + '\ncolour = "red"\n', "unknown key 'encoder.colour'"),
+    "cap coordinate unknown": (edit('derivative_cap_coordinates = ["gamma", "phi"]', 'derivative_cap_coordinates = ["theta"]'),
+                               "'lqr.derivative_cap_coordinates' must list distinct coordinates of minitaur"),
     "fractional rate": (edit("rate_hz = 1000.0", "rate_hz = 999.5"), "'firmware.rate_hz' must be a whole number"),
     "max_rate length": (edit("max_rate = [167.7, 167.7, 34.9]", "max_rate = [167.7, 34.9]"),
                         "'safety.max_rate' must be a list of 3 numbers"),

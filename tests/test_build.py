@@ -126,7 +126,9 @@ def test_reduced_gains_report(tmp_path):
     rep = json.loads((tmp_path / "report.json").read_text())
     rg = rep["reduced_gains"]
     K, Kc = np.array(rep["K"]), np.array(rg["K"])
-    assert np.all(np.abs(Kc[:, 3:]) <= 10.0) and np.array_equal(Kc[:, :3], K[:, :3])
+    # the cap clips the gamma' and phi' gains (columns 4, 5); l' (column 3) keeps its gain
+    assert np.all(np.abs(Kc[:, 4:]) <= 10.0) and np.array_equal(Kc[:, :4], K[:, :4])
+    assert np.any(np.abs(K[:, 4:]) > 10.0) and np.abs(K[0, 3]) > 10.0
     A, B = np.array(rep["A"]), np.array(rep["B"])
     eig = np.linalg.eigvals(A - B @ Kc)
     assert rg["stable"] == bool(np.all(eig.real < 0))

@@ -112,3 +112,16 @@ def test_cap_derivative_gains():
     Kc = lqr.cap_derivative_gains(K, 2, 10.0)
     np.testing.assert_array_equal(Kc[:, :2], K[:, :2])
     np.testing.assert_array_equal(Kc[:, 2:], [[10.0, -10.0], [-5.0, 10.0]])
+    # only the rates of the named coordinates (the paper's gamma', phi'): coordinate 1 here
+    Kc = lqr.cap_derivative_gains(K, 2, 10.0, coordinates=(1,))
+    np.testing.assert_array_equal(Kc[:, :3], K[:, :3])
+    np.testing.assert_array_equal(Kc[:, 3], [-10.0, 10.0])
+
+
+def test_minitaur_cap_leaves_the_leg_length_rate_gain():
+    import json
+    from modelgen import ROOT
+    rg = json.loads((ROOT / "generated" / "report.json").read_text())["reduced_gains"]
+    K, Kc = json.loads((ROOT / "generated" / "report.json").read_text())["K_discrete"], rg["K_discrete"]
+    assert rg["capped_rates"] == ["gamma_dot", "phi_dot"]
+    assert Kc[0][3] == K[0][3] > 10 and abs(Kc[1][4]) <= 10 and abs(Kc[1][5]) <= 10
