@@ -40,7 +40,7 @@ def _parser() -> argparse.ArgumentParser:
         q.add_argument("--t-final", type=float, default=2.0, help="simulated time per run (s, default 2)")
         q.add_argument("--sensors", choices=["ideal", "paper"], default="ideal",
                        help="ideal sensors, or the paper's (12-bit/9 useful encoders, IMU noise, filtered rates)")
-        q.add_argument("--strict-contact", action="store_true", help="classify runs whose toe lifts off as lifted_off")
+        q.add_argument("--strict-contact", action="store_true", help="classify runs whose toe lifts off as lifted_off, or slips (|GRF_x| > mu GRF_y, mu = 0.8) as slipped")
         q.add_argument("--seed", type=int, default=2016)
 
     s_ = sub.add_parser("simulate", help="simulate one closed-loop trajectory and plot it")

@@ -25,7 +25,7 @@ import numpy as np
 from modelgen import ROOT, __version__
 from modelgen.errors import InputError
 
-OUTCOMES = ("converged", "fell", "lifted_off", "not_converged")
+OUTCOMES = ("converged", "fell", "lifted_off", "not_converged", "slipped")
 METRICS = ("t_end", "liftoff_time", "slip_time", "saturation_time", "saturated_steps", "min_normal_force")
 PLANT_PREFIX = "mg_plant"
 
@@ -60,7 +60,7 @@ class SimSettings:
     substeps: int = 2                  # RK4 steps per control period
     sensors: Sensors = field(default_factory=Sensors)
     mu: float = 0.8                    # friction coefficient for the slip check
-    strict_contact: bool = False       # liftoff makes the outcome "lifted_off"
+    strict_contact: bool = False       # liftoff makes the outcome "lifted_off", slip (|GRF_x| > mu GRF_y) "slipped"
     tol_q: tuple | None = None         # convergence: |q - q_eq| per coordinate
     tol_v: tuple | None = None         # and |q'| per coordinate, over the settle window
     settle_time: float = 0.25

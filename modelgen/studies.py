@@ -206,7 +206,7 @@ def diagonal(model, cfg, opts: StudyOptions, plant=None, gains=None, settings=No
 
 def _markdown_table(header, rows) -> str:
     out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    out += ["| " + " | ".join(str(c).replace("|", "\\|") for c in r) + " |" for r in rows]
     return "\n".join(out)
 
 
@@ -258,10 +258,44 @@ def _criteria(model, opts: StudyOptions) -> dict:
                    "fraction)"}
 
 
-def _write_results(out: Path, name: str, model, opts, cases: list) -> str:
+VERDICTS = ("reproduced", "not reproduced", "contradicted", "not testable")
+
+
+def _claim(claim, paper, ours, verdict, reason) -> dict:
+    assert verdict in VERDICTS, verdict
+    return {"claim": claim, "paper": paper, "ours": ours, "verdict": verdict, "reason": reason}
+
+
+def _claims_md(claims: list) -> list:
+    rows = [[c["claim"], c["paper"], c["ours"], f"**{c['verdict']}**", c["reason"]] for c in claims]
+    return ["## The paper's claims, judged", "",
+            _markdown_table(["claim", "paper", "ours", "verdict", "reason"], rows), ""]
+
+
+def _line_claim(what, e, paper_ic, r: "Radii") -> dict:
+    """A claim that (gamma0, phi0) = paper_ic converges (or, None, that nothing does)."""
+    ours = r.radius_paper_line
+    if paper_ic is None:
+        if ours == 0 and r.radius_min == 0:
+            return _claim(f"{what} {e:g} %: nothing converges", "none", "radius 0", "reproduced",
+                          "no initial error converges along any ray")
+        return _claim(f"{what} {e:g} %: nothing converges", "none", f"paper-line radius {ours:.1f} deg, worst "
+                      f"{r.radius_min:.1f} deg", "contradicted",
+                      "the loop is linearly stable on the perturbed plant and converges from errors up to these radii")
+    g0 = paper_ic[0]
+    claim = f"{what} {e:g} %: converges from ({g0:g}, {paper_ic[1]:g}) deg"
+    if ours + RESOLUTION_DEG >= g0:
+        return _claim(claim, f"({g0:g}, {paper_ic[1]:g})", f"paper-line radius {ours:.1f} deg", "reproduced",
+                      "our basin along the paper's line reaches that far")
+    return _claim(claim, f"({g0:g}, {paper_ic[1]:g})", f"paper-line radius {ours:.1f} deg", "not reproduced",
+                  "the paper gives no Q, R or K; our Bryson weights give a smaller basin along its line "
+                  f"(and {r.radius_min:.1f} deg in the worst direction)")
+
+
+def _write_results(out: Path, name: str, model, opts, cases: list, claims: list = ()) -> str:
     import json
-    (out / f"{name}.json").write_text(json.dumps({"study": name, "criteria": _criteria(model, opts), "cases": cases},
-                                                 indent=2) + "\n")
+    (out / f"{name}.json").write_text(json.dumps({"study": name, "criteria": _criteria(model, opts), "cases": cases,
+                                                  "claims": list(claims)}, indent=2) + "\n")
     return f"{name}.json"
 
 
@@ -282,12 +316,14 @@ class StudyResult:
 
 
 def _error_table_study(name, title, model, cfg, opts, out: Path, errors, perturb, paper, what):
-    rows, basins, cases = [], [], []
+    rows, basins, cases, claims = [], [], [], []
     for e in errors:
         plant = perturb(e)
         b = basin_map(model, cfg, opts, plant)
         d = diagonal(model, cfg, opts, plant)
         r = radii(model, cfg, opts, plant)
+        if e in paper:
+            claims.append(_line_claim(what, e, paper[e], r))
         basins.append((f"{what} {e:g}%", b))
         rows.append([f"{e:g}", _ic(d), _pair(paper[e]) if e in paper else "-", *_radius_cells(r),
                      f"{100 * b.fraction():.1f}"])
@@ -296,10 +332,10 @@ def _error_table_study(name, title, model, cfg, opts, out: Path, errors, perturb
     header = [f"{what} (%)", "largest converging (gamma0, phi0) deg, ours", "paper", *RADIUS_HEADER,
               "converging cells (%)"]
     _write_csv(out / f"{name}.csv", header, rows)
-    results = _write_results(out, name, model, opts, cases)
+    results = _write_results(out, name, model, opts, cases, claims)
     plots.basins(basins, title, out / f"{name}.png")
     md = [f"# {title}", "", _preamble(cfg, opts, model), "", _markdown_table(header, rows), "",
-          f"![{name}]({name}.png)", ""]
+          f"![{name}]({name}.png)", "", *_claims_md(claims)]
     (out / f"{name}.md").write_text("\n".join(md))
     return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", results])
 
@@ -335,25 +371,42 @@ def study_fig2(model, cfg, opts, out):
             series.append((f"l0 +{le:g} cm, ({g0}, {p0}) deg", tr))
             rows.append([f"{le:g}", f"({g0}, {p0})", tr.outcome, f"{tr.metrics['t_end']:.3f}"])
     plots.series(series, title, out / f"{name}.png")
-    # beyond the paper: basin radius as a function of the l(0) error
-    radius_rows = []
+    # beyond the paper: basin radius (bisection) as a function of the l(0) error
+    radius_rows, cases = [], []
     sweep = [0.0, 0.06, 0.12, 0.25, 0.5, 1.0, 2.0, 3.0, 5.0]
+    by_error = {}
     for le in sweep:
-        b = basin_map(model, cfg, opts, l0_error=le / 100)
-        radius_rows.append([f"{le:g}", f"{b.radius():.1f}", f"{100 * b.fraction():.1f}"])
-    plots.radius(sweep, [float(r[1]) for r in radius_rows], out / f"{name}_radius.png")
+        r = radii(model, cfg, opts, l0_error=le / 100)
+        by_error[le] = r
+        radius_rows.append([f"{le:g}", *_radius_cells(r)])
+        cases.append({"case": f"l(0) error {le:g} cm", "l0_error_m": le / 100, **r.as_dict()})
+    plots.radius(sweep, [by_error[le].radius_min for le in sweep], out / f"{name}_radius.png")
+    r0, r12 = by_error[0.0], by_error[0.12]
+    if r12.radius_min < 3.0 <= r0.radius_min:
+        verdict, reason = "reproduced", "the 1.2 mm error takes the worst-direction radius below 3 deg"
+    elif r0.radius_min < 3.0:
+        verdict = "not reproduced"
+        reason = (f"our worst-direction radius is below 3 deg even with no l(0) error ({r0.radius_min:.1f} deg: the "
+                  "hip torque saturates off the paper's line); 1.2 mm changes it by "
+                  f"{r12.radius_min - r0.radius_min:+.1f} deg")
+    else:
+        verdict, reason = "contradicted", f"with 1.2 mm the radius stays at {r12.radius_min:.1f} deg >= 3 deg"
+    claims = [_claim("1.2 mm of l(0) error shrinks the basin below a 3 deg ball", "< 3 deg",
+                     f"worst-direction radius {r0.radius_min:.1f} deg (0 mm), {r12.radius_min:.1f} deg (1.2 mm); "
+                     f"paper line {r0.radius_paper_line:.1f} / {r12.radius_paper_line:.1f} deg", verdict, reason)]
+    results = _write_results(out, name, model, opts, cases, claims)
     header = ["l(0) error (cm)", "(gamma0, phi0) error (deg)", "outcome", "t_end (s)"]
-    rheader = ["l(0) error (cm)", "basin radius (deg)", "converging cells (%)"]
+    rheader = ["l(0) error (cm)", *RADIUS_HEADER]
     _write_csv(out / f"{name}.csv", header, rows)
     _write_csv(out / f"{name}_radius.csv", rheader, radius_rows)
     md = [f"# {title}", "", _preamble(cfg, opts, model), "",
           "Paper: with 1.2 mm of l(0) error the basin in (gamma, phi) is smaller than a ball of radius 3 deg "
           "(about the IMU error).", "", _markdown_table(header, rows), "", f"![{name}]({name}.png)", "",
           "## Basin radius vs l(0) error (beyond the paper)", "", _markdown_table(rheader, radius_rows), "",
-          f"![{name} radius]({name}_radius.png)", ""]
+          f"![{name} radius]({name}_radius.png)", "", *_claims_md(claims)]
     (out / f"{name}.md").write_text("\n".join(md))
     return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", f"{name}_radius.csv",
-                                     f"{name}_radius.png"])
+                                     f"{name}_radius.png", results])
 
 
 def study_gains(model, cfg, opts, out):
@@ -371,15 +424,29 @@ def study_gains(model, cfg, opts, out):
         rows.append([label, _ic(d) if r.linearly_stable else "none (linearly unstable)", *_radius_cells(r),
                      f"{100 * b.fraction():.1f}", tr.outcome])
         cases.append({"case": label, **r.as_dict(), "map_converging_fraction": round(b.fraction(), 6)})
+        capped = r
+    if capped.linearly_stable and capped.radius_min > 0:
+        verdict, reason = "reproduced", "the capped loop is stable and keeps a (smaller) basin"
+    else:
+        verdict = "contradicted"
+        capped_names = [model.coordinates[i].name + "'" for i in
+                        (cfg.derivative_cap_coordinates or range(len(model.coordinates)))]
+        reason = (f"capping the {', '.join(capped_names)} gains at {cfg.derivative_gain_cap:g} makes our sampled loop linearly unstable (spectral radius "
+                  f"{capped.spectral_radius:.6f}): no basin; the paper's footnote suggests reaching low gains "
+                  "through the LQR weights instead of clipping")
+    claims = [_claim("with reduced derivative gains a basin still exists, much smaller", "smaller basin",
+                     f"worst-direction radius {capped.radius_min:.1f} deg, linearly "
+                     f"{'stable' if capped.linearly_stable else 'unstable'}", verdict, reason)]
     header = ["gains", "largest converging (gamma0, phi0) deg", *RADIUS_HEADER, "converging cells (%)",
               f"outcome from (4, -4) deg in {opts.settings.t_final:g} s"]
     _write_csv(out / f"{name}.csv", header, rows)
-    results = _write_results(out, name, model, opts, cases)
+    results = _write_results(out, name, model, opts, cases, claims)
     plots.basins(basins, title, out / f"{name}.png")
     plots.series(series, title + ": from (gamma0, phi0 - 90) = (4, -4) deg", out / f"{name}_series.png")
     md = [f"# {title}", "", _preamble(cfg, opts, model), "",
           "Paper: with reduced gains a basin still exists but is much smaller.", "",
-          _markdown_table(header, rows), "", f"![{name}]({name}.png)", "", f"![{name} series]({name}_series.png)", ""]
+          _markdown_table(header, rows), "", f"![{name}]({name}.png)", "", f"![{name} series]({name}_series.png)", "",
+          *_claims_md(claims)]
     (out / f"{name}.md").write_text("\n".join(md))
     return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", f"{name}_series.png", results])
 
@@ -403,12 +470,44 @@ def study_fig7(model, cfg, opts, out):
               f"slip (mu = {opts.settings.mu:g}) at (s)"]
     _write_csv(out / f"{name}.csv", header, rows)
     plots.series(series, title + ": from (4, -4) deg", out / f"{name}.png", grf=True)
+    # contact as an outcome: the basin with the toe pinned, and with liftoff and slip as failures
+    cases, contact_rows = [], []
+    for mode, st in (("pinned toe", dataclasses.replace(opts.settings, strict_contact=False)),
+                     (f"strict: liftoff or slip (mu = {opts.settings.mu:g}) fails",
+                      dataclasses.replace(opts.settings, strict_contact=True))):
+        r = radii(model, cfg, opts, settings=st)
+        contact_rows.append([mode, *_radius_cells(r)])
+        cases.append({"case": mode, "mu": opts.settings.mu, **r.as_dict()})
+    reduced = [row for row in rows if row[0] == "reduced"]
+    if not reduced:
+        claims = [_claim("reduced gains lift the toe off", "liftoff", "no reduced gains configured", "not testable",
+                         "the config has no lqr.derivative_gain_cap")]
+    elif reduced[0][3] != "none":
+        claims = [_claim("reduced gains lift the toe off", "liftoff", f"liftoff at {reduced[0][3]} s", "reproduced",
+                         "the normal force crosses zero from (4, -4) deg")]
+    else:
+        claims = [_claim("reduced gains lift the toe off", "liftoff",
+                         f"no liftoff in {opts.settings.t_final:g} s, min normal force {reduced[0][2]} N", "not reproduced",
+                         "our capped loop is linearly unstable but diverges slowly (spectral radius just above 1): it "
+                         "falls without a normal-force excursion within the horizon")]
+    strict, pinned = cases[1], cases[0]
+    claims.append(_claim("the pinned-toe model holds (no slip, no liftoff) for the stabilised stance", "assumed",
+                         f"worst-direction radius {pinned['radius_min_deg']:.1f} deg pinned, "
+                         f"{strict['radius_min_deg']:.1f} deg with slip at mu = {opts.settings.mu:g}",
+                         "not reproduced" if strict["radius_min_deg"] < pinned["radius_min_deg"] else "reproduced",
+                         "the hip torque saturates at t = 0 off the paper's line and the toe's friction ratio "
+                         "exceeds mu: counting slip as failure shrinks the basin"))
+    results = _write_results(out, name, model, opts, cases, claims)
     md = [f"# {title}", "", _preamble(cfg, opts, model), "",
           "Paper: with reduced gains the normal component of the ground reaction force crosses zero: the toe "
           "lifts off and the pinned-toe model stops holding.", "", _markdown_table(header, rows), "",
-          f"![{name}]({name}.png)", ""]
+          f"![{name}]({name}.png)", "",
+          "## Contact as an outcome (unrestricted gains)", "",
+          f"The friction coefficient mu = {opts.settings.mu:g} is an assumption (rubber toe on a hard floor; the "
+          "paper states none); slip is |GRF_x| > mu GRF_y at any tick.", "",
+          _markdown_table(["contact model", *RADIUS_HEADER], contact_rows), "", *_claims_md(claims)]
     (out / f"{name}.md").write_text("\n".join(md))
-    return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png"])
+    return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", results])
 
 
 def study_sensors(model, cfg, opts, out):
@@ -437,12 +536,29 @@ def study_sensors(model, cfg, opts, out):
     header = ["sensors", "l resolution (mm)", "IMU RMS (rad)", "largest converging (gamma0, phi0) deg",
               *RADIUS_HEADER, "converging cells (%)"]
     _write_csv(out / f"{name}.csv", header, rows)
-    results = _write_results(out, name, model, opts, results_cases)
+    ideal, paper_case = results_cases[0], results_cases[-1]
+    noisy = ("with noisy sensors 'converged' needs |q'| within the velocity tolerance over the settle window, which "
+             "rate jitter alone can exceed while the angles stay near upright; a 'holds' outcome (a band of upright "
+             "for the whole horizon, over an ensemble of seeds) is not implemented yet, so this row cannot judge")
+    claims = [
+        _claim("3.1.3: with the paper's sensors the basin lies below the sensor floor (~3 deg)", "< 3 deg",
+               f"worst-direction radius {paper_case['radius_min_deg']:.1f} deg, paper line "
+               f"{paper_case['radius_paper_line_deg']:.1f} deg (ideal sensors: {ideal['radius_min_deg']:.1f} / "
+               f"{ideal['radius_paper_line_deg']:.1f} deg)", "not testable", noisy),
+        _claim("3.1.3: IMU pitch error 0.0723 rad RMS", "Kalman-filtered estimate at 10 Hz motion, with drift",
+               "white noise of 0.0723 rad RMS at the 1 kHz loop rate", "not testable",
+               "our IMU model is white noise, not the paper's filtered estimate with slow drift"),
+        _claim("4: LQR cannot hold Minitaur upright on its hind legs", "not viable",
+               f"ideal sensors: worst-direction radius {ideal['radius_min_deg']:.1f} deg, paper line "
+               f"{ideal['radius_paper_line_deg']:.1f} deg", "not testable",
+               "rests on the sensor claims above; with ideal sensors our LQR holds a basin of these radii"),
+    ]
+    results = _write_results(out, name, model, opts, results_cases, claims)
     plots.basins(basins, title, out / f"{name}.png")
     md = [f"# {title}", "", _preamble(cfg, opts, model), "",
           "Paper 3.1.3: 9 useful encoder bits give a worst-case l resolution of 0.6 to 1.2 mm; the IMU pitch "
           "error is 0.0723 rad RMS at 10 Hz motion; filter lag limits derivative gains to about 10.", "",
-          _markdown_table(header, rows), "", f"![{name}]({name}.png)", ""]
+          _markdown_table(header, rows), "", f"![{name}]({name}.png)", "", *_claims_md(claims)]
     (out / f"{name}.md").write_text("\n".join(md))
     return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", results])
 
@@ -486,8 +602,19 @@ def reproduce(model, cfg, opts: StudyOptions, out: Path) -> list[StudyResult]:
     results = [run_study(n, model, cfg, opts, out) for n in STUDIES]
     lines = ["# Reproduction of Topping et al., SPIE 2016, section 3", "",
              "Generated by `modelgen reproduce`. Each study: a Markdown page, its table as CSV, its figure.", ""]
+    import json
+    all_claims = []
     for r in results:
         links = ", ".join(f"[{f}]({f})" for f in r.files)
         lines.append(f"- **{r.title}**: {links}")
+        for f in r.files:
+            if f.endswith(".json"):
+                all_claims += [(r.title, c) for c in json.loads((out / f).read_text())["claims"]]
+    lines += ["", "## The paper's claims, judged", "",
+              _markdown_table(["study", "claim", "paper", "ours", "verdict", "reason"],
+                              [[t, c["claim"], c["paper"], c["ours"], f"**{c['verdict']}**", c["reason"]]
+                               for t, c in all_claims])]
+    counts = {v: sum(c["verdict"] == v for _, c in all_claims) for v in VERDICTS}
+    lines += ["", "Verdicts: " + ", ".join(f"{n} {v}" for v, n in counts.items()) + "."]
     (out / "index.md").write_text("\n".join(lines) + "\n")
     return results

@@ -43,6 +43,7 @@ def test_cli_study_and_reproduce(tmp_path):
     r = run("reproduce", "--grid", "3", "--out", str(tmp_path / "r"), "--workers", "2", "--t-final", "1.0")
     assert r.returncode == 0, r.stderr
     index = (tmp_path / "r" / "index.md").read_text()
+    assert "## The paper's claims, judged" in index and "Verdicts:" in index
     for name in ("table1_mass_error", "table2_leg_error", "fig2_leg_length_error", "fig5_6_reduced_gains",
                  "fig7_ground_reaction", "sensors"):
         assert f"({name}.md)" in index and (tmp_path / "r" / f"{name}.png").is_file()
@@ -141,3 +142,24 @@ def test_table1_results_respond_to_the_mass_error(tmp_path):
     for c in res["cases"]:
         assert len(c["radius_by_direction_deg"]) >= 16 and c["resolution_deg"] <= 0.1
         assert c["radius_min_deg"] == min(c["radius_by_direction_deg"].values())
+
+
+def test_every_study_judges_its_claims(tmp_path):
+    """Each study's results.json lists claims with a verdict and a reason; Table 1's 5 % claim
+    ("nothing converges") is judged from our radius, not copied."""
+    import json
+    from modelgen.studies import VERDICTS
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    opts = StudyOptions(grid=3, diagonal_max=3)
+    for name in ("table1", "gains", "fig7"):
+        res = run_study(name, model, cfg, opts, tmp_path)
+        data = json.loads((tmp_path / next(f for f in res.files if f.endswith(".json"))).read_text())
+        assert data["claims"] and all(c["verdict"] in VERDICTS and c["reason"] for c in data["claims"])
+        md = (tmp_path / res.files[0]).read_text()
+        assert "## The paper's claims, judged" in md
+    t1 = json.loads((tmp_path / "table1_mass_error.json").read_text())
+    five = next(c for c in t1["claims"] if c["claim"].startswith("mass error 5 %"))
+    case = next(c for c in t1["cases"] if c["case"] == "mass error 5 %")
+    assert five["verdict"] == ("contradicted" if case["radius_paper_line_deg"] > 0 else "reproduced")
+    gains = json.loads((tmp_path / "fig5_6_reduced_gains.json").read_text())
+    assert gains["claims"][0]["verdict"] == "contradicted"  # the capped loop is linearly unstable
