@@ -409,6 +409,20 @@ def study_fig2(model, cfg, opts, out):
                                      f"{name}_radius.png", results])
 
 
+def weights_for_the_cap(model, cfg, scales=tuple(10.0 ** k for k in range(0, 9))) -> list:
+    """The paper's footnote: lower derivative gains "by adjustment of the LQR cost structure".
+    Scale R by each factor and record the largest gain on the capped rates (and the loop's
+    spectral radius); as R grows the gains tend to the minimum-energy stabilizer's."""
+    from modelgen.build import design_for
+    cols = [len(model.coordinates) + i for i in (cfg.derivative_cap_coordinates or range(len(model.coordinates)))]
+    rows = []
+    for sc in scales:
+        d, _, _ = design_for(model, dataclasses.replace(cfg, R=cfg.R * sc))
+        rho = float(np.max(np.abs(np.linalg.eigvals(d.Ad - d.Bd @ d.K_discrete))))
+        rows.append((sc, float(np.max(np.abs(d.K_discrete[:, cols]))), rho))
+    return rows
+
+
 def study_gains(model, cfg, opts, out):
     name, title = "fig5_6_reduced_gains", "Fig. 5-6: unrestricted vs reduced derivative gains"
     basins, series, rows, cases = [], [], [], []
@@ -437,6 +451,15 @@ def study_gains(model, cfg, opts, out):
     claims = [_claim("with reduced derivative gains a basin still exists, much smaller", "smaller basin",
                      f"worst-direction radius {capped.radius_min:.1f} deg, linearly "
                      f"{'stable' if capped.linearly_stable else 'unstable'}", verdict, reason)]
+    weights = weights_for_the_cap(model, cfg)
+    reach = [w for w in weights if w[1] <= cfg.derivative_gain_cap]
+    wrows = [[f"{sc:g}", f"{g:.2f}", f"{rho:.6f}"] for sc, g, rho in weights]
+    claims.append(_claim("footnote: lower derivative gains can be reached through the LQR cost", f"gains <= "
+                         f"{cfg.derivative_gain_cap:g}", f"largest capped-rate gain {weights[-1][1]:.1f} at R x "
+                         f"{weights[-1][0]:g}", "reproduced" if reach else "not reproduced",
+                         f"R x {reach[0][0]:g} brings them under the cap" if reach else
+                         "scaling R lowers them only to the minimum-energy stabilizer's gains, which stay above the "
+                         "cap (other Q structures are not searched)"))
     header = ["gains", "largest converging (gamma0, phi0) deg", *RADIUS_HEADER, "converging cells (%)",
               f"outcome from (4, -4) deg in {opts.settings.t_final:g} s"]
     _write_csv(out / f"{name}.csv", header, rows)
@@ -446,6 +469,8 @@ def study_gains(model, cfg, opts, out):
     md = [f"# {title}", "", _preamble(cfg, opts, model), "",
           "Paper: with reduced gains a basin still exists but is much smaller.", "",
           _markdown_table(header, rows), "", f"![{name}]({name}.png)", "", f"![{name} series]({name}_series.png)", "",
+          "## Lower gains through the weights (R scaled)", "",
+          _markdown_table(["R scale", "largest gain on the capped rates", "discrete spectral radius"], wrows), "",
           *_claims_md(claims)]
     (out / f"{name}.md").write_text("\n".join(md))
     return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", f"{name}_series.png", results])

@@ -163,3 +163,15 @@ def test_every_study_judges_its_claims(tmp_path):
     assert five["verdict"] == ("contradicted" if case["radius_paper_line_deg"] > 0 else "reproduced")
     gains = json.loads((tmp_path / "fig5_6_reduced_gains.json").read_text())
     assert gains["claims"][0]["verdict"] == "contradicted"  # the capped loop is linearly unstable
+
+
+def test_weights_cannot_reach_the_cap_by_scaling_R():
+    """As R grows the LQR gains tend to the minimum-energy stabilizer: for the Minitaur its
+    gamma', phi' gains stay above 10, each design stays stable, and the gains decrease."""
+    from modelgen.studies import weights_for_the_cap
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    rows = weights_for_the_cap(model, cfg, scales=(1.0, 1e3, 1e6, 1e8))
+    gains = [g for _, g, _ in rows]
+    assert all(a > b for a, b in zip(gains, gains[1:])) and gains[-1] > 10.0
+    assert abs(gains[-1] - gains[-2]) < 0.01 * gains[-1]  # converged: the limit, not a slow descent
+    assert all(rho < 1 for *_, rho in rows)
