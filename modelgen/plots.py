@@ -10,7 +10,7 @@ import numpy as np
 from modelgen.simulation import OUTCOMES
 
 COLORS = {"converged": "#2e8b57", "fell": "#c0392b", "lifted_off": "#e67e22", "not_converged": "#9e9e9e",
-          "slipped": "#8e44ad"}
+          "slipped": "#8e44ad", "holds": "#7fb3d5"}
 
 
 def basins(basins: list, title: str, path: Path, mark_diagonal=True):

@@ -78,6 +78,10 @@ class Basin:
         return float(self.converged.mean())
 
 
+CONVERGED_TEXT = ("converged = the state stays for the settle window inside the level set V = dx' P dx <= "
+                  "0.25 c around the closed loop's equilibrium on the true plant (P: Lyapunov matrix of the "
+                  "sampled linear loop; c: the largest level where the linear law is inside the input and motor "
+                  "limits); a linearly unstable loop never converges")
 N_DIRECTIONS = 16          # rays in the (gamma0, phi0 - 90) plane, every 22.5 deg
 RESOLUTION_DEG = 0.1       # bisection stops when the bracket is this narrow
 SCAN_STEP_DEG = 1.0        # the coarse scan that brackets the first failure along each ray
@@ -113,29 +117,29 @@ class Radii:
 
 
 def closed_loop_spectral_radius(model, cfg, plant=None, gains=None) -> float:
-    """Spectral radius of the sampled loop: the true plant (``plant`` parameters) linearized at its
-    equilibrium, zero-order hold at the loop rate, and the gains the header uses (or the capped
-    ones), with ideal state feedback. >= 1: linearly unstable, no basin."""
-    from modelgen import lqr
-    from modelgen.build import _round, design_for
-    from modelgen.linearization import linearize
+    """Spectral radius of the sampled loop as the simulation closes it: the true plant
+    (``plant`` parameters) linearized at the closed loop's equilibrium, zero-order hold, the
+    gains in use (or the capped ones), the firmware's view through the nominal 5-bar
+    (simulation.certificate). >= 1 (or no equilibrium): linearly unstable, no basin."""
+    from modelgen.build import build_outputs
+    from modelgen.simulation import certificate
 
-    d, _, _ = design_for(model, cfg)
-    K = _round(d.K_discrete) if cfg.gains == "discrete" else _round(d.K)
-    if gains == "reduced" or cfg.apply_cap:
-        K = lqr.cap_derivative_gains(K, len(model.coordinates), cfg.derivative_gain_cap, cfg.derivative_cap_coordinates)
-    true = dict(cfg.parameters, **(plant or {}))
-    A, B, _, _ = linearize(model).numeric(true)
-    Ad, Bd = lqr.c2d(A, B, cfg.dt)
-    return float(np.max(np.abs(np.linalg.eigvals(Ad - Bd @ K))))
+    if gains == "reduced":
+        cfg = dataclasses.replace(cfg, apply_cap=True)
+    _, report = build_outputs(model, cfg)
+    rho = certificate(model, cfg, report, dict(cfg.parameters, **(plant or {}))).spectral_radius
+    return float(rho) if np.isfinite(rho) else float("inf")
 
 
 def radii(model, cfg, opts: "StudyOptions", plant=None, gains=None, settings=None, l0_error=0.0,
-          r_max: float = 45.0) -> Radii:
-    """Basin radius along N_DIRECTIONS rays (the paper's line among them) to RESOLUTION_DEG."""
+          r_max: float = 45.0, accept=("converged",)) -> Radii:
+    """Basin radius along N_DIRECTIONS rays (the paper's line among them) to RESOLUTION_DEG;
+    a run succeeds if its outcome is in ``accept`` (with noisy sensors: also "holds")."""
+    from modelgen.simulation import OUTCOMES
+    codes = [OUTCOMES.index(a) for a in accept]
     angles = [float(a) for a in np.arange(N_DIRECTIONS) * 360.0 / N_DIRECTIONS]
     rho = closed_loop_spectral_radius(model, cfg, plant, gains)
-    if not rho < 1.0:
+    if not rho < 1.0 and "holds" not in accept:
         return Radii(angles, [0.0] * len(angles), RESOLUTION_DEG, r_max, False, rho)
     prog = opts.program(model, cfg, plant, gains, settings)
     c, s_ = np.cos(np.radians(angles)), np.sin(np.radians(angles))
@@ -143,7 +147,7 @@ def radii(model, cfg, opts: "StudyOptions", plant=None, gains=None, settings=Non
     def converges(r):  # r: one radius per direction
         X = x0_grid(model, cfg, r * c, r * s_, l0_error)
         out, _ = run_many(prog, X, seeds_for(opts.seed + 2, len(X)), opts.executor, progress=opts.progress)
-        return out == 0
+        return np.isin(out, codes)
 
     # coarse scan: the first failing scan point along each ray brackets the boundary
     scan = np.arange(SCAN_STEP_DEG, r_max + SCAN_STEP_DEG / 2, SCAN_STEP_DEG)
@@ -163,7 +167,7 @@ def radii(model, cfg, opts: "StudyOptions", plant=None, gains=None, settings=Non
         lo = np.where(active & good, mid, lo)
         hi = np.where(active & ~good, mid, hi)
         active = hi - lo > RESOLUTION_DEG
-    return Radii(angles, [float(v) for v in lo], RESOLUTION_DEG, r_max, True, rho)
+    return Radii(angles, [float(v) for v in lo], RESOLUTION_DEG, r_max, bool(rho < 1.0), rho)
 
 
 def x0_grid(model, cfg, gamma0_deg, dphi0_deg, l0_error=0.0):
@@ -233,8 +237,9 @@ def _preamble(cfg, opts: StudyOptions, model) -> str:
         f"- controller: `{cfg.source}` ({cfg.gains} gains, {cfg.scalar} firmware header in the loop at "
         f"{cfg.rate_hz:g} Hz); weights {cfg.weights_rule}",
         f"- Q = diag({', '.join(f'{v:g}' for v in np.diag(cfg.Q))}), R = diag({', '.join(f'{v:g}' for v in np.diag(cfg.R))})",
-        f"- simulation: {s.t_final:g} s, RK4 with {s.substeps} substeps per period; converged = "
-        f"|q - q_eq| <= {tol_q} and |q'| <= {tol_v} over the last {s.settle_time:g} s; fell = |q - q_eq| > {fall_q}",
+        f"- simulation: up to {s.t_final:g} s, RK4 with {s.substeps} substeps per period; {CONVERGED_TEXT} "
+        f"(the run stops once decided); holds = angles within {tol_q} rad of upright over the last "
+        f"{s.settle_time:g} s without converging; fell = |q - q_eq| > {fall_q}",
         f"- basin grid: {opts.grid} x {opts.grid} over +-{opts.span:g} deg of (gamma0, phi0 - 90) (a picture); "
         f"diagonal (e, 90 - e) in 1 deg steps to {opts.diagonal_max:g} deg; seed {opts.seed}",
         f"- radii: {_criteria(model, opts)['radius']}; a linearly unstable loop (closed-loop spectral radius >= 1) "
@@ -247,13 +252,14 @@ def _preamble(cfg, opts: StudyOptions, model) -> str:
 def _criteria(model, opts: StudyOptions) -> dict:
     st = opts.settings
     tol_q, tol_v, fall_q = st.criteria(model)
-    return {"converged": f"|q - q_eq| <= {list(tol_q)} and |q'| <= {list(tol_v)} over the last {st.settle_time:g} s "
-                         f"of {st.t_final:g} s",
+    return {"converged": CONVERGED_TEXT + f", decided within {st.t_final:g} s",
+            "holds": f"not converged, angles within {list(tol_q)} rad of upright over the last {st.settle_time:g} s",
             "fell": f"|q - q_eq| > {list(fall_q)}, out of the leg's reach, or non-finite",
             "radius": f"bisection along {N_DIRECTIONS} rays in (gamma0, phi0 - 90) from a {SCAN_STEP_DEG:g} deg scan, "
                       f"resolution {RESOLUTION_DEG:g} deg; the paper's line (e, 90 - e) is the {PAPER_LINE_DEG:g} deg ray",
-            "linearly_stable": "spectral radius < 1 of the sampled loop (true plant linearized at its equilibrium, "
-                               "zero-order hold, the gains in use, ideal state feedback); unstable -> radius 0",
+            "linearly_stable": "spectral radius < 1 of the sampled loop (true plant linearized at the closed loop's "
+                               "equilibrium, zero-order hold, the gains in use, the firmware's view through the "
+                               "nominal 5-bar, ideal rates); unstable -> radius 0",
             "map": f"{opts.grid} x {opts.grid} grid over +-{opts.span:g} deg (a picture; its area is the converging "
                    "fraction)"}
 
@@ -284,6 +290,10 @@ def _line_claim(what, e, paper_ic, r: "Radii") -> dict:
                       "the loop is linearly stable on the perturbed plant and converges from errors up to these radii")
     g0 = paper_ic[0]
     claim = f"{what} {e:g} %: converges from ({g0:g}, {paper_ic[1]:g}) deg"
+    if not r.linearly_stable:
+        return _claim(claim, f"({g0:g}, {paper_ic[1]:g})", "no basin: linearly unstable", "contradicted",
+                      f"on this plant our sampled loop has spectral radius {r.spectral_radius:.4f} >= 1 (the "
+                      "firmware reads and drives the leg through the nominal 5-bar)")
     if ours + RESOLUTION_DEG >= g0:
         return _claim(claim, f"({g0:g}, {paper_ic[1]:g})", f"paper-line radius {ours:.1f} deg", "reproduced",
                       "our basin along the paper's line reaches that far")
@@ -553,30 +563,37 @@ def study_sensors(model, cfg, opts, out):
         b = basin_map(model, cfg, opts, settings=st)
         d = diagonal(model, cfg, opts, settings=st)
         r = radii(model, cfg, opts, settings=st)
+        rh = radii(model, cfg, opts, settings=st, accept=("converged", "holds"))
         basins.append((label, b))
         sen = st.sensors
         res = f"{1000 * L1 * 2 * np.pi / 2 ** sen.encoder_useful_bits:.2f}" if sen.encoder_bits else "-"
-        rows.append([label, res, f"{sen.imu_noise_rms:g}", _ic(d), *_radius_cells(r), f"{100 * b.fraction():.1f}"])
-        results_cases.append({"case": label, **r.as_dict(), "map_converging_fraction": round(b.fraction(), 6)})
+        rows.append([label, res, f"{sen.imu_noise_rms:g}", _ic(d), *_radius_cells(r), f"{rh.radius_min:.1f}",
+                     f"{100 * b.fraction():.1f}"])
+        results_cases.append({"case": label, **r.as_dict(), "holds_radius_min_deg": round(rh.radius_min, 3),
+                              "holds_radius_paper_line_deg": round(rh.radius_paper_line, 3),
+                              "map_converging_fraction": round(b.fraction(), 6)})
     header = ["sensors", "l resolution (mm)", "IMU RMS (rad)", "largest converging (gamma0, phi0) deg",
-              *RADIUS_HEADER, "converging cells (%)"]
+              *RADIUS_HEADER, "converged-or-holds radius, worst direction (deg)", "converging cells (%)"]
     _write_csv(out / f"{name}.csv", header, rows)
     ideal, paper_case = results_cases[0], results_cases[-1]
-    noisy = ("with noisy sensors 'converged' needs |q'| within the velocity tolerance over the settle window, which "
-             "rate jitter alone can exceed while the angles stay near upright; a 'holds' outcome (a band of upright "
-             "for the whole horizon, over an ensemble of seeds) is not implemented yet, so this row cannot judge")
+    hold = paper_case["holds_radius_min_deg"]
+    floor = ("reproduced" if hold < 3.0 else "contradicted",
+             f"with noise the state never settles into the convergence set, so the basin here is where the angles "
+             f"stay within tol_q of upright (outcome 'holds'); one noise seed per initial error, not an ensemble "
+             f"(a probability is not computed yet): worst direction {hold:.1f} deg")
     claims = [
         _claim("3.1.3: with the paper's sensors the basin lies below the sensor floor (~3 deg)", "< 3 deg",
-               f"worst-direction radius {paper_case['radius_min_deg']:.1f} deg, paper line "
-               f"{paper_case['radius_paper_line_deg']:.1f} deg (ideal sensors: {ideal['radius_min_deg']:.1f} / "
-               f"{ideal['radius_paper_line_deg']:.1f} deg)", "not testable", noisy),
+               f"converged-or-holds radius {hold:.1f} deg worst direction, "
+               f"{paper_case['holds_radius_paper_line_deg']:.1f} deg on the paper's line (ideal sensors, converged: "
+               f"{ideal['radius_min_deg']:.1f} / {ideal['radius_paper_line_deg']:.1f} deg)", *floor),
         _claim("3.1.3: IMU pitch error 0.0723 rad RMS", "Kalman-filtered estimate at 10 Hz motion, with drift",
                "white noise of 0.0723 rad RMS at the 1 kHz loop rate", "not testable",
                "our IMU model is white noise, not the paper's filtered estimate with slow drift"),
         _claim("4: LQR cannot hold Minitaur upright on its hind legs", "not viable",
-               f"ideal sensors: worst-direction radius {ideal['radius_min_deg']:.1f} deg, paper line "
-               f"{ideal['radius_paper_line_deg']:.1f} deg", "not testable",
-               "rests on the sensor claims above; with ideal sensors our LQR holds a basin of these radii"),
+               f"paper's sensors: holds from up to {hold:.1f} deg (worst direction); ideal sensors: converges from "
+               f"{ideal['radius_min_deg']:.1f} deg", "not testable",
+               "'cannot hold' depends on the sensor and IMU models (white noise here, the paper's is a filtered "
+               "estimate) and on a single seed; with ideal sensors our LQR holds a basin of these radii"),
     ]
     results = _write_results(out, name, model, opts, results_cases, claims)
     plots.basins(basins, title, out / f"{name}.png")

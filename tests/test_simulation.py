@@ -6,7 +6,7 @@ import pytest
 import scipy.integrate as si
 import sympy as sp
 
-from modelgen import models
+from modelgen import ROOT, models
 from modelgen.build import build_outputs
 from modelgen.config import builtin
 from modelgen.numerics import casadi_model
@@ -174,3 +174,63 @@ def test_dask_local_cluster_bit_for_bit(minitaur):
         o2, m2 = run_many(prog, X, seeds, client.get_executor(), chunk=5)
     np.testing.assert_array_equal(o1, o2)
     np.testing.assert_array_equal(m1, m2)
+
+
+def test_convergence_certificate_is_what_it_says():
+    """P solves the sampled loop's Lyapunov equation; on the level set c/0.25 the linear law
+    stays inside the input and motor limits (checked at 2000 boundary points)."""
+    import json
+    from modelgen import lqr
+    from modelgen.kinematics import FiveBarLeg
+    from modelgen.simulation import CONVERGED_LEVEL, certificate
+    from modelgen.linearization import linearize
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    report = json.loads((ROOT / "generated" / "report.json").read_text())
+    cert = certificate(model, cfg, report, cfg.parameters)
+    K = np.array(report["K_discrete"])
+    A, B, x_eq, u_eq = linearize(model).numeric(cfg.parameters)
+    Ad, Bd = lqr.c2d(A, B, cfg.dt)
+    Acl = Ad - Bd @ K
+    assert np.allclose(cert.x_ss, x_eq, atol=1e-9)  # nominal plant: the equilibrium is upright
+    res = Acl.T @ cert.P @ Acl - cert.P + cfg.Q + K.T @ cfg.R @ K
+    assert np.max(np.abs(res)) < 1e-6 * np.max(np.abs(cert.P))
+    c = cert.level / CONVERGED_LEVEL
+    rng = np.random.default_rng(0)
+    L = np.linalg.cholesky(np.linalg.inv(cert.P))
+    leg = FiveBarLeg(0.1, 0.2)
+    worst = 0.0
+    for _ in range(2000):
+        z = rng.normal(size=6)
+        dx = L @ (z / np.linalg.norm(z)) * np.sqrt(c)  # dx' P dx = c
+        assert dx @ cert.P @ dx == pytest.approx(c, rel=1e-9)
+        u = u_eq - K @ dx
+        mt = np.ravel(leg.motor_torques_numeric(u[0], u[1], x_eq[0], legs=2))
+        worst = max(worst, np.max(np.abs(mt)) / cfg.motor_torque_limit, np.max(u / cfg.u_max))
+        assert np.all(u >= cfg.u_min - 1e-9) and np.all(u <= cfg.u_max + 1e-9)
+        assert np.all(np.abs(mt) <= cfg.motor_torque_limit + 1e-9)
+    assert worst > 0.95  # the level is the largest such: some boundary point is at a limit
+
+
+def test_unstable_loop_never_converges_and_stable_one_does():
+    """From (1, -1) deg the capped loop (linearly unstable) looks settled after 2 s under the old
+    tolerance test; now it is never 'converged', even over 10 s. The nominal loop converges
+    inside the certified set, and a 5 % mass error converges to its own offset equilibrium."""
+    from modelgen.simulation import certificate
+    from modelgen.studies import x0_grid
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    x0 = x0_grid(model, cfg, [1.0], [-1.0])[0]
+    for t_final in (2.0, 10.0):
+        tr = simulate(program(model, cfg, settings=SimSettings(t_final=t_final), controller_gains="reduced"), x0)
+        assert tr.outcome in ("holds", "not_converged", "fell"), tr.outcome
+    tr = simulate(program(model, cfg), x0)
+    assert tr.outcome == "converged" and 0 < tr.metrics["decided_time"] < 2.0
+    prog = program(model, cfg, {"m": 5.25})
+    tr = simulate(prog, x0)
+    assert tr.outcome == "converged"
+    import json
+    report = json.loads((ROOT / "generated" / "report.json").read_text())
+    cert = certificate(model, cfg, report, dict(cfg.parameters, m=5.25))
+    K_l = report["K_discrete"][0][0]
+    # a heavier body compresses the leg until K_l (delta - l) makes up the missing 0.25 kg x g
+    assert cert.x_ss[0] - 0.2 == pytest.approx(-0.25 * 9.81 / K_l, rel=0.05)
+    assert tr.x[-1][0] == pytest.approx(cert.x_ss[0], abs=2e-4)
