@@ -545,6 +545,32 @@ def study_fig7(model, cfg, opts, out):
     return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", results])
 
 
+ENSEMBLE = 40                      # seeds per initial error in a noisy case
+ENSEMBLE_ERRORS_DEG = (0.0, 0.5, 1.0, 2.0)
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple:
+    """95 % Wilson score interval of a binomial proportion k / n."""
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def ensemble(model, cfg, opts, settings, direction_deg: float, errors_deg=ENSEMBLE_ERRORS_DEG,
+             n: int = ENSEMBLE, accept=("converged", "holds")) -> list:
+    """Probability that a run from each initial error along a ray ends in ``accept``, over n
+    noise seeds, with its 95 % Wilson interval: [(error, k, n, p, lo, hi)]."""
+    from modelgen.simulation import OUTCOMES
+    prog = opts.program(model, cfg, settings=settings)
+    a = np.radians(direction_deg)
+    errs = np.repeat(np.asarray(errors_deg, float), n)
+    X = x0_grid(model, cfg, errs * np.cos(a), errs * np.sin(a))
+    out, _ = run_many(prog, X, seeds_for(opts.seed + 3, len(X)), opts.executor, progress=opts.progress)
+    ok = np.isin(out, [OUTCOMES.index(o) for o in accept]).reshape(len(errors_deg), n)
+    return [(float(e), int(k), n, k / n, *wilson(int(k), n)) for e, k in zip(errors_deg, ok.sum(axis=1))]
+
+
 def study_sensors(model, cfg, opts, out):
     name, title = "sensors", "Sensor study: quantized encoders and IMU noise"
     cases = [
@@ -575,12 +601,24 @@ def study_sensors(model, cfg, opts, out):
     header = ["sensors", "l resolution (mm)", "IMU RMS (rad)", "largest converging (gamma0, phi0) deg",
               *RADIUS_HEADER, "converged-or-holds radius, worst direction (deg)", "converging cells (%)"]
     _write_csv(out / f"{name}.csv", header, rows)
+    # noisy cases: an ensemble of seeds per initial error, along the worst ray of the ideal case
+    worst_dir = min(zip(results_cases[0]["radius_by_direction_deg"].values(),
+                        (float(k) for k in results_cases[0]["radius_by_direction_deg"])))[1]
+    ens_rows = []
+    for (label, st), case in zip(cases, results_cases):
+        if st.sensors.imu_noise_rms > 0 or st.sensors.encoder_useful_bits < st.sensors.encoder_bits:
+            rows_e = ensemble(model, cfg, opts, st, worst_dir)
+            case["ensemble"] = {"direction_deg": worst_dir, "accept": ["converged", "holds"], "rows": [
+                {"error_deg": e, "successes": k, "seeds": n_, "probability": round(p_, 4),
+                 "wilson95": [round(lo, 4), round(hi, 4)]} for e, k, n_, p_, lo, hi in rows_e]}
+            ens_rows += [[label, f"{e:g}", f"{k}/{n_}", f"{p_:.2f} [{lo:.2f}, {hi:.2f}]"]
+                         for e, k, n_, p_, lo, hi in rows_e]
     ideal, paper_case = results_cases[0], results_cases[-1]
     hold = paper_case["holds_radius_min_deg"]
     floor = ("reproduced" if hold < 3.0 else "contradicted",
              f"with noise the state never settles into the convergence set, so the basin here is where the angles "
-             f"stay within tol_q of upright (outcome 'holds'); one noise seed per initial error, not an ensemble "
-             f"(a probability is not computed yet): worst direction {hold:.1f} deg")
+             f"stay within tol_q of upright (outcome 'holds'), one seed per bisection step; the ensemble table "
+             f"gives the probability over {ENSEMBLE} seeds: worst direction {hold:.1f} deg")
     claims = [
         _claim("3.1.3: with the paper's sensors the basin lies below the sensor floor (~3 deg)", "< 3 deg",
                f"converged-or-holds radius {hold:.1f} deg worst direction, "
@@ -593,14 +631,16 @@ def study_sensors(model, cfg, opts, out):
                f"paper's sensors: holds from up to {hold:.1f} deg (worst direction); ideal sensors: converges from "
                f"{ideal['radius_min_deg']:.1f} deg", "not testable",
                "'cannot hold' depends on the sensor and IMU models (white noise here, the paper's is a filtered "
-               "estimate) and on a single seed; with ideal sensors our LQR holds a basin of these radii"),
+               "estimate); with ideal sensors our LQR holds a basin of these radii"),
     ]
     results = _write_results(out, name, model, opts, results_cases, claims)
     plots.basins(basins, title, out / f"{name}.png")
     md = [f"# {title}", "", _preamble(cfg, opts, model), "",
           "Paper 3.1.3: 9 useful encoder bits give a worst-case l resolution of 0.6 to 1.2 mm; the IMU pitch "
           "error is 0.0723 rad RMS at 10 Hz motion; filter lag limits derivative gains to about 10.", "",
-          _markdown_table(header, rows), "", f"![{name}]({name}.png)", "", *_claims_md(claims)]
+          _markdown_table(header, rows), "", f"![{name}]({name}.png)", "", f"## Noisy cases: probability over {ENSEMBLE} seeds (ray {worst_dir:g} deg, the ideal case's worst)", "",
+          _markdown_table(["sensors", "initial error (deg)", "converged or holds", "probability [95 % Wilson]"],
+                          ens_rows), "", *_claims_md(claims)]
     (out / f"{name}.md").write_text("\n".join(md))
     return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", results])
 

@@ -175,3 +175,24 @@ def test_weights_cannot_reach_the_cap_by_scaling_R():
     assert all(a > b for a, b in zip(gains, gains[1:])) and gains[-1] > 10.0
     assert abs(gains[-1] - gains[-2]) < 0.01 * gains[-1]  # converged: the limit, not a slow descent
     assert all(rho < 1 for *_, rho in rows)
+
+
+def test_wilson_interval_matches_scipy():
+    from scipy.stats import binomtest
+    from modelgen.studies import wilson
+    for k, n in ((0, 40), (3, 40), (20, 40), (40, 40), (7, 13)):
+        ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+        assert wilson(k, n) == pytest.approx((ci.low, ci.high), abs=2e-4)
+
+
+def test_noisy_ensemble_reports_probabilities():
+    """Quantized encoders (9 useful bits): the robot holds from small errors for every seed and
+    falls from large ones; the probabilities come from 40 seeds per initial error."""
+    from modelgen.simulation import SimSettings, paper_sensors
+    import dataclasses
+    from modelgen.studies import ensemble
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    st = SimSettings(sensors=dataclasses.replace(paper_sensors(9), imu_noise_rms=0.0, velocity_filter_tau=-1.0))
+    rows = ensemble(model, cfg, StudyOptions(), st, 45.0, errors_deg=(0.5, 10.0))
+    (e0, k0, n0, p0, lo0, hi0), (e1, k1, n1, p1, lo1, hi1) = rows
+    assert n0 == n1 == 40 and p0 == 1.0 and p1 == 0.0 and lo0 > 0.9 and hi1 < 0.1
