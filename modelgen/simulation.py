@@ -37,7 +37,9 @@ class Sensors:
     """Sensor models. Defaults are ideal; the paper's figures are in `paper_sensors()`."""
     encoder_bits: int = 0             # 0: ideal encoders
     encoder_useful_bits: int = 0      # lowest (bits - useful) counts are noisy
-    imu_noise_rms: float = 0.0        # rad, white
+    imu_noise_rms: float = 0.0        # rad RMS of the IMU pitch error
+    imu_tau: float = 0.0              # s: 0 white noise at the loop rate; > 0 a Gauss-Markov error (first-
+                                      # order filtered noise, correlation time imu_tau), like a filtered estimate
     imu_bias: float = 0.0             # rad
     imu_drift: float = 0.0            # rad/s
     velocity_filter_tau: float = -1.0  # s; < 0: ideal rates, 0: raw differences
@@ -47,6 +49,8 @@ class Sensors:
             raise InputError("sensors: need 0 <= encoder_useful_bits <= encoder_bits")
         if self.imu_noise_rms < 0:
             raise InputError("sensors: imu_noise_rms must be >= 0")
+        if not self.imu_tau >= 0:
+            raise InputError("sensors: imu_tau must be >= 0")
 
 
 def paper_sensors(useful_bits: int = 9) -> Sensors:
@@ -88,7 +92,7 @@ class SimSettings:
 def _settings_layout(nq: int):
     names = ["dt", "steps", "substeps", "settle_steps", "encoder_lsb", "encoder_noise_counts", "imu_noise",
              "imu_bias", "imu_drift", "velocity_filter_tau", "motor_limit", "mu", "strict_contact", "open_loop",
-             "v_c"]
+             "v_c", "imu_tau"]
     layout = [(n, i) for i, n in enumerate(names)]
     base = len(names)
     nx = 2 * nq
@@ -284,7 +288,7 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
     lsb = 2 * np.pi / 2**sen.encoder_bits if sen.encoder_bits else 0.0
     noise_counts = (2 ** (sen.encoder_bits - sen.encoder_useful_bits)) // 2 if sen.encoder_bits else 0
     values = dict(dt=dt, steps=steps, substeps=settings.substeps, settle_steps=int(round(settings.settle_time / dt)),
-                  encoder_lsb=lsb, encoder_noise_counts=noise_counts, imu_noise=sen.imu_noise_rms,
+                  encoder_lsb=lsb, encoder_noise_counts=noise_counts, imu_noise=sen.imu_noise_rms, imu_tau=sen.imu_tau,
                   imu_bias=sen.imu_bias, imu_drift=sen.imu_drift, velocity_filter_tau=sen.velocity_filter_tau,
                   motor_limit=cfg.motor_torque_limit or 0.0, mu=settings.mu,
                   strict_contact=1.0 if settings.strict_contact else 0.0,

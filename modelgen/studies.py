@@ -582,6 +582,10 @@ def study_sensors(model, cfg, opts, out):
         ("IMU noise 0.0723 rad RMS", dataclasses.replace(opts.settings, sensors=dataclasses.replace(
             paper_sensors(9), encoder_bits=0, encoder_useful_bits=0, velocity_filter_tau=-1.0))),
         ("paper's sensors, filtered rates", dataclasses.replace(opts.settings, sensors=paper_sensors(9))),
+        # the paper's Fig. 4 is the error of a filtered estimate: correlated, not white; 0.1 s (the period of
+        # its 10 Hz motion) is our assumption for the correlation time; its drift is not modelled
+        ("paper's sensors, IMU error Gauss-Markov (tau 0.1 s)", dataclasses.replace(
+            opts.settings, sensors=dataclasses.replace(paper_sensors(9), imu_tau=0.1))),
     ]
     basins, rows, results_cases = [], [], []
     L1 = cfg.parameters.get("L1", 0.1)
@@ -613,7 +617,7 @@ def study_sensors(model, cfg, opts, out):
                  "wilson95": [round(lo, 4), round(hi, 4)]} for e, k, n_, p_, lo, hi in rows_e]}
             ens_rows += [[label, f"{e:g}", f"{k}/{n_}", f"{p_:.2f} [{lo:.2f}, {hi:.2f}]"]
                          for e, k, n_, p_, lo, hi in rows_e]
-    ideal, paper_case = results_cases[0], results_cases[-1]
+    ideal, paper_case, markov = results_cases[0], results_cases[-2], results_cases[-1]
     hold = paper_case["holds_radius_min_deg"]
     floor = ("reproduced" if hold < 3.0 else "contradicted",
              f"with noise the state never settles into the convergence set, so the basin here is where the angles "
@@ -625,8 +629,10 @@ def study_sensors(model, cfg, opts, out):
                f"{paper_case['holds_radius_paper_line_deg']:.1f} deg on the paper's line (ideal sensors, converged: "
                f"{ideal['radius_min_deg']:.1f} / {ideal['radius_paper_line_deg']:.1f} deg)", *floor),
         _claim("3.1.3: IMU pitch error 0.0723 rad RMS", "Kalman-filtered estimate at 10 Hz motion, with drift",
-               "white noise of 0.0723 rad RMS at the 1 kHz loop rate", "not testable",
-               "our IMU model is white noise, not the paper's filtered estimate with slow drift"),
+               f"white noise at 1 kHz: holds radius {paper_case['holds_radius_min_deg']:.1f} deg; Gauss-Markov with "
+               f"0.1 s correlation: {markov['holds_radius_min_deg']:.1f} deg", "not testable",
+               "the paper's number is a measured error of its estimator; we can only model it (two models shown; "
+               "the correlation time and the drift are our assumptions, the drift is left out)"),
         _claim("4: LQR cannot hold Minitaur upright on its hind legs", "not viable",
                f"paper's sensors: holds from up to {hold:.1f} deg (worst direction); ideal sensors: converges from "
                f"{ideal['radius_min_deg']:.1f} deg", "not testable",

@@ -234,3 +234,23 @@ def test_unstable_loop_never_converges_and_stable_one_does():
     # a heavier body compresses the leg until K_l (delta - l) makes up the missing 0.25 kg x g
     assert cert.x_ss[0] - 0.2 == pytest.approx(-0.25 * 9.81 / K_l, rel=0.05)
     assert tr.x[-1][0] == pytest.approx(cert.x_ss[0], abs=2e-4)
+
+
+@pytest.mark.parametrize("tau", [0.0, 0.1])
+def test_imu_error_models(tau):
+    """The IMU pitch error the firmware sees (phi estimate - true phi) has the stated RMS, and is
+    white (tau = 0) or Gauss-Markov with lag-1 autocorrelation exp(-dt / tau)."""
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    sen = Sensors(imu_noise_rms=1e-3, imu_tau=tau)
+    prog = program(model, cfg, settings=SimSettings(t_final=20.0, sensors=sen))
+    tr = simulate(prog, np.array([0.2, 0.0, np.pi / 2, 0, 0, 0]), seed=3)
+    assert len(tr.t) == 20000
+    err = tr.x_est[:, 2] - tr.x[:, 2]
+    rms = np.sqrt(np.mean(err**2))
+    rho1 = np.corrcoef(err[:-1], err[1:])[0, 1]
+    # 20 s at tau = 0.1 s: about 100 correlation times, RMS within about 7 % (1 sigma): allow 25 %
+    assert rms == pytest.approx(1e-3, rel=0.25)
+    if tau == 0:
+        assert abs(rho1) < 4 / np.sqrt(len(err))
+    else:
+        assert rho1 == pytest.approx(np.exp(-cfg.dt / tau), abs=0.005)
