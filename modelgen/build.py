@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from modelgen import ROOT, __version__
+from modelgen import ROOT, __version__, in_checkout
 from modelgen.errors import InputError
 
 GAIN_DIGITS = 12  # gains and report numbers are rounded so LAPACK's last bits cannot change the output
@@ -163,7 +163,8 @@ def run_build(config_path, model_file, out, check: bool, resources: bool = False
     from modelgen.config import load_for
 
     model, config = load_for(config_path, model_file)
-    out = Path(out) if out is not None else ROOT / "generated"
+    # default: the checkout's generated/ (kept current by a test); installed: ./generated
+    out = Path(out) if out is not None else (ROOT / "generated" if in_checkout() else Path("generated"))
     files, report = build_outputs(model, config)
     if resources:
         from modelgen.firmware import resource_report

@@ -92,9 +92,9 @@ class Config:
 
 
 def builtin_path(name: str) -> Path:
-    """The built-in config of a model: examples/NAME.toml of the checkout."""
-    from modelgen import ROOT
-    return ROOT / "examples" / f"{name}.toml"
+    """The built-in config of a model: examples/NAME.toml (in the checkout or the package)."""
+    from modelgen import EXAMPLES
+    return EXAMPLES / f"{name}.toml"
 
 
 def read_text(path: str | Path) -> str:

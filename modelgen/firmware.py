@@ -16,13 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-from modelgen import ROOT
+from modelgen import EXAMPLES
 from modelgen.errors import InputError
 
 CPU_FLAGS = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
 C_FLAGS = CPU_FLAGS + ["-std=c99", "-O2", "-fno-math-errno", "-ffunction-sections", "-fdata-sections",
                        "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wshadow", "-Wdouble-promotion", "-Werror"]
-LINKER_SCRIPT = ROOT / "examples" / "firmware" / "stm32f303vc.ld"
+LINKER_SCRIPT = EXAMPLES / "firmware" / "stm32f303vc.ld"
 FLASH, FLASH_SIZE = 0x08000000, 256 * 1024
 RAM, RAM_SIZE = 0x20000000, 64 * 1024
 STOP = 0x0803FF00  # return address: a halt inside flash
@@ -259,7 +259,7 @@ def resource_report(model, config, header_text: str) -> dict:
 
 # --- the whole example firmware under emulation -------------------------------------------
 
-EXAMPLE = ROOT / "examples" / "firmware"
+EXAMPLE = EXAMPLES / "firmware"
 FLASH_WAIT_STATES = 2        # RM0316: 48 < SYSCLK <= 72 MHz
 BRANCH_REFILL = 2            # pipeline refill after a taken branch (Cortex-M4 TRM: P = 1..3)
 EXCEPTION_ENTRY, EXCEPTION_EXIT, LAZY_FP_STACKING = 12, 10, 18

@@ -22,7 +22,7 @@ from pathlib import Path
 import jinja2
 import numpy as np
 
-from modelgen import ROOT, __version__
+from modelgen import TEMPLATES, __version__
 from modelgen.errors import InputError
 
 OUTCOMES = ("converged", "fell", "lifted_off", "not_converged", "slipped", "holds")
@@ -274,7 +274,7 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
     m_layout, n_metrics = _metrics_layout(nx)
     leg = bool(model.extras.get("leg"))
     grf = model.com is not None and model.total_mass is not None
-    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(ROOT / "templates")), undefined=jinja2.StrictUndefined,
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)), undefined=jinja2.StrictUndefined,
                              trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=True)
     trace_names = tuple([s.name for s in model.states] + [u.name for u in model.inputs] + ["grf_x", "grf_y"]
                         + [f"{s.name}_est" for s in model.states])

@@ -13,13 +13,12 @@ import jinja2
 import numpy as np
 import sympy as sp
 
-from modelgen import ROOT, __version__
+from modelgen import TEMPLATES, __version__
 from modelgen.codegen.c_printer import CPrinter, c_literal
 from modelgen.codegen.kernels import Kernel, cse_kernel, fold, ldl_substitution, symbolic_ldl
 from modelgen.mechanics import derive
 from modelgen.model import Model, ddot, time_derivative
 
-TEMPLATES = ROOT / "templates"
 # The header's compile-time ABI: signatures, status bits and estimator layout. 2: the fault
 # contract (status bits, estimator with gate and hold, int-returning lqr_control/forward_dynamics).
 ABI_VERSION = 2
