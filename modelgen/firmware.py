@@ -141,11 +141,7 @@ class CortexM4:
         self.uc.hook_add(unicorn.UC_HOOK_CODE, self._tick)
 
     def _tick(self, uc, address, size, user):
-        self.count += 1
-        self.cycles += self.table.get(address, ("?", 1))[1]
-        if self.prev_end is not None and address != self.prev_end:
-            self.cycles += BRANCH_REFILL + FLASH_WAIT_STATES
-        self.prev_end = address + size
+        count_instruction(self, address, size)
 
     def call(self, name: str, *pointers: int) -> int:
         A = self.A
@@ -324,6 +320,16 @@ def instruction_cycles(mnemonic: str, operands: str) -> int:
     return 1
 
 
+def count_instruction(emu, address: int, size: int) -> None:
+    """One executed instruction under CYCLE_MODEL: its issue cycles, plus the refill and flash
+    wait states when execution did not continue at the next address (a taken branch)."""
+    emu.count += 1
+    emu.cycles += emu.table.get(address, ("?", 1))[1]
+    if emu.prev_end is not None and address != emu.prev_end:
+        emu.cycles += BRANCH_REFILL + FLASH_WAIT_STATES
+    emu.prev_end = address + size
+
+
 def disassembly_table(elf: Path) -> tuple[dict, set]:
     """{address: (mnemonic, cycles)} for every instruction of the image, and the WFI addresses."""
     text = subprocess.run(["arm-none-eabi-objdump", "-d", "--no-show-raw-insn", str(elf)], capture_output=True,
@@ -392,11 +398,7 @@ class Firmware:
         uc.hook_add(unicorn.UC_HOOK_MEM_WRITE, self._write, begin=0xE000E000, end=0xE000EFFF)
 
     def _code(self, uc, address, size, _):
-        self.count += 1
-        self.cycles += self.table.get(address, ("?", 1))[1]
-        if self.prev_end is not None and address != self.prev_end:
-            self.cycles += BRANCH_REFILL + FLASH_WAIT_STATES
-        self.prev_end = address + size
+        count_instruction(self, address, size)
         if address in self.wfi:
             uc.emu_stop()
 
