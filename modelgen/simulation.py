@@ -224,6 +224,7 @@ class SimProgram:
     metric_names: tuple
     trace_names: tuple
     dt: float
+    spectral_radius: float = float("nan")  # of the sampled closed loop (certificate); >= 1: unstable
 
     def run(self, x0: np.ndarray, seeds: np.ndarray, trace: bool = False):
         lib = ctypes.CDLL(str(compile_sources(dict(self.sources))))
@@ -307,7 +308,8 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
             vec[idx] = values[name]
     sources = ((f"{PLANT_PREFIX}.h", plant_header), (f"{cfg.prefix}.h", ctrl_header), ("sim.c", sim_c))
     return SimProgram(sources, tuple(float(v) for v in vec), nx, nu, steps, n_metrics,
-                      tuple(METRICS) + tuple(f"final_error_{s.name}" for s in model.states), trace_names, dt)
+                      tuple(METRICS) + tuple(f"final_error_{s.name}" for s in model.states), trace_names, dt,
+                      cert.spectral_radius)
 
 
 @dataclass

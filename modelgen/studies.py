@@ -116,18 +116,14 @@ class Radii:
                 "linearly_stable": self.linearly_stable, "spectral_radius": round(self.spectral_radius, 9)}
 
 
-def closed_loop_spectral_radius(model, cfg, plant=None, gains=None) -> float:
+def closed_loop_spectral_radius(model, cfg, plant=None, gains=None, opts: "StudyOptions | None" = None) -> float:
     """Spectral radius of the sampled loop as the simulation closes it: the true plant
     (``plant`` parameters) linearized at the closed loop's equilibrium, zero-order hold, the
     gains in use (or the capped ones), the firmware's view through the nominal 5-bar
-    (simulation.certificate). >= 1 (or no equilibrium): linearly unstable, no basin."""
-    from modelgen.build import build_outputs
-    from modelgen.simulation import certificate
-
-    if gains == "reduced":
-        cfg = dataclasses.replace(cfg, apply_cap=True)
-    _, report = build_outputs(model, cfg)
-    rho = certificate(model, cfg, report, dict(cfg.parameters, **(plant or {}))).spectral_radius
+    (simulation.certificate, computed once per simulation program). >= 1 (or no equilibrium):
+    linearly unstable, no basin."""
+    prog = (opts or StudyOptions()).program(model, cfg, plant, gains)
+    rho = prog.spectral_radius
     return float(rho) if np.isfinite(rho) else float("inf")
 
 
@@ -138,10 +134,10 @@ def radii(model, cfg, opts: "StudyOptions", plant=None, gains=None, settings=Non
     from modelgen.simulation import OUTCOMES
     codes = [OUTCOMES.index(a) for a in accept]
     angles = [float(a) for a in np.arange(N_DIRECTIONS) * 360.0 / N_DIRECTIONS]
-    rho = closed_loop_spectral_radius(model, cfg, plant, gains)
+    prog = opts.program(model, cfg, plant, gains, settings)
+    rho = float(prog.spectral_radius) if np.isfinite(prog.spectral_radius) else float("inf")
     if not rho < 1.0 and "holds" not in accept:
         return Radii(angles, [0.0] * len(angles), RESOLUTION_DEG, r_max, False, rho)
-    prog = opts.program(model, cfg, plant, gains, settings)
     c, s_ = np.cos(np.radians(angles)), np.sin(np.radians(angles))
 
     def converges(r):  # r: one radius per direction
