@@ -331,6 +331,8 @@ def _safety(table: dict, model: Model, u_min, u_max, limit, where: str) -> Safet
         slew = _vector(table["slew_rate"], len(outs), where, "safety.slew_rate")
         if np.any(slew <= 0):
             raise InputError(f"{where}: 'safety.slew_rate' entries must be positive (units/s of {', '.join(outs)})")
+        if np.any(slew > 1e9):  # beyond it the per-tick step overflows a float literal
+            raise InputError(f"{where}: 'safety.slew_rate' entries must be at most 1e9 (units/s of {', '.join(outs)})")
     return Safety(max_rate, int(hold), safe, slew)
 
 

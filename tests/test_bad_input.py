@@ -31,6 +31,8 @@ CASES = {
                                        "'safety.safe_output' (motor torques) exceeds"),
     "slew rate zero": (edit("safe_output = [0.0, 0.0]", "safe_output = [0.0, 0.0]\nslew_rate = [0.0, 1.0]"),
                        "'safety.slew_rate' entries must be positive"),
+    "slew rate huge": (edit("safe_output = [0.0, 0.0]", "safe_output = [0.0, 0.0]\nslew_rate = [1e300, 1.0]"),
+                       "'safety.slew_rate' entries must be at most 1e9"),
     "encoder count range": (edit("zero_count = [2048, 2048, 2048, 2048]", "zero_count = [2048, 4096, 2048, 2048]"),
                             "'encoder.zero_count' must be a list of integer counts in [0, counts_per_rev)"),
     "encoder count number": (edit("zero_count = [2048, 2048, 2048, 2048]", "zero_count = [2048, 2048]"),
