@@ -167,13 +167,16 @@ def certificate(model, cfg, report, true: dict) -> Certificate:
     rho = float(np.max(np.abs(np.linalg.eigvals(A_cl))))
     if not rho < 1:
         return Certificate(x_ss, np.eye(nx), -1.0, rho)
-    P = solve_discrete_lyapunov(A_cl.T, cfg.Q + J_app.T @ cfg.R @ J_app)
-    P = (P + P.T) / 2
+    try:
+        P = solve_discrete_lyapunov(A_cl.T, cfg.Q + J_app.T @ cfg.R @ J_app)
+        P = (P + P.T) / 2
+        Pinv = np.linalg.inv(P)
+    except (np.linalg.LinAlgError, ValueError):  # a user model's loop with no usable certificate
+        return Certificate(x_ss, np.eye(nx), -1.0, rho)
     rows, room = list(J_u), list(np.minimum(cfg.u_max - u_ss, u_ss - cfg.u_min))
     if leg and cfg.motor_torque_limit:
         rows += list(J_mt)
         room += list(cfg.motor_torque_limit - np.abs(mt_ss))
-    Pinv = np.linalg.inv(P)
     levels = [r ** 2 / float(k @ Pinv @ k) for k, r in zip(rows, room) if float(k @ Pinv @ k) > 0]
     if not levels or min(room) <= 0:
         return Certificate(x_ss, P, -1.0, rho)
