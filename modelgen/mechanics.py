@@ -36,6 +36,17 @@ class EquationsOfMotion:
 
 @lru_cache(maxsize=None)
 def derive(model: Model) -> EquationsOfMotion:
+    """The equations of motion in closed form."""
+    eom = derive_implicit(model)
+    if not model.definitions:
+        return eom
+    return EquationsOfMotion(model, *(sp.ImmutableMatrix(X.applyfunc(model.explicit)) for X in (eom.M, eom.h, eom.Q)))
+
+
+@lru_cache(maxsize=None)
+def derive_implicit(model: Model) -> EquationsOfMotion:
+    """The equations of motion with the model's named functions (model.definitions) kept
+    opaque: compact trig polynomials for symbolic work such as the LDL^T of M."""
     q = sp.Matrix(model.coordinates)
     qd = sp.Matrix(model.velocities)
     T = sp.expand(model.kinetic)

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from typing import Mapping
 
 import sympy as sp
+from sympy.core.function import AppliedUndef
 
 
 def dot(q: sp.Symbol) -> sp.Symbol:
@@ -35,6 +36,18 @@ def time_derivative(expr: sp.Expr, coordinates, order: int = 1) -> sp.Expr:
             sp.Integer(0),
         )
     return result
+
+
+def explicit(expr, definitions) -> sp.Expr:
+    """``expr`` with the named functions of ``definitions`` ((f(q), closed form), ...) and
+    their derivatives replaced by the closed forms."""
+    expr = sp.sympify(expr)
+    if not definitions or not expr.atoms(AppliedUndef):
+        return expr
+    closed = dict(definitions)
+    derivs = {d: sp.diff(closed[d.expr], *d.variable_count) for d in expr.atoms(sp.Derivative)
+              if d.expr in closed}
+    return expr.xreplace(derivs).xreplace(closed)
 
 
 @dataclass(frozen=True)
@@ -77,6 +90,10 @@ class Model:
     total_mass: sp.Expr | None = None
     gravity: sp.Symbol | None = None
     extras: Mapping[str, object] = field(default_factory=dict, compare=False, hash=False)
+    # Named functions of the coordinates, e.g. ((a(l), acos(...)),): the energies may use a(l)
+    # opaquely, so derivation works on compact trig polynomials; the closed forms (and their
+    # derivatives) go in after derivation (see `explicit`).
+    definitions: tuple[tuple[sp.Expr, sp.Expr], ...] = ()
 
     def __post_init__(self):
         names = [s.name for s in self.coordinates + self.inputs] + [p.name for p in self.parameters]
@@ -85,15 +102,37 @@ class Model:
         if dupes:
             raise ValueError(f"model {self.name!r}: symbol names used twice: {', '.join(dupes)}")
         known = set(self.coordinates) | set(self.velocities) | set(self.inputs) | set(self.parameter_symbols)
+        defined = set()
+        for f, closed in self.definitions:
+            if not isinstance(f, AppliedUndef) or not f.args or not set(f.args) <= set(self.coordinates):
+                raise ValueError(f"model {self.name!r}: definition {f} must be a named function of coordinates, "
+                                 "like sp.Function('a')(l)")
+            if sp.sympify(closed).free_symbols - known or sp.sympify(closed).atoms(AppliedUndef):
+                raise ValueError(f"model {self.name!r}: definition of {f} must be closed-form in coordinates "
+                                 "and parameters")
+            defined.add(f.func)
         for what, expr in (("kinetic", self.kinetic), ("potential", self.potential),
                            ("power", self.power), ("dissipation", self.dissipation)):
             unknown = sp.sympify(expr).free_symbols - known
+            undefined = {f.func for f in sp.sympify(expr).atoms(AppliedUndef)} - defined
+            if undefined:
+                raise ValueError(f"model {self.name!r}: {what} energy uses functions without a definition: "
+                                 f"{', '.join(sorted(str(f) for f in undefined))}")
             if unknown:
                 raise ValueError(f"model {self.name!r}: {what} energy uses undeclared symbols "
                                  f"{', '.join(sorted(s.name for s in unknown))}")
         bad_power = [u.name for u in self.inputs if sp.diff(self.power, u, 2) != 0]
         if bad_power or any(sp.diff(self.power, v, 2) != 0 for v in self.velocities):
             raise ValueError(f"model {self.name!r}: input power must be bilinear in inputs and velocities")
+
+    def explicit(self, expr) -> sp.Expr:
+        """``expr`` with the model's named functions (and their derivatives) in closed form."""
+        return explicit(expr, self.definitions)
+
+    @property
+    def energy(self) -> sp.Expr:
+        """Total energy T + U in closed form."""
+        return self.explicit(self.kinetic + self.potential)
 
     @property
     def velocities(self) -> tuple[sp.Symbol, ...]:

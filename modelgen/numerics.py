@@ -54,7 +54,7 @@ def casadi_model(model: Model) -> CasadiModel:
     p = ca.SX.sym("p", npar)
     syms = list(model.states) + list(model.inputs) + list(model.parameter_symbols)
     sx = [x[i] for i in range(2 * n)] + [u[i] for i in range(k)] + [p[i] for i in range(npar)]
-    flat = list(eom.M) + list(eom.Q - eom.h) + [model.kinetic + model.potential]
+    flat = list(eom.M) + list(eom.Q - eom.h) + [model.energy]
     vals = to_casadi(flat, syms, sx)
     M = ca.reshape(ca.vertcat(*vals[: n * n]), n, n)
     rhs = ca.vertcat(*vals[n * n: n * n + n])

@@ -71,12 +71,19 @@ def series(series: list[tuple[str, object]], title: str, path: Path, grf=False):
     plt.close(fig)
 
 
-def radius(x, y, path):
+def radius(x, y, path, xlabel="l(0) error (cm)", extra=(), marks=()):
+    """Basin radius against a swept quantity; ``extra``: more (label, y) curves; ``marks``:
+    (label, x) vertical lines."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5, 3))
-    ax.plot(x, y, "o-")
+    ax.plot(x, y, "o-", label="worst direction" if extra else None)
+    for label, ye in extra:
+        ax.plot(x, ye, "s--", label=label)
+    for label, xm in marks:
+        ax.axvline(xm, color="0.5", ls="--", lw=0.8)
+        ax.annotate(label, (xm, ax.get_ylim()[1]), fontsize=7, rotation=90, va="top", ha="right")
     ax.axhline(3, color="r", ls=":", lw=0.8, label="3 deg (IMU error)")
-    ax.set_xlabel("l(0) error (cm)")
+    ax.set_xlabel(xlabel)
     ax.set_ylabel("basin radius (deg)")
     ax.legend(fontsize=8)
     fig.tight_layout()

@@ -114,7 +114,22 @@ class Certificate:
     spectral_radius: float
 
 
+def plant_values(model, plant, nominal: dict, overrides: dict | None) -> dict:
+    """The plant's true parameters in its own order: the controller's nominal values with
+    ``overrides``; a parameter only the plant has must be among the overrides."""
+    names = [p.name for p in plant.parameters]
+    for k in overrides or {}:
+        if k not in names:
+            raise InputError(f"plant parameter {k!r} is not a parameter of {plant.name}")
+    missing = [k for k in names if k not in nominal and k not in (overrides or {})]
+    if missing:
+        raise InputError(f"plant {plant.name}: no value for parameter {missing[0]!r} (not in {model.name}'s config)")
+    merged = {**nominal, **{k: float(v) for k, v in (overrides or {}).items()}}
+    return {k: float(merged[k]) for k in names}
+
+
 def certificate(model, cfg, report, true: dict) -> Certificate:
+    """``model``: the plant (its parameters ``true``); ``cfg`` and ``report``: the controller's."""
     from scipy.linalg import solve_discrete_lyapunov
     from scipy.optimize import fsolve
 
@@ -246,10 +261,13 @@ class SimProgram:
 
 
 def program(model, ctrl_config, plant_parameters: dict | None = None, settings: SimSettings = SimSettings(),
-            controller_gains: str | None = None) -> SimProgram:
+            controller_gains: str | None = None, plant_model=None) -> SimProgram:
     """The simulation of ``model`` under the controller built from ``ctrl_config``, with the
     plant's true parameters ``plant_parameters`` (default: the nominal ones).
-    ``controller_gains``: None (as the config says) or "reduced" (derivative gains capped)."""
+    ``controller_gains``: None (as the config says) or "reduced" (derivative gains capped).
+    ``plant_model``: the plant, when it is another model than the controller's (same
+    coordinates and inputs; e.g. minitaur_legs under a design for minitaur); parameters it
+    has and ``model`` lacks come from ``plant_parameters``."""
     from modelgen.build import build_outputs
 
     settings.sensors.check()
@@ -260,17 +278,17 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
         cfg = dataclasses.replace(cfg, apply_cap=True)
     files, report = build_outputs(model, cfg)
     ctrl_header = files[f"{cfg.prefix}.h"]
-    true = dict(cfg.parameters)
-    for k, v in (plant_parameters or {}).items():
-        if k not in true:
-            raise InputError(f"plant parameter {k!r} is not a parameter of {model.name}")
-        true[k] = float(v)
+    plant = plant_model or model
+    if plant is not model and ([s.name for s in plant.states] != [s.name for s in model.states]
+                               or [u.name for u in plant.inputs] != [u.name for u in model.inputs]):
+        raise InputError(f"plant model {plant.name} and controller model {model.name} differ in states or inputs")
+    true = plant_values(model, plant, cfg.parameters, plant_parameters)
     plant_cfg = dataclasses.replace(cfg, scalar="double", prefix=PLANT_PREFIX, parameters=true, apply_cap=False,
                                     u_min=np.full(len(model.inputs), -1e300), u_max=np.full(len(model.inputs), 1e300))
     from modelgen.codegen import c_header
     # The plant header needs no gains; its equilibrium is the nominal one (what "converged" means).
     x_eq = report["equilibrium"]["x_eq"]
-    plant_header, _ = c_header(model, plant_cfg, np.zeros((len(model.inputs), len(model.states))),
+    plant_header, _ = c_header(plant, plant_cfg, np.zeros((len(model.inputs), len(model.states))),
                                x_eq, report["equilibrium"]["u_eq"])
     nq, nu = len(model.coordinates), len(model.inputs)
     nx = 2 * nq
@@ -297,7 +315,7 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
                   motor_limit=cfg.motor_torque_limit or 0.0, mu=settings.mu,
                   strict_contact=1.0 if settings.strict_contact else 0.0,
                   open_loop=1.0 if settings.open_loop else 0.0)
-    cert = certificate(model, cfg, report, true)
+    cert = certificate(plant, cfg, report, true)
     values["v_c"] = -1.0 if settings.open_loop else cert.level
     vec = np.zeros(n_settings)
     for name, idx in s_layout:

@@ -34,12 +34,12 @@ class StudyOptions:
     progress: object = None
     programs: dict = field(default_factory=dict, repr=False)  # built simulations, reused across a study
 
-    def program(self, model, cfg, plant=None, gains=None, settings=None):
+    def program(self, model, cfg, plant=None, gains=None, settings=None, plant_model=None):
         settings = settings or self.settings
-        key = (id(model), id(cfg), tuple(sorted((plant or {}).items())), gains, settings)
-        if key not in self.programs:  # the value keeps model and cfg alive, so their ids stay theirs
-            self.programs[key] = (model, cfg, program(model, cfg, plant, settings, gains))
-        return self.programs[key][2]
+        key = (id(model), id(cfg), tuple(sorted((plant or {}).items())), gains, settings, id(plant_model))
+        if key not in self.programs:  # the value keeps the models and cfg alive, so their ids stay theirs
+            self.programs[key] = (model, cfg, plant_model, program(model, cfg, plant, settings, gains, plant_model))
+        return self.programs[key][3]
 
     def check(self):
         if not isinstance(self.grid, int) or self.grid < 2:
@@ -128,13 +128,13 @@ def closed_loop_spectral_radius(model, cfg, plant=None, gains=None, opts: "Study
 
 
 def radii(model, cfg, opts: "StudyOptions", plant=None, gains=None, settings=None, l0_error=0.0,
-          r_max: float = 45.0, accept=("converged",)) -> Radii:
+          r_max: float = 45.0, accept=("converged",), plant_model=None) -> Radii:
     """Basin radius along N_DIRECTIONS rays (the paper's line among them) to RESOLUTION_DEG;
     a run succeeds if its outcome is in ``accept`` (with noisy sensors: also "holds")."""
     from modelgen.simulation import OUTCOMES
     codes = [OUTCOMES.index(a) for a in accept]
     angles = [float(a) for a in np.arange(N_DIRECTIONS) * 360.0 / N_DIRECTIONS]
-    prog = opts.program(model, cfg, plant, gains, settings)
+    prog = opts.program(model, cfg, plant, gains, settings, plant_model)
     rho = float(prog.spectral_radius) if np.isfinite(prog.spectral_radius) else float("inf")
     if not rho < 1.0 and "holds" not in accept:
         return Radii(angles, [0.0] * len(angles), RESOLUTION_DEG, r_max, False, rho)
@@ -647,6 +647,99 @@ def study_sensors(model, cfg, opts, out):
     return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", results])
 
 
+LEGMASS_FRACTIONS = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0, 15.0, 20.0, 25.0, 30.0)  # % of the body mass
+LINK_COUNT = 8            # links of the two hind legs (two L1 and two L2 each), equal masses as in the URDF
+PAPER_LEG_MASS = 0.15     # kg per leg, paper section 2.2
+URDF_LINK_MASS = 0.05     # kg per link, bullet3 minitaur.urdf (../shared/spec/minitaur.md)
+LOSS_RESOLUTION = 0.25    # % of the body mass: bisection on the fraction where the upright loop is lost
+
+
+def _leg_plant(cfg, fraction_pct):
+    link = fraction_pct / 100 * cfg.parameters["m"] / LINK_COUNT
+    return {"m_u": link, "m_l": link}
+
+
+def study_legmass(model, cfg, opts, out):
+    """The massless-leg assumption (paper 2.2): the design for the massless model run on
+    minitaur_legs, whose 5-bar links have mass, from 0 to 30 % of the body mass in the legs."""
+    from modelgen import models
+    from modelgen.linearization import equilibrium_values
+    name, title = "legmass", "Leg mass: the massless design on plants with massive legs"
+    plant_model = models.get("minitaur_legs")
+    m = cfg.parameters["m"]
+    rows, cases, by_f = [], [], {}
+    for f in LEGMASS_FRACTIONS:
+        plant = _leg_plant(cfg, f)
+        r = radii(model, cfg, opts, plant, plant_model=plant_model)
+        by_f[f] = r
+        u_eq = equilibrium_values(plant_model, {**cfg.parameters, **plant})[1]
+        rows.append([f"{f:g}", f"{plant['m_u'] * 1000:.1f}", f"{u_eq[0]:.2f}", *_radius_cells(r)])
+        cases.append({"case": f"leg mass {f:g} % of the body", "leg_mass_fraction_pct": f, "plant_model":
+                      plant_model.name, "plant": plant, "plant_F_eq_N": round(float(u_eq[0]), 6), **r.as_dict()})
+
+    def upright(f):
+        rho = opts.program(model, cfg, _leg_plant(cfg, f), plant_model=plant_model).spectral_radius
+        return bool(np.isfinite(rho) and rho < 1)
+
+    lost_at = None  # (stable below, unstable at) in % of m
+    unstable = [f for f in LEGMASS_FRACTIONS if not by_f[f].linearly_stable]
+    if unstable and by_f[LEGMASS_FRACTIONS[0]].linearly_stable:
+        hi = unstable[0]
+        lo = max(f for f in LEGMASS_FRACTIONS if f < hi)
+        while hi - lo > LOSS_RESOLUTION:
+            mid = (lo + hi) / 2
+            lo, hi = (mid, hi) if upright(mid) else (lo, mid)
+        lost_at = (lo, hi)
+    paper_f = 100 * 2 * PAPER_LEG_MASS / m
+    urdf_f = 100 * LINK_COUNT * URDF_LINK_MASS / m
+    r0, rp = by_f[0.0], radii(model, cfg, opts, _leg_plant(cfg, paper_f), plant_model=plant_model)
+    ru = radii(model, cfg, opts, _leg_plant(cfg, urdf_f), plant_model=plant_model)
+    cases += [{"case": f"paper's leg mass ({PAPER_LEG_MASS:g} kg per leg, {paper_f:g} %)", "leg_mass_fraction_pct":
+               paper_f, "plant_model": plant_model.name, "plant": _leg_plant(cfg, paper_f), **rp.as_dict()},
+              {"case": f"URDF link masses ({URDF_LINK_MASS:g} kg per link, {urdf_f:g} %)", "leg_mass_fraction_pct":
+               urdf_f, "plant_model": plant_model.name, "plant": _leg_plant(cfg, urdf_f), **ru.as_dict()}]
+    change = rp.radius_min - r0.radius_min
+    negligible = abs(change) <= RESOLUTION_DEG and rp.linearly_stable
+    claims = [_claim("the leg mass (about 150 g per leg vs 5 kg body) can be neglected", "negligible",
+                     f"worst-direction radius {r0.radius_min:.1f} deg massless, {rp.radius_min:.1f} deg with the "
+                     f"paper's leg mass ({paper_f:g} %); paper line {r0.radius_paper_line:.1f} / "
+                     f"{rp.radius_paper_line:.1f} deg",
+                     "reproduced" if negligible else "contradicted",
+                     "criterion: negligible if the massless design's worst-direction radius on the massive plant "
+                     f"moves by at most the bisection resolution ({RESOLUTION_DEG:g} deg); it moves by "
+                     f"{change:+.1f} deg" + (f", and the loop is lost at {lost_at[1]:.2f} % leg mass"
+                                             if lost_at else ""))]
+    loss_text = (f"between {lost_at[0]:.2f} and {lost_at[1]:.2f} % of the body mass (bisection to "
+                 f"{LOSS_RESOLUTION:g} %): there the sampled closed loop's spectral radius reaches 1"
+                 if lost_at else f"not lost up to {LEGMASS_FRACTIONS[-1]:g} %")
+    header = ["leg mass (% of body)", "per link (g)", "plant's upright F (N)", *RADIUS_HEADER]
+    _write_csv(out / f"{name}.csv", header, rows)
+    results = _write_results(out, name, model, opts, cases, claims)
+    plots.radius(list(LEGMASS_FRACTIONS), [by_f[f].radius_min for f in LEGMASS_FRACTIONS], out / f"{name}.png",
+                 xlabel="leg mass (% of body mass)", extra=[("paper's line", [by_f[f].radius_paper_line
+                                                                             for f in LEGMASS_FRACTIONS])],
+                 marks=[("paper 150 g/leg", paper_f), ("URDF links", urdf_f)])
+    md = [f"# {title}", "", _preamble(cfg, opts, model), "",
+          f"- plant: `{plant_model.name}` (built in): the same stance model with the {LINK_COUNT} links of the two "
+          "hind legs as thin rods of equal mass (m_u = m_l, as in bullet3's URDF), their positions from the "
+          "5-bar's closed-form kinematics (eq. 3-4); with zero link mass it is the massless model (`modelgen "
+          "verify --model minitaur_legs` proves it symbolically)",
+          f"- controller: the massless design above (feed-forward F = m g = {m * cfg.parameters['g']:.2f} N, gains "
+          "from the massless linearization), unchanged on every plant",
+          "", "Paper 2.2: the leg mass and inertia are significantly smaller than the body's and can be neglected "
+          f"(each leg about {PAPER_LEG_MASS * 1000:g} g, body about 5 kg).", "",
+          _markdown_table(header, rows), "", f"![{name}]({name}.png)", "",
+          f"At the paper's leg mass ({paper_f:g} %): worst-direction radius {rp.radius_min:.1f} deg, paper line "
+          f"{rp.radius_paper_line:.1f} deg; at the URDF's link masses ({urdf_f:g} %): {ru.radius_min:.1f} / "
+          f"{ru.radius_paper_line:.1f} deg.", "",
+          f"The massless design's upright closed loop is lost {loss_text}. The plant itself keeps its upright "
+          "equilibrium at every leg mass (the links are symmetric about the leg), with the larger F in the table; "
+          "the controller's feed-forward does not know it, and the l gain absorbs the difference.", "",
+          *_claims_md(claims)]
+    (out / f"{name}.md").write_text("\n".join(md))
+    return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", results])
+
+
 STUDIES = {
     "table1": study_table1,
     "table2": study_table2,
@@ -654,6 +747,7 @@ STUDIES = {
     "gains": study_gains,
     "fig7": study_fig7,
     "sensors": study_sensors,
+    "legmass": study_legmass,
 }
 
 
@@ -665,25 +759,29 @@ def run_study(name, model, cfg, opts: StudyOptions, out: Path) -> StudyResult:
     if not model.extras.get("leg") or "m" not in cfg.parameters:
         raise InputError(f"study {name!r} needs a model with a 5-bar leg, leg angle and body pitch, like minitaur "
                          f"(model {model.name} has none)")
-    _check_study(name, cfg)
+    _check_study(name, cfg, model)
     out.mkdir(parents=True, exist_ok=True)
     return STUDIES[name](model, cfg, opts, out)
 
 
-def _check_study(name, cfg):
+def _check_study(name, cfg, model):
     """What a study needs of the config, checked before anything is written."""
     if name == "gains" and cfg.derivative_gain_cap is None:
         raise InputError(f"{cfg.source}: the gains study needs 'lqr.derivative_gain_cap'")
+    if name == "legmass" and model.name != "minitaur":
+        raise InputError(f"study 'legmass' runs a design for the massless minitaur model on minitaur_legs "
+                         f"(model {model.name} is not minitaur)")
 
 
 def reproduce(model, cfg, opts: StudyOptions, out: Path) -> list[StudyResult]:
     opts.check()
     if not model.extras.get("leg"):
         raise InputError(f"reproduce needs the paper's stance model with a 5-bar leg (model {model.name} has none)")
-    for name in STUDIES:
-        _check_study(name, cfg)
+    names = [n for n in STUDIES if n != "legmass" or model.name == "minitaur"]
+    for name in names:
+        _check_study(name, cfg, model)
     out.mkdir(parents=True, exist_ok=True)
-    results = [run_study(n, model, cfg, opts, out) for n in STUDIES]
+    results = [run_study(n, model, cfg, opts, out) for n in names]
     lines = ["# Reproduction of Topping et al., SPIE 2016, section 3", "",
              "Generated by `modelgen reproduce`. Each study: a Markdown page, its table as CSV, its figure.", ""]
     import json

@@ -108,6 +108,47 @@ def kinematics_round_trip(model: Model, values: dict, samples: int = 2000, tol: 
         bool(err <= tol), f"max error {err:.3g}"
 
 
+def massless_limit(model: Model):
+    """minitaur_legs with m_u = m_l = 0 is the paper's model: M, h, Q and the equilibrium."""
+    from modelgen.models import minitaur, minitaur_legs as ml
+    zero = {ml.m_u: 0, ml.m_l: 0}
+    a, b = derive(model), derive(minitaur.MODEL)
+    bad = [f"{name}[{i}]" for name, X, Y in (("M", a.M, b.M), ("h", a.h, b.h), ("Q", a.Q, b.Q))
+           for i, (x, y) in enumerate(zip(X, Y)) if is_zero(x.subs(zero) - y) != 0]
+    eq = dict(model.equilibrium)
+    bad += [f"equilibrium {s}" for s, v in minitaur.MODEL.equilibrium if is_zero(eq[s].subs(zero) - v) != 0]
+    return "with link masses 0: M, h, Q, equilibrium = the massless minitaur model's (symbolic)", not bad, \
+        ", ".join(bad)
+
+
+def link_geometry(model: Model, values: dict, samples: int = 500, tol: float = 1e-12):
+    """The links' positions follow the 5-bar's own kinematics (modelgen.kinematics, eq. 3-4):
+    from the motor angles, the knees are at L1 from the hip and L2 from the toe, and each link's
+    middle is where the model puts its mass."""
+    from modelgen.kinematics import FiveBarLeg
+    from modelgen.models import minitaur_legs as ml
+    vals = {model.symbol(k): v for k, v in values.items()}
+    coords = model.coordinates
+    pos = sp.lambdify(coords, [model.explicit(sp.Matrix.hstack(*ml.upper, *ml.lower)).subs(vals)], "numpy")
+    L1, L2 = (values[n] for n in model.extras["leg"])
+    leg = FiveBarLeg(L1, L2)
+    rng = np.random.default_rng(2)
+    worst = 0.0
+    for _ in range(samples):
+        l = rng.uniform(L2 - L1, L1 + L2) * 0.998 + 0.001 * (L1 + L2)
+        gamma, phi = rng.uniform(-1, 1), rng.uniform(0.5, 2.6)
+        th = np.ravel(leg.inverse_numeric(l, gamma, phi))
+        hip = np.array([-l * np.sin(gamma), l * np.cos(gamma)])
+        # motor angles run clockwise from the body axis (angle phi): link angle phi - theta
+        knees = [hip + L1 * np.array([np.cos(phi - t), np.sin(phi - t)]) for t in th]
+        want = np.column_stack([(hip + k) / 2 for k in knees] + [k / 2 for k in knees])
+        got = np.array(pos(l, gamma, phi)[0], dtype=float)
+        closure = max(abs(np.hypot(*k) - L2) for k in knees)
+        worst = max(worst, np.abs(got - want).max(), closure)
+    return f"link middles = 5-bar kinematics (eq. 3-4) at {samples} states (tol {tol:g})", bool(worst <= tol), \
+        f"max error {worst:.3g}"
+
+
 def default_values(model: Model) -> dict | None:
     """Numeric parameter values for the numeric checks: the model's built-in config."""
     from modelgen import config
@@ -126,8 +167,12 @@ def checks(model: Model, values: dict | None = None):
     out = [lambda: equilibrium(model)]
     if model.name == "minitaur":
         out += [lambda: el_matches_paper(model), lemma, lambda: ab_match_paper(model), lambda: decoupling(model)]
+    if model.name == "minitaur_legs":
+        out.append(lambda: massless_limit(model))
     if values is not None:
         out += [lambda: mass_matrix_spd(model, values), lambda: casadi_jacobians(model, values)]
         if model.extras.get("leg"):
             out.append(lambda: kinematics_round_trip(model, values))
+        if model.name == "minitaur_legs":
+            out.append(lambda: link_geometry(model, values))
     return out

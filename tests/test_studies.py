@@ -45,7 +45,7 @@ def test_cli_study_and_reproduce(tmp_path):
     index = (tmp_path / "r" / "index.md").read_text()
     assert "## The paper's claims, judged" in index and "Verdicts:" in index
     for name in ("table1_mass_error", "table2_leg_error", "fig2_leg_length_error", "fig5_6_reduced_gains",
-                 "fig7_ground_reaction", "sensors"):
+                 "fig7_ground_reaction", "sensors", "legmass"):
         assert f"({name}.md)" in index and (tmp_path / "r" / f"{name}.png").is_file()
 
 
@@ -196,3 +196,63 @@ def test_noisy_ensemble_reports_probabilities():
     rows = ensemble(model, cfg, StudyOptions(), st, 45.0, errors_deg=(0.5, 10.0))
     (e0, k0, n0, p0, lo0, hi0), (e1, k1, n1, p1, lo1, hi1) = rows
     assert n0 == n1 == 40 and p0 == 1.0 and p1 == 0.0 and lo0 > 0.9 and hi1 < 0.1
+
+
+def _linear_stance(u_lim):
+    """A linear plant with the stance model's coordinate names: unit masses, l on a spring
+    about delta, gamma and phi - 90 deg each an unstable mode (rate sqrt(a)), each coordinate
+    with its own input. No 5-bar, no ground contact."""
+    import sympy as sp
+    from modelgen import config
+    from modelgen.model import Model, Parameter, dot
+    l, gamma, phi = sp.symbols("l gamma phi", real=True)
+    a, k, delta = sp.symbols("a k delta", positive=True)
+    F, tau, w = sp.symbols("F tau w", real=True)
+    model = Model(name="linear_stance", coordinates=(l, gamma, phi), coordinate_units=("m", "rad", "rad"),
+                  parameters=(Parameter(a, "1/s^2", "instability"), Parameter(k, "1/s^2", "spring"),
+                              Parameter(delta, "m", "rest length")),
+                  inputs=(F, tau, w), input_units=("N", "N m", "N m"),
+                  kinetic=(dot(l) ** 2 + dot(gamma) ** 2 + dot(phi) ** 2) / 2,
+                  potential=k * (l - delta) ** 2 / 2 - a * gamma**2 / 2 - a * (phi - sp.pi / 2) ** 2 / 2,
+                  power=F * dot(l) + tau * dot(gamma) + w * dot(phi),
+                  equilibrium=((l, delta), (gamma, 0), (phi, sp.pi / 2), (F, 0), (tau, 0), (w, 0)),
+                  extras={"leg_length": "l", "leg_angle": "gamma", "pitch": "phi"})
+    text = f"""model = "linear_stance"
+[parameters]
+a = 4.0
+k = 1.0
+delta = 0.2
+[lqr]
+Q_diag = [1.0, 1.0, 1.0, 0.1, 0.1, 0.1]
+R_diag = [0.1, 0.1, 0.1]
+gains = "discrete"
+[firmware]
+rate_hz = 1000.0
+scalar = "double"
+prefix = "linear_stance"
+u_min = [-{u_lim}, -{u_lim}, -{u_lim}]
+u_max = [{u_lim}, {u_lim}, {u_lim}]
+"""
+    return model, config.load(model, text, "linear_stance.toml")
+
+
+def test_unsaturated_linear_plant_has_a_global_basin():
+    """Linear plant, inputs never saturating: the basin is the whole space, so every ray's
+    radius is the search limit (45 deg) exactly."""
+    from modelgen.studies import radii
+    model, cfg = _linear_stance(1e6)
+    r = radii(model, cfg, StudyOptions())
+    assert r.linearly_stable and r.radius_deg == [r.r_max_deg] * 16
+
+
+def test_saturated_linear_plant_respects_the_static_limit():
+    """With |tau| <= 0.5 and gamma'' = a gamma + tau (a = 4), no input can stop gamma from
+    rest beyond 0.5 / a rad = 7.16 deg: the radius along the gamma axis (ray 0 deg) is below
+    that physical bound (to the resolution) and well above zero."""
+    from modelgen.studies import RESOLUTION_DEG, radii
+    model, cfg = _linear_stance(0.5)
+    r = radii(model, cfg, StudyOptions())
+    bound = np.degrees(0.5 / 4.0)
+    assert 0.5 * bound < r.radius_deg[0] <= bound + RESOLUTION_DEG
+    assert r.radius_deg[2] <= np.sqrt(2) * bound + RESOLUTION_DEG  # 45 deg: each coordinate at r / sqrt(2)
+    assert r.radius_min < r.r_max_deg

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass
+from functools import lru_cache
 
 import jinja2
 import numpy as np
@@ -16,7 +17,7 @@ import sympy as sp
 from modelgen import TEMPLATES, __version__
 from modelgen.codegen.c_printer import CPrinter, c_literal
 from modelgen.codegen.kernels import Kernel, cse_kernel, fold, ldl_substitution, symbolic_ldl
-from modelgen.mechanics import derive
+from modelgen.mechanics import derive, derive_implicit
 from modelgen.model import Model, ddot, time_derivative
 
 # The header's compile-time ABI: signatures, status bits and estimator layout. 2: the fault
@@ -29,6 +30,7 @@ def model_hash(model: Model) -> str:
     parts = [model.name, repr([s.name for s in model.coordinates]), repr([u.name for u in model.inputs]),
              repr([(p.name, p.unit) for p in model.parameters])]
     parts += [sp.srepr(sp.sympify(e)) for e in (model.kinetic, model.potential, model.power, model.dissipation)]
+    parts += [sp.srepr(d) for d in model.definitions]
     parts += [f"{s.name}={sp.srepr(v)}" for s, v in model.equilibrium]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
 
@@ -86,12 +88,20 @@ def _ops_text(ops) -> str:
     return ", ".join(f"{ops[k]} {k}" for k in keys if ops.get(k))
 
 
+@lru_cache(maxsize=None)
+def _ldl(model: Model):
+    """Symbolic L D L^T of M, once per model (the costly symbolic step of a header), with the
+    model's named functions opaque while factoring: trig polynomials, closed forms after."""
+    L, D = symbolic_ldl(derive_implicit(model).M)
+    return L.applyfunc(model.explicit), [model.explicit(d) for d in D]
+
+
 def _forward_dynamics_kernel(model: Model, values: dict) -> Kernel:
     """M q'' = Q - h by a symbolic LDL^T of M (pivots simplified before folding), then CSE
     over the right-hand side and the non-constant factors, then straight-line substitution."""
     eom = derive(model)
     n = len(model.coordinates)
-    L, D = symbolic_ldl(eom.M)
+    L, D = _ldl(model)
     rhs = list(fold(eom.Q - eom.h, values))
     lower = [(i, j) for i in range(n) for j in range(i) if L[i, j] != 0]
     exprs = rhs + [fold(L[i, j], values) for i, j in lower] + [fold(1 / d, values) for d in D]
@@ -144,7 +154,7 @@ def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq) -> tuple[str, 
         + f"\n    return {P}_all_finite(xdot, {2 * n}) ? {PU}_STATUS_OK : {PU}_STATUS_NUMERIC_FAULT;",
         _ops(fd, sincos)))
 
-    e_expr = cse_kernel([None], [fold(model.kinetic + model.potential, values)])
+    e_expr = cse_kernel([None], [fold(model.energy, values)])
     body = _render_kernel(Kernel(e_expr.temporaries, []), printer, real, sincos=sincos)
     body += ("\n" if body else "") + f"    return {printer.doprint(e_expr.outputs[0][1])};"
     funcs.append(CFunction("Total energy T + U (J): conserved with zero input and no damping.\n"
@@ -153,7 +163,7 @@ def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq) -> tuple[str, 
 
     if model.com is not None and model.total_mass is not None and model.gravity is not None:
         acc = [time_derivative(c, model.coordinates, order=2) for c in model.com]
-        grf = [model.total_mass * acc[0], model.total_mass * (acc[1] + model.gravity)]
+        grf = [model.explicit(model.total_mass * acc[0]), model.explicit(model.total_mass * (acc[1] + model.gravity))]
         k = cse_kernel(["grf[0]", "grf[1]"], [fold(e, values) for e in grf])
         gp = CPrinter(config.scalar, {**_symbol_names(model),
                                       **{ddot(q): f"xdot[{n + i}]" for i, q in enumerate(model.coordinates)}})

@@ -90,8 +90,8 @@ def self_test_source(model, config, gains, x_eq, u_eq) -> str:
                  e.close("got", "want", nx, np.max(np.abs(ref)))])
 
     values = {model.symbol(k): v for k, v in config.parameters.items()}
-    T = sp.lambdify(model.states, sp.sympify(model.kinetic).subs(values), "numpy")
-    U = sp.lambdify(model.states, sp.sympify(model.potential).subs(values), "numpy")
+    T = sp.lambdify(model.states, model.explicit(model.kinetic).subs(values), "numpy")
+    U = sp.lambdify(model.states, model.explicit(model.potential).subs(values), "numpy")
     x = state(0.3, 1.0)
     t_, u_ = float(T(*x)), float(U(*x))
     e.start()

@@ -8,7 +8,7 @@ from pathlib import Path
 from modelgen.errors import InputError
 from modelgen.model import Model
 
-BUILTIN = ("minitaur", "acrobot", "lemma_acrobot")
+BUILTIN = ("minitaur", "minitaur_legs", "acrobot", "lemma_acrobot")
 
 
 def get(name: str) -> Model:
