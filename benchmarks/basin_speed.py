@@ -30,7 +30,7 @@ def numpy_baseline(model, cfg, X, settings):
     rep = build_outputs(model, cfg)[1]
     K = np.array(rep["K_discrete"])
     x_eq, u_eq = np.array(rep["equilibrium"]["x_eq"]), np.array(rep["equilibrium"]["u_eq"])
-    tol_q, tol_v, fall_q = settings.criteria(model)
+    tol_q, fall_q = settings.criteria(model, cfg)
     n = len(model.coordinates)
 
     def f(x, u):

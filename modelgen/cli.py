@@ -37,7 +37,8 @@ def _parser() -> argparse.ArgumentParser:
     def sim_options(q):
         q.add_argument("config", nargs="?", help="TOML config (default: built-in Minitaur)")
         q.add_argument("--model", dest="model_file", help="a Python model file defining MODEL")
-        q.add_argument("--t-final", type=float, default=2.0, help="simulated time per run (s, default 2)")
+        q.add_argument("--t-final", type=float, default=None,
+                       help="simulated time per run (s; default: the config's simulation.t_final, else 2)")
         q.add_argument("--sensors", choices=["ideal", "paper"], default="ideal",
                        help="ideal sensors, or the paper's (12-bit/9 useful encoders, IMU noise, filtered rates)")
         q.add_argument("--strict-contact", action="store_true", help="classify runs whose toe lifts off as lifted_off, or slips (|GRF_x| > mu GRF_y, mu = 0.8) as slipped")
@@ -45,9 +46,12 @@ def _parser() -> argparse.ArgumentParser:
 
     s_ = sub.add_parser("simulate", help="simulate one closed-loop trajectory and plot it")
     sim_options(s_)
-    s_.add_argument("--gamma0", type=float, default=4.0, help="initial gamma error (deg); for a model without the stance leg, of its first coordinate")
-    s_.add_argument("--phi0", type=float, default=-4.0, help="initial phi error from upright (deg)")
-    s_.add_argument("--l0", type=float, default=0.0, help="initial leg-length error (m)")
+    s_.add_argument("--x0", action="append", default=[], metavar="NAME=VALUE",
+                    help="initial offset of a state from the equilibrium, SI units or e.g. theta=5deg; repeatable "
+                         "(default: the config's simulation.x0)")
+    s_.add_argument("--gamma0", type=float, default=None, help="stance models: initial gamma error (deg), = --x0 gamma=Vdeg")
+    s_.add_argument("--phi0", type=float, default=None, help="stance models: initial phi error from upright (deg)")
+    s_.add_argument("--l0", type=float, default=None, help="stance models: initial leg-length error (m)")
     s_.add_argument("--mass-error", type=float, default=0.0, help="plant mass error (%%)")
     s_.add_argument("--leg-error", type=float, default=0.0, help="plant lower-link (L2) length error (%%)")
     s_.add_argument("--plant", action="append", default=[], metavar="NAME=VALUE",
@@ -154,20 +158,62 @@ def cmd_build(args) -> int:
     return run_build(args.config, args.model_file, args.out, args.check, args.report)
 
 
-def _settings(args):
+def _settings(args, config):
+    import math
+
     from modelgen.simulation import SimSettings, paper_sensors, Sensors
-    if not args.t_final > 0.3:
-        raise InputError(f"--t-final must exceed the 0.25 s settle window, got {args.t_final:g}")
-    return SimSettings(t_final=args.t_final, sensors=paper_sensors() if args.sensors == "paper" else Sensors(),
-                       strict_contact=args.strict_contact)
+    st = SimSettings.from_config(config, t_final=args.t_final,
+                                 sensors=paper_sensors() if args.sensors == "paper" else Sensors(),
+                                 strict_contact=args.strict_contact)
+    if not (math.isfinite(st.t_final) and st.t_final > st.settle_time):
+        raise InputError(f"--t-final must exceed the {st.settle_time:g} s settle window, got {st.t_final:g}")
+    return st
+
+
+def initial_state(model, config, items, aliases):
+    """Equilibrium + the config's simulation.x0 + --x0 NAME=VALUE items (+ the stance aliases)."""
+    import math
+
+    import numpy as np
+
+    from modelgen.config import state_value
+    from modelgen.linearization import equilibrium_values
+    x_eq, _ = equilibrium_values(model, config.parameters)
+    offset = np.array(config.simulation.x0, float)
+    states = [s.name for s in model.states]
+    given = {}
+    for item in items:
+        name, eq, value = item.partition("=")
+        if not eq:
+            raise InputError(f"--x0 {item!r}: expected NAME=VALUE (states: {', '.join(states)})")
+        value = value.strip()
+        try:
+            value = float(value)
+        except ValueError:
+            pass
+        given[name.strip()] = state_value(model, name.strip(), value, f"--x0 {item!r}")
+    stance = {"gamma0": (model.extras.get("leg_angle"), "deg"), "phi0": (model.extras.get("pitch"), "deg"),
+              "l0": (model.extras.get("leg_length"), "m")}
+    for flag, value in aliases.items():
+        if value is None:
+            continue
+        name, unit = stance[flag]
+        if name is None:
+            raise InputError(f"--{flag.replace('_', '-')} is for the stance models; model {model.name} has states "
+                             f"{', '.join(states)}: use --x0 NAME=VALUE")
+        if not math.isfinite(value):
+            raise InputError(f"--{flag} must be finite, got {value!r}")
+        if name in given:
+            raise InputError(f"--{flag} and --x0 {name}=... both set {name}")
+        given[name] = math.radians(value) if unit == "deg" else value
+    for name, v in given.items():
+        offset[states.index(name)] = v
+    return x_eq + offset
 
 
 def cmd_simulate(args) -> int:
-    import numpy as np
-
     from modelgen.config import load_for
     from modelgen.simulation import program, simulate
-    from modelgen.studies import x0_grid
     from modelgen.plots import write_trajectory
 
     model, config = load_for(args.config, args.model_file)
@@ -188,13 +234,8 @@ def cmd_simulate(args) -> int:
             raise InputError(f"--plant {item!r}: {value!r} is not a number") from None
         if not plant[name] > 0 and model.parameter(name).symbol.is_positive:
             raise InputError(f"--plant {item!r}: {name} must be positive")
-    prog = program(model, config, plant, _settings(args), "reduced" if args.reduced_gains else None)
-    if model.extras.get("leg"):
-        x0 = x0_grid(model, config, [args.gamma0], [args.phi0], args.l0)[0]
-    else:  # a model without the stance leg: --gamma0 perturbs its first coordinate
-        from modelgen.linearization import equilibrium_values
-        x0, _ = equilibrium_values(model, config.parameters)
-        x0[0] += np.radians(args.gamma0)
+    x0 = initial_state(model, config, args.x0, {"gamma0": args.gamma0, "phi0": args.phi0, "l0": args.l0})
+    prog = program(model, config, plant, _settings(args, config), "reduced" if args.reduced_gains else None)
     tr = simulate(prog, x0, args.seed)
     png, csv_path = write_trajectory(tr, model, args.out)
     m = tr.metrics
@@ -226,9 +267,10 @@ def _executor(args):
     return ex, ex
 
 
-def _study_options(args, progress):
+def _study_options(args, progress, config):
     from modelgen.studies import StudyOptions
-    return StudyOptions(grid=args.grid, span=args.span, seed=args.seed, settings=_settings(args), progress=progress)
+    return StudyOptions(grid=args.grid, span=args.span, seed=args.seed, settings=_settings(args, config),
+                        progress=progress)
 
 
 def cmd_study(args, names=None) -> int:
@@ -242,9 +284,9 @@ def cmd_study(args, names=None) -> int:
         raise InputError(f"unknown study {args.name!r} (studies: {', '.join(studies.STUDIES)})")
     model, config = load_for(args.config, args.model_file)
     progress = Progress()
-    opts = _study_options(args, progress)
+    opts = _study_options(args, progress, config)
     opts.check()
-    opts.settings.criteria(model)
+    opts.settings.criteria(model, config)
     owner, executor = _executor(args)
     with owner:
         opts.executor = executor

@@ -29,7 +29,23 @@ SCHEMA = {
     "leg": {"legs": int, "motor_torque_limit": float},
     "safety": {"max_rate": list, "hold_ticks": int, "safe_output": list, "slew_rate": list},
     "encoder": {"counts_per_rev": int, "zero_count": list, "zero_angle": list, "direction": list},
+    "simulation": {"t_final": float, "settle_time": float, "tol_q": dict, "fall_q": dict, "x0": dict},
 }
+HOLD_FRACTION = 0.25   # default tol_q: this fraction of the coordinate's weight scale (x_max)
+FALL_MULTIPLE = 6.0    # default fall_q: this many times the weight scale
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """The [simulation] table, in coordinate order, defaults filled in. A coordinate's weight
+    scale is its Bryson x_max, or 1/sqrt(Q_ii); with neither (Q_ii = 0) it has no default
+    band or fall limit (inf: not checked)."""
+    t_final: float | None          # s; None: the caller's default
+    settle_time: float | None
+    tol_q: tuple                   # "holds": |q - q_eq| within these over the settle window
+    fall_q: tuple                  # "fell": |q - q_eq| beyond these
+    x0: tuple                      # initial offset from the equilibrium, per state (SI)
+    origin: dict                   # per key: "config" or how the default was derived
 
 
 @dataclass(frozen=True)
@@ -73,6 +89,7 @@ class Config:
     safety: Safety | None = None      # None: the defaults of _safety (gate off, hold 0, zero output)
     derivative_cap_coordinates: tuple | None = None  # indices whose rate gains the cap clips (None: all)
     encoder: Encoder | None = None
+    simulation: Simulation | None = None
 
     @property
     def rate_int(self) -> int:
@@ -287,10 +304,71 @@ def load(model: Model, text: str, where: str) -> Config:
         raise InputError(f"{where}: [leg] given but model {model.name} has no 5-bar leg")
     safety = _safety(data.get("safety", {}), model, u_min, u_max, limit, where)
     encoder = _encoder(data["encoder"], model, legs, where) if "encoder" in data else None
+    simulation = _simulation(data.get("simulation", {}), model, lqr, Q, where)
     return Config(where, text, model.name, params, Q, R, f"Q: {q_rule}, R: {r_rule}",
                   None if cap is None else float(cap), apply_cap, gains, rate, fw["scalar"], prefix,
                   u_min, u_max, legs, None if limit is None else float(limit), tau_f, safety=safety, encoder=encoder,
-                  derivative_cap_coordinates=cap_coords)
+                  derivative_cap_coordinates=cap_coords, simulation=simulation)
+
+
+def state_value(model: Model, name: str, value, where: str) -> float:
+    """A state offset: a number (SI), or for an angle (unit rad, or rad/s for its rate) a
+    string like "5 deg" ("5 deg/s")."""
+    states = [s.name for s in model.states]
+    if name not in states:
+        raise InputError(f"{where}: {name!r} is not a state of {model.name} (states: {', '.join(states)})")
+    i = states.index(name)
+    n = len(model.coordinates)
+    unit = (model.coordinate_units or ("",) * n)[i % n]
+    if isinstance(value, str):
+        m = re.fullmatch(r"\s*([-+0-9.eE]+)\s*(deg|deg/s)\s*", value)
+        want = "deg" if i < n else "deg/s"
+        if not m or m.group(2) != want or unit != "rad":
+            raise InputError(f"{where}: {name} = {value!r}: give a number in SI units"
+                             + (f" or a string like \"5 {want}\"" if unit == "rad" else f" ({unit or 'SI'})"))
+        try:
+            return math.radians(_number(float(m.group(1)), where, name))
+        except ValueError:
+            raise InputError(f"{where}: {name} = {value!r} is not a number of degrees") from None
+    return _number(value, where, name)
+
+
+def _simulation(table: dict, model: Model, lqr: dict, Q: np.ndarray, where: str) -> Simulation:
+    n = len(model.coordinates)
+    names = [q.name for q in model.coordinates]
+    if "x_max" in lqr:
+        scale, how = [float(v) for v in lqr["x_max"][:n]], "lqr.x_max"
+    else:
+        scale = [1 / math.sqrt(Q[i, i]) if Q[i, i] > 0 else math.inf for i in range(n)]
+        how = "1/sqrt(Q_ii)"
+    origin = {}
+    times = {}
+    for key in ("t_final", "settle_time"):
+        times[key] = None if key not in table else _number(table[key], where, f"simulation.{key}")
+        if times[key] is not None and not times[key] > 0:
+            raise InputError(f"{where}: 'simulation.{key}' must be positive")
+    if times["t_final"] is not None and times["t_final"] > 3600:
+        raise InputError(f"{where}: 'simulation.t_final' = {times['t_final']:g} s is too long (at most 3600 s)")
+    bands = {}
+    for key, factor in (("tol_q", HOLD_FRACTION), ("fall_q", FALL_MULTIPLE)):
+        given = table.get(key, {})
+        for k in given:
+            if k not in names:
+                raise InputError(f"{where}: 'simulation.{key}.{k}': not a coordinate of {model.name} "
+                                 f"({', '.join(names)})")
+        bands[key] = tuple(state_value(model, k, given[k], f"{where}: 'simulation.{key}'") if k in given
+                           else factor * scale[i] for i, k in enumerate(names))
+        if any(not v > 0 for v in bands[key]):
+            raise InputError(f"{where}: 'simulation.{key}' values must be positive")
+        origin[key] = {k: "config" if k in given else f"{factor:g} x {how}" for k in names}
+    bad = [k for k, t, f in zip(names, bands["tol_q"], bands["fall_q"]) if not t < f]
+    if bad:
+        raise InputError(f"{where}: 'simulation.tol_q.{bad[0]}' must be below 'simulation.fall_q.{bad[0]}'")
+    x0 = [0.0] * (2 * n)
+    states = [s.name for s in model.states]
+    for k, v in table.get("x0", {}).items():
+        x0[states.index(k) if k in states else 0] = state_value(model, k, v, f"{where}: 'simulation.x0'")
+    return Simulation(times["t_final"], times["settle_time"], bands["tol_q"], bands["fall_q"], tuple(x0), origin)
 
 
 def measured_inputs(model: Model) -> list[str]:

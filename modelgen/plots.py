@@ -100,37 +100,48 @@ def _pyplot():
 
 
 def write_trajectory(tr, model, stem: str):
-    """STEM.png (states, inputs, GRF) and STEM.csv (the time series)."""
+    """STEM.png (coordinates, inputs, and the ground force where the model has one) and
+    STEM.csv (the time series; grf columns only for a model with a COM)."""
     stem = Path(stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
     names = [s.name for s in model.states]
     inputs = [u.name for u in model.inputs]
+    grf = model.com is not None and model.total_mass is not None
     with open(f"{stem}.csv", "w", newline="") as fh:
         w = csv.writer(fh, lineterminator="\n")
-        w.writerow(["t"] + names + inputs + ["grf_x", "grf_y"])
+        w.writerow(["t"] + names + inputs + (["grf_x", "grf_y"] if grf else []))
         for k in range(len(tr.t)):
             w.writerow([f"{tr.t[k]:.6g}"] + [f"{v:.9g}" for v in tr.x[k]] + [f"{v:.9g}" for v in tr.u[k]]
-                       + [f"{v:.9g}" for v in tr.grf[k]])
+                       + ([f"{v:.9g}" for v in tr.grf[k]] if grf else []))
     plt = _pyplot()
     n = len(model.coordinates)
-    fig, axes = plt.subplots(n + 2, 1, figsize=(7, 1.6 * (n + 2)), sharex=True)
+    label = lambda name, unit: f"{name} ({unit})" if unit else name
+    c_units = model.coordinate_units or ("",) * n
+    u_units = model.input_units or ("",) * len(inputs)
+    panels = n + 1 + grf
+    fig, axes = plt.subplots(panels, 1, figsize=(7, 1.6 * panels), sharex=True)
     for i in range(n):
         axes[i].plot(tr.t, tr.x[:, i], lw=1, label="true")
         axes[i].plot(tr.t, tr.x_est[:, i], lw=0.6, ls="--", label="firmware estimate")
-        axes[i].set_ylabel(f"{names[i]} ({(model.coordinate_units or ('',) * n)[i]})", fontsize=8)
+        axes[i].set_ylabel(label(names[i], c_units[i]), fontsize=8)
     axes[0].legend(fontsize=7)
     for j, u in enumerate(inputs):
-        axes[n].plot(tr.t, tr.u[:, j], lw=1, label=u)
+        axes[n].plot(tr.t, tr.u[:, j], lw=1, label=label(u, u_units[j]))
     axes[n].legend(fontsize=7)
     axes[n].set_ylabel("inputs", fontsize=8)
-    axes[n + 1].plot(tr.t, tr.grf[:, 1], lw=1, label="normal")
-    axes[n + 1].plot(tr.t, tr.grf[:, 0], lw=1, label="tangential")
-    axes[n + 1].axhline(0, color="r", lw=0.6)
-    axes[n + 1].set_ylabel("GRF (N)", fontsize=8)
-    axes[n + 1].legend(fontsize=7)
+    if grf:
+        _grf_panel(axes[n + 1], tr)
     axes[-1].set_xlabel("t (s)")
     fig.suptitle(f"{model.name}: {tr.outcome}", fontsize=10)
     fig.tight_layout()
     fig.savefig(f"{stem}.png", dpi=110, metadata={"Software": None})
     plt.close(fig)
     return f"{stem}.png", f"{stem}.csv"
+
+
+def _grf_panel(ax, tr):
+    ax.plot(tr.t, tr.grf[:, 1], lw=1, label="normal")
+    ax.plot(tr.t, tr.grf[:, 0], lw=1, label="tangential")
+    ax.axhline(0, color="r", lw=0.6)
+    ax.set_ylabel("GRF (N)", fontsize=8)
+    ax.legend(fontsize=7)

@@ -62,31 +62,46 @@ def paper_sensors(useful_bits: int = 9) -> Sensors:
 
 @dataclass(frozen=True)
 class SimSettings:
+    """How runs are simulated and judged. tol_q, fall_q and settle_time left at None come
+    from the config's [simulation] table (and its defaults, see config.Simulation)."""
     t_final: float = 2.0
     substeps: int = 2                  # RK4 steps per control period
     sensors: Sensors = field(default_factory=Sensors)
     mu: float = 0.8                    # friction coefficient for the slip check
     strict_contact: bool = False       # liftoff makes the outcome "lifted_off", slip (|GRF_x| > mu GRF_y) "slipped"
-    tol_q: tuple | None = None         # convergence: |q - q_eq| per coordinate
-    tol_v: tuple | None = None         # and |q'| per coordinate, over the settle window
+    tol_q: tuple | None = None         # holds: |q - q_eq| per coordinate over the settle window
     settle_time: float = 0.25
     fall_q: tuple | None = None        # fell: |q - q_eq| beyond this
     open_loop: bool = False            # u = 0: the plant's free response (no controller)
 
-    def criteria(self, model):
+    @classmethod
+    def from_config(cls, cfg, **overrides) -> "SimSettings":
+        """Settings with the config's [simulation] horizon and settle window (overrides win)."""
+        sim = cfg.simulation
+        base = {}
+        if sim is not None and sim.t_final is not None:
+            base["t_final"] = sim.t_final
+        if sim is not None and sim.settle_time is not None:
+            base["settle_time"] = sim.settle_time
+        return cls(**{**base, **{k: v for k, v in overrides.items() if v is not None}})
+
+    def criteria(self, model, cfg):
+        """(tol_q, fall_q): these settings' or else the config's [simulation] values."""
         n = len(model.coordinates)
-        units = model.coordinate_units or ("rad",) * n
-        tol_q = self.tol_q or tuple(0.01 if u == "m" else 0.05 for u in units)
-        tol_v = self.tol_v or tuple(0.05 if u == "m" else 0.1 for u in units)
-        fall_q = self.fall_q or tuple(0.09 if u == "m" else 1.2 for u in units)
-        for name, v in (("tol_q", tol_q), ("tol_v", tol_v), ("fall_q", fall_q)):
-            if len(v) != n or any(not (x > 0) for x in v):
+        sim = cfg.simulation
+        tol_q = self.tol_q or (sim.tol_q if sim else None)
+        fall_q = self.fall_q or (sim.fall_q if sim else None)
+        for name, v in (("tol_q", tol_q), ("fall_q", fall_q)):
+            if v is None or len(v) != n or any(not (x > 0) for x in v):
                 raise InputError(f"simulation: {name} needs {n} positive values")
         if any(t >= f for t, f in zip(tol_q, fall_q)):
             raise InputError("simulation: impossible tolerances: tol_q must be below fall_q")
         if not self.t_final > self.settle_time > 0:
             raise InputError("simulation: need t_final > settle_time > 0")
-        return tol_q, tol_v, fall_q
+        if self.t_final / cfg.dt > 1e8:
+            raise InputError(f"simulation: t_final {self.t_final:g} s is {self.t_final / cfg.dt:.3g} control periods "
+                             "(at most 1e8)")
+        return tuple(tol_q), tuple(fall_q)
 
 
 def _settings_layout(nq: int):
@@ -96,9 +111,8 @@ def _settings_layout(nq: int):
     layout = [(n, i) for i, n in enumerate(names)]
     base = len(names)
     nx = 2 * nq
-    layout += [("tol_q", base), ("tol_v", base + nq), ("fall_q", base + 2 * nq), ("x_ss", base + 3 * nq),
-               ("v_p", base + 3 * nq + nx)]
-    return layout, base + 3 * nq + nx + nx * nx
+    layout += [("tol_q", base), ("fall_q", base + nq), ("x_ss", base + 2 * nq), ("v_p", base + 2 * nq + nx)]
+    return layout, base + 2 * nq + nx + nx * nx
 
 
 @dataclass(frozen=True)
@@ -303,7 +317,7 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
     sim_c = env.get_template("sim.c.j2").render(
         version=__version__, plant=PLANT_PREFIX, ctrl=cfg.prefix, ctrl_scalar=cfg.scalar, nx=nx, nq=nq, nu=nu,
         settings=s_layout, metrics=m_layout, n_metrics=n_metrics, n_trace=len(trace_names), leg=leg, grf=grf)
-    tol_q, tol_v, fall_q = settings.criteria(model)
+    tol_q, fall_q = settings.criteria(model, cfg)
     dt = cfg.dt
     steps = int(round(settings.t_final / dt))
     sen = settings.sensors
@@ -319,8 +333,8 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
     values["v_c"] = -1.0 if settings.open_loop else cert.level
     vec = np.zeros(n_settings)
     for name, idx in s_layout:
-        if name in ("tol_q", "tol_v", "fall_q"):
-            vec[idx: idx + nq] = {"tol_q": tol_q, "tol_v": tol_v, "fall_q": fall_q}[name]
+        if name in ("tol_q", "fall_q"):
+            vec[idx: idx + nq] = {"tol_q": tol_q, "fall_q": fall_q}[name]
         elif name == "x_ss":
             vec[idx: idx + nx] = cert.x_ss
         elif name == "v_p":

@@ -228,7 +228,7 @@ def _pair(p):
 
 def _preamble(cfg, opts: StudyOptions, model) -> str:
     s = opts.settings
-    tol_q, tol_v, fall_q = s.criteria(model)
+    tol_q, fall_q = s.criteria(model, cfg)
     return "\n".join([
         f"- controller: `{cfg.source}` ({cfg.gains} gains, {cfg.scalar} firmware header in the loop at "
         f"{cfg.rate_hz:g} Hz); weights {cfg.weights_rule}",
@@ -238,16 +238,16 @@ def _preamble(cfg, opts: StudyOptions, model) -> str:
         f"{s.settle_time:g} s without converging; fell = |q - q_eq| > {fall_q}",
         f"- basin grid: {opts.grid} x {opts.grid} over +-{opts.span:g} deg of (gamma0, phi0 - 90) (a picture); "
         f"diagonal (e, 90 - e) in 1 deg steps to {opts.diagonal_max:g} deg; seed {opts.seed}",
-        f"- radii: {_criteria(model, opts)['radius']}; a linearly unstable loop (closed-loop spectral radius >= 1) "
+        f"- radii: {_criteria(model, cfg, opts)['radius']}; a linearly unstable loop (closed-loop spectral radius >= 1) "
         "has radius 0 whatever a finite simulation shows",
         "- the paper's line (e, 90 - e) keeps the COM over the toe (delta = L/2); off it the hip torque saturates "
         "within a few degrees, so the worst-direction radius is far smaller than the paper-line one",
     ])
 
 
-def _criteria(model, opts: StudyOptions) -> dict:
+def _criteria(model, cfg, opts: StudyOptions) -> dict:
     st = opts.settings
-    tol_q, tol_v, fall_q = st.criteria(model)
+    tol_q, fall_q = st.criteria(model, cfg)
     return {"converged": CONVERGED_TEXT + f", decided within {st.t_final:g} s",
             "holds": f"not converged, angles within {list(tol_q)} rad of upright over the last {st.settle_time:g} s",
             "fell": f"|q - q_eq| > {list(fall_q)}, out of the leg's reach, or non-finite",
@@ -298,9 +298,9 @@ def _line_claim(what, e, paper_ic, r: "Radii") -> dict:
                   f"(and {r.radius_min:.1f} deg in the worst direction)")
 
 
-def _write_results(out: Path, name: str, model, opts, cases: list, claims: list = ()) -> str:
+def _write_results(out: Path, name: str, model, cfg, opts, cases: list, claims: list = ()) -> str:
     import json
-    (out / f"{name}.json").write_text(json.dumps({"study": name, "criteria": _criteria(model, opts), "cases": cases,
+    (out / f"{name}.json").write_text(json.dumps({"study": name, "criteria": _criteria(model, cfg, opts), "cases": cases,
                                                   "claims": list(claims)}, indent=2) + "\n")
     return f"{name}.json"
 
@@ -338,7 +338,7 @@ def _error_table_study(name, title, model, cfg, opts, out: Path, errors, perturb
     header = [f"{what} (%)", "largest converging (gamma0, phi0) deg, ours", "paper", *RADIUS_HEADER,
               "converging cells (%)"]
     _write_csv(out / f"{name}.csv", header, rows)
-    results = _write_results(out, name, model, opts, cases, claims)
+    results = _write_results(out, name, model, cfg, opts, cases, claims)
     plots.basins(basins, title, out / f"{name}.png")
     md = [f"# {title}", "", _preamble(cfg, opts, model), "", _markdown_table(header, rows), "",
           f"![{name}]({name}.png)", "", *_claims_md(claims)]
@@ -400,7 +400,7 @@ def study_fig2(model, cfg, opts, out):
     claims = [_claim("1.2 mm of l(0) error shrinks the basin below a 3 deg ball", "< 3 deg",
                      f"worst-direction radius {r0.radius_min:.1f} deg (0 mm), {r12.radius_min:.1f} deg (1.2 mm); "
                      f"paper line {r0.radius_paper_line:.1f} / {r12.radius_paper_line:.1f} deg", verdict, reason)]
-    results = _write_results(out, name, model, opts, cases, claims)
+    results = _write_results(out, name, model, cfg, opts, cases, claims)
     header = ["l(0) error (cm)", "(gamma0, phi0) error (deg)", "outcome", "t_end (s)"]
     rheader = ["l(0) error (cm)", *RADIUS_HEADER]
     _write_csv(out / f"{name}.csv", header, rows)
@@ -469,7 +469,7 @@ def study_gains(model, cfg, opts, out):
     header = ["gains", "largest converging (gamma0, phi0) deg", *RADIUS_HEADER, "converging cells (%)",
               f"outcome from (4, -4) deg in {opts.settings.t_final:g} s"]
     _write_csv(out / f"{name}.csv", header, rows)
-    results = _write_results(out, name, model, opts, cases, claims)
+    results = _write_results(out, name, model, cfg, opts, cases, claims)
     plots.basins(basins, title, out / f"{name}.png")
     plots.series(series, title + ": from (gamma0, phi0 - 90) = (4, -4) deg", out / f"{name}_series.png")
     md = [f"# {title}", "", _preamble(cfg, opts, model), "",
@@ -528,7 +528,7 @@ def study_fig7(model, cfg, opts, out):
                          "not reproduced" if strict["radius_min_deg"] < pinned["radius_min_deg"] else "reproduced",
                          "the hip torque saturates at t = 0 off the paper's line and the toe's friction ratio "
                          "exceeds mu: counting slip as failure shrinks the basin"))
-    results = _write_results(out, name, model, opts, cases, claims)
+    results = _write_results(out, name, model, cfg, opts, cases, claims)
     md = [f"# {title}", "", _preamble(cfg, opts, model), "",
           "Paper: with reduced gains the normal component of the ground reaction force crosses zero: the toe "
           "lifts off and the pinned-toe model stops holding.", "", _markdown_table(header, rows), "",
@@ -635,7 +635,7 @@ def study_sensors(model, cfg, opts, out):
                "'cannot hold' depends on the sensor and IMU models (white noise here, the paper's is a filtered "
                "estimate); with ideal sensors our LQR holds a basin of these radii"),
     ]
-    results = _write_results(out, name, model, opts, results_cases, claims)
+    results = _write_results(out, name, model, cfg, opts, results_cases, claims)
     plots.basins(basins, title, out / f"{name}.png")
     md = [f"# {title}", "", _preamble(cfg, opts, model), "",
           "Paper 3.1.3: 9 useful encoder bits give a worst-case l resolution of 0.6 to 1.2 mm; the IMU pitch "
@@ -714,7 +714,7 @@ def study_legmass(model, cfg, opts, out):
                  if lost_at else f"not lost up to {LEGMASS_FRACTIONS[-1]:g} %")
     header = ["leg mass (% of body)", "per link (g)", "plant's upright F (N)", *RADIUS_HEADER]
     _write_csv(out / f"{name}.csv", header, rows)
-    results = _write_results(out, name, model, opts, cases, claims)
+    results = _write_results(out, name, model, cfg, opts, cases, claims)
     plots.radius(list(LEGMASS_FRACTIONS), [by_f[f].radius_min for f in LEGMASS_FRACTIONS], out / f"{name}.png",
                  xlabel="leg mass (% of body mass)", extra=[("paper's line", [by_f[f].radius_paper_line
                                                                              for f in LEGMASS_FRACTIONS])],

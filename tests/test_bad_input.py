@@ -18,7 +18,7 @@ def edit(old, new):
 CASES = {
     "malformed": (BASE + "\n[lqr\n", "malformed TOML"),
     "unknown top key": ('colour = "red"\n' + BASE, "unknown key 'colour'"),
-    "unknown key in table": (BASE + '\ncolour = "red"\n', "unknown key 'encoder.colour'"),
+    "unknown key in table": (BASE + '\ncolour = "red"\n', "unknown key 'simulation.colour'"),
     "cap coordinate unknown": (edit('derivative_cap_coordinates = ["gamma", "phi"]', 'derivative_cap_coordinates = ["theta"]'),
                                "'lqr.derivative_cap_coordinates' must list distinct coordinates of minitaur"),
     "fractional rate": (edit("rate_hz = 1000.0", "rate_hz = 999.5"), "'firmware.rate_hz' must be a whole number"),

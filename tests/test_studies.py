@@ -91,9 +91,9 @@ def test_impossible_tolerances_refused():
     from modelgen.simulation import SimSettings
     model = models.get("minitaur")
     with pytest.raises(InputError, match="impossible tolerances"):
-        SimSettings(tol_q=(0.5, 2.0, 2.0)).criteria(model)
+        SimSettings(tol_q=(0.5, 2.0, 2.0)).criteria(model, builtin("minitaur"))
     with pytest.raises(InputError, match="positive"):
-        SimSettings(tol_v=(0.1, -1, 0.1)).criteria(model)
+        SimSettings(fall_q=(0.1, -1, 0.1)).criteria(model, builtin("minitaur"))
 
 
 def test_linearly_unstable_loop_has_radius_zero():
