@@ -35,12 +35,33 @@ def _rows(a) -> list:
     return [[float(v) for v in row] for row in _round(a)]
 
 
+def check_mass_matrix(model, config):
+    """M(q) at the equilibrium must be symmetric positive definite for these parameters:
+    otherwise the accelerations are not determined (a coordinate without inertia, or two
+    coordinates that describe one motion)."""
+    import numpy as np
+    import sympy as sp
+
+    from modelgen.linearization import equilibrium_values
+    from modelgen.mechanics import derive
+    x_eq, _ = equilibrium_values(model, config.parameters)
+    f = sp.lambdify([list(model.coordinates), list(model.parameter_symbols)], derive(model).M, "numpy")
+    M = np.array(f(list(x_eq[:len(model.coordinates)]), [config.parameters[p.name] for p in model.parameters]),
+                 dtype=float)
+    w = np.linalg.eigvalsh((M + M.T) / 2) if np.all(np.isfinite(M)) else np.array([np.nan])
+    if not (np.all(np.isfinite(w)) and w.min() > 1e-12 * max(1.0, np.abs(w).max())):
+        raise InputError(f"{config.source}: model {model.name}: the mass matrix at the equilibrium is singular or not "
+                         f"positive definite (eigenvalues {', '.join(f'{v:.3g}' for v in w)}): some coordinate "
+                         "has no inertia")
+
+
 def design_for(model, config):
     """Numeric linearization and LQR design (continuous and discrete) for a config."""
     from modelgen import lqr
     from modelgen.errors import VerificationError
     from modelgen.linearization import linearize
 
+    check_mass_matrix(model, config)
     try:
         A, B, x_eq, u_eq = linearize(model).numeric(config.parameters)
     except VerificationError as exc:

@@ -218,6 +218,9 @@ def cmd_simulate(args) -> int:
 
     model, config = load_for(args.config, args.model_file)
     plant = {}
+    if args.mass_error and "m" not in config.parameters:
+        raise InputError(f"--mass-error perturbs parameter 'm'; model {model.name} has none "
+                         f"(use --plant NAME=VALUE with one of {', '.join(config.parameters)})")
     if args.mass_error:
         plant["m"] = config.parameters["m"] * (1 + args.mass_error / 100)
     if args.leg_error:

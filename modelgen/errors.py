@@ -5,5 +5,9 @@ class InputError(Exception):
     """Bad user input: a config, a model file, an option. The message says what and where."""
 
 
+class ModelError(InputError, ValueError):
+    """A model declaration that cannot work (a model file's mistake), said in one line."""
+
+
 class VerificationError(Exception):
     """A check that the tool performs on a model failed (e.g. not an equilibrium)."""

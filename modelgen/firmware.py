@@ -209,6 +209,13 @@ def resource_report(model, config, header_text: str) -> dict:
     """Flash, RAM, stack, instructions per call and double-precision check, for report.json."""
     if config.scalar != "float":
         raise InputError("--report measures the float (firmware) header: set firmware.scalar = \"float\"")
+    try:
+        import elftools
+        import unicorn
+        del elftools, unicorn  # present: the emulator below imports what it needs
+    except ImportError as exc:
+        raise InputError(f"--report emulates the Cortex-M4F and needs {exc.name}: pip install 'modelgen[firmware]'") \
+            from None
     leg = bool(model.extras.get("leg"))
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

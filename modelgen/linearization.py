@@ -38,6 +38,7 @@ def equilibrium_values(model: Model, values: dict):
     No linearization or design needed, just the model's declaration."""
     import numpy as np
 
+    model.require_equilibrium()
     subs = {model.symbol(k): v for k, v in values.items()}
     point = model.equilibrium_point
     x_eq = np.array([float(sp.sympify(point[s]).subs(subs)) for s in model.states])
@@ -95,6 +96,7 @@ def linearize(model_or_eom, point: dict | None = None) -> Linearization:
     """Linearize at ``point`` (default: the model's declared equilibrium)."""
     eom = model_or_eom if isinstance(model_or_eom, EquationsOfMotion) else derive(model_or_eom)
     if point is None:
+        eom.model.require_equilibrium()
         point = dict(eom.model.equilibrium)
     items = tuple(sorted(((k, sp.sympify(v)) for k, v in point.items()), key=lambda kv: kv[0].name))
     return _linearize(eom, items)

@@ -12,6 +12,7 @@ from functools import lru_cache
 import sympy as sp
 from sympy.simplify.fu import TR10i
 
+from modelgen.errors import ModelError
 from modelgen.model import Model
 
 
@@ -53,7 +54,7 @@ def derive_implicit(model: Model) -> EquationsOfMotion:
     dT_dqd = sp.Matrix([T]).jacobian(qd).T
     M = dT_dqd.jacobian(qd)
     if any(sp.diff(entry, v) != 0 for entry in M for v in qd):
-        raise ValueError(f"model {model.name!r}: kinetic energy is not quadratic in the velocities")
+        raise ModelError(f"model {model.name!r}: kinetic energy is not quadratic in the velocities")
     h = (dT_dqd.jacobian(q) * qd
          - sp.Matrix([T]).jacobian(q).T
          + sp.Matrix([model.potential]).jacobian(q).T

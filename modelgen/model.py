@@ -16,6 +16,8 @@ from typing import Mapping
 import sympy as sp
 from sympy.core.function import AppliedUndef
 
+from modelgen.errors import ModelError
+
 
 def dot(q: sp.Symbol) -> sp.Symbol:
     """The velocity symbol of coordinate ``q`` (``q_dot``), real like ``q``."""
@@ -96,19 +98,20 @@ class Model:
     definitions: tuple[tuple[sp.Expr, sp.Expr], ...] = ()
 
     def __post_init__(self):
+        self._check_declaration()
         names = [s.name for s in self.coordinates + self.inputs] + [p.name for p in self.parameters]
         names += [dot(q).name for q in self.coordinates]
         dupes = sorted({n for n in names if names.count(n) > 1})
         if dupes:
-            raise ValueError(f"model {self.name!r}: symbol names used twice: {', '.join(dupes)}")
+            raise ModelError(f"model {self.name!r}: symbol names used twice: {', '.join(dupes)}")
         known = set(self.coordinates) | set(self.velocities) | set(self.inputs) | set(self.parameter_symbols)
         defined = set()
         for f, closed in self.definitions:
             if not isinstance(f, AppliedUndef) or not f.args or not set(f.args) <= set(self.coordinates):
-                raise ValueError(f"model {self.name!r}: definition {f} must be a named function of coordinates, "
+                raise ModelError(f"model {self.name!r}: definition {f} must be a named function of coordinates, "
                                  "like sp.Function('a')(l)")
             if sp.sympify(closed).free_symbols - known or sp.sympify(closed).atoms(AppliedUndef):
-                raise ValueError(f"model {self.name!r}: definition of {f} must be closed-form in coordinates "
+                raise ModelError(f"model {self.name!r}: definition of {f} must be closed-form in coordinates "
                                  "and parameters")
             defined.add(f.func)
         for what, expr in (("kinetic", self.kinetic), ("potential", self.potential),
@@ -116,18 +119,68 @@ class Model:
             unknown = sp.sympify(expr).free_symbols - known
             undefined = {f.func for f in sp.sympify(expr).atoms(AppliedUndef)} - defined
             if undefined:
-                raise ValueError(f"model {self.name!r}: {what} energy uses functions without a definition: "
+                raise ModelError(f"model {self.name!r}: {what} energy uses functions without a definition: "
                                  f"{', '.join(sorted(str(f) for f in undefined))}")
             if unknown:
-                raise ValueError(f"model {self.name!r}: {what} energy uses undeclared symbols "
+                raise ModelError(f"model {self.name!r}: {what} energy uses undeclared symbols "
                                  f"{', '.join(sorted(s.name for s in unknown))}")
         bad_power = [u.name for u in self.inputs if sp.diff(self.power, u, 2) != 0]
         if bad_power or any(sp.diff(self.power, v, 2) != 0 for v in self.velocities):
-            raise ValueError(f"model {self.name!r}: input power must be bilinear in inputs and velocities")
+            raise ModelError(f"model {self.name!r}: input power must be bilinear in inputs and velocities")
 
     def explicit(self, expr) -> sp.Expr:
         """``expr`` with the model's named functions (and their derivatives) in closed form."""
         return explicit(expr, self.definitions)
+
+    def _check_declaration(self):
+        """The shape of the declaration: what a model file most often gets wrong."""
+        who = f"model {self.name!r}"
+        for field_name in ("coordinates", "parameters", "inputs", "equilibrium"):
+            if not isinstance(getattr(self, field_name), tuple):
+                raise ModelError(f"{who}: {field_name} must be a tuple, got {type(getattr(self, field_name)).__name__}")
+        if not self.coordinates:
+            raise ModelError(f"{who}: needs at least one coordinate")
+        if not self.inputs:
+            raise ModelError(f"{who}: needs at least one input (nothing to control)")
+        for what, syms in (("coordinate", self.coordinates), ("input", self.inputs)):
+            for s in syms:
+                if not isinstance(s, sp.Symbol):
+                    raise ModelError(f"{who}: {what} {s!r} must be a sympy Symbol")
+        for p in self.parameters:
+            if not isinstance(p, Parameter) or not isinstance(p.symbol, sp.Symbol):
+                raise ModelError(f"{who}: parameters must be Parameter(symbol, unit, description), got {p!r}")
+        for what, units, syms in (("coordinate_units", self.coordinate_units, self.coordinates),
+                                  ("input_units", self.input_units, self.inputs)):
+            if units and len(units) != len(syms):
+                raise ModelError(f"{who}: {what} has {len(units)} entries for {len(syms)} symbols")
+        for name in ("kinetic", "potential", "power", "dissipation"):
+            try:
+                sp.sympify(getattr(self, name), strict=True)
+            except (sp.SympifyError, TypeError):
+                raise ModelError(f"{who}: {name} must be a sympy expression, got {getattr(self, name)!r}") from None
+        try:
+            eq = dict(self.equilibrium)
+        except (TypeError, ValueError):
+            raise ModelError(f"{who}: equilibrium must be ((symbol, value), ...)") from None
+        if not eq:
+            return  # derivation needs none; linearization and design ask for it (require_equilibrium)
+        missing = [s.name for s in self.coordinates + self.inputs if s not in eq]
+        if missing:
+            raise ModelError(f"{who}: equilibrium gives no value for {', '.join(missing)}")
+        extra = [str(s) for s in eq if s not in self.coordinates + self.inputs]
+        if extra:
+            raise ModelError(f"{who}: equilibrium names {', '.join(extra)}, not coordinates or inputs")
+        params = set(self.parameter_symbols)
+        for s, v in self.equilibrium:
+            free = sp.sympify(v).free_symbols - params
+            if free:
+                raise ModelError(f"{who}: equilibrium value of {s} uses {', '.join(sorted(map(str, free)))}, "
+                                 "which are not parameters")
+
+    def require_equilibrium(self):
+        if not self.equilibrium:
+            raise ModelError(f"model {self.name!r}: no equilibrium: give equilibrium=((q, value), ..., (u, value), "
+                             "...) for every coordinate and input (the operating point of the design)")
 
     @property
     def energy(self) -> sp.Expr:

@@ -85,5 +85,5 @@ def test_model_rejects_undeclared_symbols():
     import pytest
     x, c = sp.Symbol("x", real=True), sp.Symbol("c")
     with pytest.raises(ValueError, match="undeclared symbols c"):
-        Model(name="bad", coordinates=(x,), parameters=(), inputs=(), kinetic=dot(x) ** 2,
+        Model(name="bad", coordinates=(x,), parameters=(), inputs=(sp.Symbol("u", real=True),), kinetic=dot(x) ** 2,
               potential=c * x, power=sp.Integer(0))

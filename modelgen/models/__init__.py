@@ -23,12 +23,17 @@ def load_file(path: str | Path) -> Model:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: model file not found or not readable")
+    if path.suffix != ".py":
+        raise InputError(f"{path}: a model file is Python source ending in .py")
     spec = importlib.util.spec_from_file_location(f"modelgen_user_{path.stem}", path)
     module = importlib.util.module_from_spec(spec)
     try:
         spec.loader.exec_module(module)
+    except SystemExit as exc:  # the file ended the program: nothing was declared
+        raise InputError(f"{path}: the model file called sys.exit({exc.code!r}) while loading") from None
     except Exception as exc:  # a user's file: any failure is bad input, reported in one line
-        raise InputError(f"{path}: cannot load model file: {type(exc).__name__}: {exc}") from None
+        msg = str(exc).splitlines()[0] if str(exc) else ""
+        raise InputError(f"{path}: cannot load model file: {type(exc).__name__}: {msg}") from None
     model = getattr(module, "MODEL", None)
     if not isinstance(model, Model):
         raise InputError(f"{path}: model file must define MODEL = modelgen.model.Model(...)")
