@@ -26,3 +26,15 @@ def in_checkout() -> bool:
 
 TEMPLATES = resource("templates")
 EXAMPLES = resource("examples")
+
+# API names never shadow a submodule (build, verify, lqr, ... are modules)
+_API = ("InputError", "Model", "build_files", "checks", "derive", "header", "initial_state", "linearize",
+        "load_config", "load_model", "simulate", "write")
+__all__ = list(_API) + ["__version__"]
+
+
+def __getattr__(name):  # the API loads sympy & co. on first use, not on `import modelgen`
+    if name in _API:
+        from modelgen import api
+        return getattr(api, name)
+    raise AttributeError(f"module 'modelgen' has no attribute {name!r}")

@@ -14,7 +14,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _parser() -> argparse.ArgumentParser:
+    from modelgen import __version__
     p = _Parser(prog="modelgen", description="From a Lagrangian to a verified controller header.")
+    p.add_argument("--version", action="version", version=f"modelgen {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     v = sub.add_parser("verify", help="check derivations against the paper, the lemma, CasADi")

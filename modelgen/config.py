@@ -226,7 +226,12 @@ def _check_parameters(model: Model, values: dict, where: str) -> dict:
 
 
 def load(model: Model, text: str, where: str) -> Config:
-    data = parse_toml(text, where)
+    """A config from TOML text; ``where`` names it in error messages."""
+    return load_data(model, parse_toml(text, where), where, text)
+
+
+def load_data(model: Model, data: dict, where: str, text: str) -> Config:
+    """A config from parsed tables; ``text`` is what its provenance hash covers."""
     _check_keys(data, SCHEMA, where)
     if "model" in data and data["model"] != model.name:
         raise InputError(f"{where}: 'model' is {data['model']!r} but the model given is {model.name!r}")
