@@ -97,10 +97,12 @@ def simulate(model: Model, config, x0: Mapping[str, float | str] | None = None, 
     return simulation.simulate(prog, initial_state(model, config, x0), seed)
 
 
-def checks(model: Model) -> list[tuple[str, bool, str]]:
-    """The checks of ``modelgen verify``: (name, passed, detail) each."""
-    from modelgen.verify import checks as _checks
-    return [check() for check in _checks(model)]
+def checks(model: Model, config=None) -> list[tuple[str, bool | None, str]]:
+    """The checks of ``modelgen verify``: (name, passed, detail) each; passed is None for a
+    check that does not apply (detail says why). ``config``: for the numeric and C checks
+    (default: the model's built-in config, if it has one)."""
+    from modelgen.verify import run_checks
+    return run_checks(model, cfg=config)
 
 
 # Not named build, verify or lqr: those are modules of the package (modelgen.lqr.lqr is the LQR).

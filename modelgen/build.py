@@ -59,11 +59,11 @@ def design_for(model, config):
     """Numeric linearization and LQR design (continuous and discrete) for a config."""
     from modelgen import lqr
     from modelgen.errors import VerificationError
-    from modelgen.linearization import linearize
+    from modelgen.linearization import linearize_numeric
 
     check_mass_matrix(model, config)
     try:
-        A, B, x_eq, u_eq = linearize(model).numeric(config.parameters)
+        A, B, x_eq, u_eq = linearize_numeric(model, config.parameters)
     except VerificationError as exc:
         raise InputError(f"{config.source}: {exc}") from None
     try:
@@ -166,7 +166,8 @@ def summary(report: dict, files: dict, out: Path) -> str:
     eig = report["eig_closed_loop"]
     slowest = max(e[0] for e in eig)
     lines = [f"modelgen build: {report['model']} -> {out}/ ({', '.join(files)})",
-             f"  controllable: {report['controllable']} (Kalman rank {report['kalman_rank']})",
+             f"  controllable: {report['controllable']} (PBH; Kalman rank {report['kalman_rank']} of "
+             f"{len(report['equilibrium']['x_eq'])} numerically)",
              f"  continuous closed loop: slowest eigenvalue real part {slowest:.4g} 1/s",
              f"  discrete ({1 / report['dt']:g} Hz): spectral radius "
              f"{max(np.hypot(*e) for e in report['eig_closed_loop_discrete']):.6f}",
@@ -180,12 +181,28 @@ def summary(report: dict, files: dict, out: Path) -> str:
     return "\n".join(lines)
 
 
+def default_out(model, config) -> Path:
+    """generated/ (the checkout's, kept current by a test; installed: ./generated) holds the
+    built-in Minitaur build; any other model or config goes into generated/<prefix>/, so it
+    never overwrites that header's report.json."""
+    from modelgen.config import builtin_path
+    base = ROOT / "generated" if in_checkout() else Path("generated")
+    default = builtin_path("minitaur")
+    if model.name == "minitaur" and model_file_is_builtin(model) and config.text == default.read_text(encoding="utf-8"):
+        return base
+    return base / config.prefix
+
+
+def model_file_is_builtin(model) -> bool:
+    from modelgen import models
+    return models.is_builtin(model.name) and models.get(model.name) is model
+
+
 def run_build(config_path, model_file, out, check: bool, resources: bool = False) -> int:
     from modelgen.config import load_for
 
     model, config = load_for(config_path, model_file)
-    # default: the checkout's generated/ (kept current by a test); installed: ./generated
-    out = Path(out) if out is not None else (ROOT / "generated" if in_checkout() else Path("generated"))
+    out = Path(out) if out is not None else default_out(model, config)
     files, report = build_outputs(model, config)
     if resources:
         from modelgen.firmware import resource_report

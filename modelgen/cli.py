@@ -19,8 +19,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"modelgen {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    v = sub.add_parser("verify", help="check derivations against the paper, the lemma, CasADi")
-    v.add_argument("--model", default="minitaur", help="built-in model name or model file (default minitaur)")
+    v = sub.add_parser("verify", help="check derivations, the generated C, and the paper's equations where they apply")
+    v.add_argument("config", nargs="?", help="TOML config for the numeric and C checks (default: the model's built-in)")
+    v.add_argument("--model", default=None, help="built-in model name or model file (default: the config's model, "
+                                                 "else minitaur)")
 
     d = sub.add_parser("derive", help="print the equations of motion and linearization")
     d.add_argument("--model", default="minitaur", help="built-in model name or model file (default minitaur)")
@@ -83,12 +85,21 @@ def scale_options(q):
 
 def cmd_verify(args) -> int:
     from modelgen import models
-    from modelgen.verify import checks
+    from modelgen.verify import run_checks
 
-    model = models.resolve(args.model)
+    if args.config is not None:
+        from modelgen.config import load_for
+        model_file = args.model if args.model and (args.model.endswith(".py") or "/" in args.model) else None
+        model, cfg = load_for(args.config, model_file)
+        if args.model and model_file is None and model.name != args.model:
+            raise InputError(f"{args.config}: config is for model {model.name}, not {args.model}")
+    else:
+        model, cfg = models.resolve(args.model or "minitaur"), None
     failed = 0
-    for check in checks(model):
-        name, ok, detail = check()
+    for name, ok, detail in run_checks(model, cfg=cfg):
+        if ok is None:
+            print(f"SKIP  {name}  ({detail})")
+            continue
         print(f"{'PASS' if ok else 'FAIL'}  {name}" + (f"  ({detail})" if detail and ok else ""))
         if not ok:
             failed += 1

@@ -452,13 +452,17 @@ def load_for(config_path: str | None, model_file: str | None) -> tuple[Model, Co
     """Resolve the model and config from CLI arguments (defaults: built-in minitaur)."""
     from modelgen import models
 
+    if config_path is None and model_file is not None and models.is_builtin(model_file):
+        return models.get(model_file), builtin(model_file)  # --model NAME: a built-in with its config
     if config_path is None:
         if model_file is not None:
             raise InputError(f"{model_file}: a model file needs a CONFIG with its parameter values")
         where, text = "built-in minitaur config", builtin_path("minitaur").read_text(encoding="utf-8")
     else:
         where, text = str(config_path), read_text(config_path)
-    if model_file is not None:
+    if model_file is not None and models.is_builtin(model_file):
+        model = models.get(model_file)
+    elif model_file is not None:
         model = models.load_file(model_file)
     else:
         name = model_name_in(text, where)
@@ -474,5 +478,16 @@ def load_for(config_path: str | None, model_file: str | None) -> tuple[Model, Co
 def builtin(name: str) -> Config:
     """A model's built-in default config, if it ships one."""
     from modelgen import models
+    return load(models.get(name), builtin_text(name), f"built-in {name} config")
+
+
+def builtin_text(name: str) -> str:
+    """The built-in config's TOML text (generated for the cart_pendulum_N family)."""
+    from modelgen import models
+    m = models.FAMILY.fullmatch(name)
+    if m and models.is_builtin(name):
+        return models.cart_pendulum.config_text(int(m.group(1)))
     path = builtin_path(name)
-    return load(models.get(name), path.read_text(encoding="utf-8"), f"built-in {name} config")
+    if not path.is_file():
+        raise InputError(f"model {name} has no built-in config")
+    return path.read_text(encoding="utf-8")

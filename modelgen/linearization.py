@@ -100,3 +100,43 @@ def linearize(model_or_eom, point: dict | None = None) -> Linearization:
         point = dict(eom.model.equilibrium)
     items = tuple(sorted(((k, sp.sympify(v)) for k, v in point.items()), key=lambda kv: kv[0].name))
     return _linearize(eom, items)
+
+
+SYMBOLIC_MAX_COORDINATES = 3  # above this, build linearizes numerically (symbolic factoring grows too fast)
+
+
+def numeric_linearization(model: Model, values: dict, tol: float = 1e-9):
+    """(A, B, x_eq, u_eq) as floats without a symbolic A, B: the Jacobians of Q - h and M at
+    the equilibrium are evaluated with the parameter values, then M0 is solved numerically.
+    The equilibrium is checked numerically: |h - Q| <= tol (relative to the largest
+    generalized force at the point), else VerificationError."""
+    import numpy as np
+
+    eom = derive(model)
+    x_eq, u_eq = equilibrium_values(model, values)
+    n = len(model.coordinates)
+    rhs = eom.Q - eom.h
+    x, u = sp.Matrix(model.states), sp.Matrix(model.inputs)
+    args = list(model.states) + list(model.inputs) + list(model.parameter_symbols)
+    f = sp.lambdify(args, [eom.M, rhs, rhs.jacobian(x), rhs.jacobian(u), eom.Q], "numpy", cse=True)
+    vals = [*x_eq, *u_eq, *(values[p.name] for p in model.parameters)]
+    M0, r0, dx, du, Q0 = (np.atleast_2d(np.array(v, dtype=float)) for v in f(*vals))
+    res = np.abs(r0.ravel())
+    # the residual's scale: the generalized forces a unit deviation produces there
+    if not np.all(res <= tol * max(1.0, float(np.abs(Q0).max()), float(np.abs(dx).max()))):
+        bad = "; ".join(f"{q.name} equation residual {r:.3g}" for q, r in zip(model.coordinates, res) if r > 0)
+        raise VerificationError(f"{model.name}: not an equilibrium at these parameter values: {bad}")
+    A = np.zeros((2 * n, 2 * n))
+    A[:n, n:] = np.eye(n)
+    A[n:, :] = np.linalg.solve(M0, dx)
+    B = np.zeros((2 * n, len(model.inputs)))
+    B[n:, :] = np.linalg.solve(M0, du)
+    return A, B, x_eq, u_eq
+
+
+def linearize_numeric(model: Model, values: dict):
+    """(A, B, x_eq, u_eq) for a design: from the symbolic linearization for small models
+    (exact, and what `derive` prints), numerically for larger ones."""
+    if len(model.coordinates) <= SYMBOLIC_MAX_COORDINATES:
+        return linearize(model).numeric(values)
+    return numeric_linearization(model, values)

@@ -54,7 +54,10 @@ def pbh_uncontrollable_modes(A, B, rtol: float = 1e-9) -> list[complex]:
 
 
 def is_controllable(A, B) -> bool:
-    return kalman_rank(A, B) == A.shape[0] and not pbh_uncontrollable_modes(A, B)
+    """By the PBH test. The Kalman matrix's numerical rank is not a reliable verdict beyond a
+    dozen states (its columns A^k B grow apart by many orders of magnitude: for the 12-link
+    cart pendulum, 26 states, its rank reads 17 while no mode is uncontrollable)."""
+    return not pbh_uncontrollable_modes(A, B)
 
 
 def is_stabilizable(A, B, discrete: bool = False) -> bool:

@@ -5,7 +5,7 @@ import numpy as np
 import sympy as sp
 
 from modelgen import paper
-from modelgen.errors import VerificationError
+from modelgen.errors import InputError, VerificationError
 from modelgen.linearization import check_equilibrium, linearize
 from modelgen.mechanics import derive, is_zero
 from modelgen.model import Model
@@ -87,7 +87,8 @@ def decoupling(model: Model):
 def casadi_jacobians(model: Model, values: dict, tol: float = 1e-9):
     from modelgen.numerics import casadi_model
     cm = casadi_model(model)
-    A, B, x_eq, u_eq = linearize(model).numeric(values)
+    from modelgen.linearization import linearize_numeric
+    A, B, x_eq, u_eq = linearize_numeric(model, values)
     Ac, Bc = cm.jacobians(x_eq, u_eq, [values[n] for n in cm.parameter_names])
     err = max(np.abs(A - Ac).max(), np.abs(B - Bc).max())
     return f"A, B = CasADi AD at the equilibrium (tol {tol:g})", bool(err <= tol), f"max error {err:.3g}"
@@ -149,30 +150,130 @@ def link_geometry(model: Model, values: dict, samples: int = 500, tol: float = 1
         f"max error {worst:.3g}"
 
 
+def energy_balance(model: Model):
+    """d(T + U)/dt = P - 2D along the equations of motion, symbolically, for any model:
+    with M q'' = Q - h, d(T+U)/dt = dE/dq q' + q'^T (Q - h). It fails when h misses or
+    mangles a term of T, U or D. Named functions stay opaque (the identity holds for any a(q))."""
+    from modelgen.mechanics import derive_implicit
+    eom = derive_implicit(model)
+    q, qd = sp.Matrix(model.coordinates), sp.Matrix(model.velocities)
+    E = sp.sympify(model.kinetic) + sp.sympify(model.potential)
+    dE = (sp.Matrix([E]).jacobian(q) * qd)[0] + (qd.T * (eom.Q - eom.h))[0]
+    r = is_zero(dE - (sp.sympify(model.power) - 2 * sp.sympify(model.dissipation)))
+    return "energy balance d(T+U)/dt = P - 2D along the equations (symbolic)", r == 0, "" if r == 0 else \
+        f"residual {r}"
+
+
+FD_STEP = 1e-6      # central differences of the double C forward dynamics
+FD_TOL = 1e-9       # relative to the largest entry; measured at most 7e-11 (minitaur, acrobot, reaction wheel)
+
+
+def c_checks(model: Model, cfg):
+    """The generated C itself, compiled on this machine: A, B by central differences of the
+    double header's forward dynamics against the symbolic linearization, and the header's
+    self-test (known answers from the Python references) in float and double."""
+    import ctypes
+    import shutil
+
+    from modelgen.build import build_outputs
+    from modelgen.linearization import linearize_numeric
+    name_fd = f"A, B = central differences of the generated C forward dynamics (double, h {FD_STEP:g}, tol {FD_TOL:g})"
+    name_st = "generated C header's self-test = the Python references (float and double)"
+    if shutil.which("gcc") is None:
+        return [(name_fd, None, "no gcc on PATH"), (name_st, None, "no gcc on PATH")]
+    from modelgen.simulation import compile_sources
+    failed, fd = [], None
+    for scalar in ("double", "float"):
+        c = cfg.with_scalar(scalar)
+        files, _ = build_outputs(model, c)
+        P, r = c.prefix, f"{c.prefix}_real"
+        shim = (f'#include "{P}.h"\n'
+                f"int mg_fd(const {r} *x, const {r} *u, {r} *xdot);\n"
+                f"int mg_fd(const {r} *x, const {r} *u, {r} *xdot) {{ return {P}_forward_dynamics(x, u, xdot); }}\n"
+                "int mg_self_test(void);\n"
+                f"int mg_self_test(void) {{ return {P}_self_test(); }}\n")
+        lib = ctypes.CDLL(str(compile_sources({f"{P}.h": files[f"{P}.h"], "sim.c": shim})))
+        n = lib.mg_self_test()
+        if n != 0:
+            failed.append(f"{scalar}: check {n} failed")
+        if scalar == "double":
+            A, B, x_eq, u_eq = linearize_numeric(model, cfg.parameters)
+            dp = ctypes.POINTER(ctypes.c_double)
+            nx, nu = len(x_eq), len(u_eq)
+
+            def f(x, u):
+                x, u, xd = (np.ascontiguousarray(v, dtype=np.float64) for v in (x, u, np.zeros(nx)))
+                lib.mg_fd(x.ctypes.data_as(dp), u.ctypes.data_as(dp), xd.ctypes.data_as(dp))
+                return xd
+            h = FD_STEP
+            Af = np.column_stack([(f(x_eq + h * e, u_eq) - f(x_eq - h * e, u_eq)) / (2 * h) for e in np.eye(nx)])
+            Bf = np.column_stack([(f(x_eq, u_eq + h * e) - f(x_eq, u_eq - h * e)) / (2 * h) for e in np.eye(nu)])
+            scale = max(np.abs(A).max(), np.abs(B).max(), 1.0)
+            err = max(np.abs(Af - A).max(), np.abs(Bf - B).max()) / scale
+            fd = (name_fd, bool(err <= FD_TOL), f"max relative error {err:.3g}")
+    return [fd, (name_st, not failed, "; ".join(failed))]
+
+
 def default_values(model: Model) -> dict | None:
-    """Numeric parameter values for the numeric checks: the model's built-in config."""
+    """Numeric parameter values for the numeric checks: the built-in model's config."""
     from modelgen import config
-    path = config.builtin_path(model.name)
-    if path.is_file():
-        return config.load(model, path.read_text(encoding="utf-8"), str(path)).parameters
+    cfg = default_config(model)
+    if cfg is not None:
+        return cfg.parameters
     if model.name == "lemma_acrobot":
         p = config.builtin("minitaur").parameters
         return {"m": p["m"], "I_b": p["I_b"], "L": p["L"], "g": p["g"], "r": p["delta"]}
     return None
 
 
-def checks(model: Model, values: dict | None = None):
-    """All checks that apply to ``model``, as callables returning (name, passed, detail)."""
-    values = values if values is not None else default_values(model)
-    out = [lambda: equilibrium(model)]
+def default_config(model: Model):
+    """A built-in model's built-in config (a user model's numbers come from its CONFIG)."""
+    from modelgen import config, models
+    if not models.is_builtin(model.name) or models.get(model.name) is not model:
+        return None
+    try:
+        return config.builtin(model.name)
+    except InputError:
+        return None
+
+
+def checks(model: Model, values: dict | None = None, cfg=None):
+    """All checks for ``model``, as callables returning (name, passed, detail), or a list of
+    them; passed is None for a check that does not apply, with the reason as detail. ``cfg``:
+    the config for the numeric and C checks (default: the model's built-in one, if any)."""
+    cfg = cfg if cfg is not None else (default_config(model) if values is None else None)
+    if values is None:
+        values = cfg.parameters if cfg is not None else default_values(model)
+    out = [lambda: equilibrium(model), lambda: energy_balance(model)]
     if model.name == "minitaur":
         out += [lambda: el_matches_paper(model), lemma, lambda: ab_match_paper(model), lambda: decoupling(model)]
+    else:
+        why = "paper-specific: the minitaur model only"
+        out += [lambda: ("Euler-Lagrange equations = paper eq. 14-16; Lemma 2.1; A, B = eq. 29-30", None, why)]
     if model.name == "minitaur_legs":
         out.append(lambda: massless_limit(model))
     if values is not None:
         out += [lambda: mass_matrix_spd(model, values), lambda: casadi_jacobians(model, values)]
         if model.extras.get("leg"):
             out.append(lambda: kinematics_round_trip(model, values))
+        else:
+            out.append(lambda: ("5-bar kinematics round trip", None, "the model has no 5-bar leg"))
         if model.name == "minitaur_legs":
             out.append(lambda: link_geometry(model, values))
+    else:
+        out.append(lambda: ("M symmetric positive definite; A, B = CasADi AD", None,
+                            "no parameter values: give a CONFIG"))
+    if cfg is not None:
+        out.append(lambda: c_checks(model, cfg))
+    else:
+        out.append(lambda: ("the generated C (finite differences, self-test)", None, "no config: give a CONFIG"))
     return out
+
+
+def run_checks(model: Model, values: dict | None = None, cfg=None) -> list:
+    """Every check's (name, passed, detail), flattened."""
+    results = []
+    for check in checks(model, values, cfg):
+        r = check()
+        results += r if isinstance(r, list) else [r]
+    return results

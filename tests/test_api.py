@@ -73,7 +73,8 @@ def test_simulate_and_checks():
     assert tr.outcome == "converged" and tr.x[0, 0] == pytest.approx(np.pi + np.radians(3))
     assert mg.simulate(model, cfg, x0={"theta1": "60 deg"}).outcome == "fell"
     results = mg.checks(model)
-    assert results and all(ok for _, ok, _ in results)
+    assert results and all(ok is not False for _, ok, _ in results)
+    assert any(ok is None and "paper-specific" in why for _, ok, why in results)
 
 
 def test_version_flag():

@@ -18,10 +18,11 @@ def test_verify_all_pass_for_every_builtin_model():
         r = run("verify", "--model", name)
         assert r.returncode == 0, r.stdout + r.stderr
         lines = r.stdout.strip().splitlines()
-        assert lines and all(line.startswith("PASS") for line in lines)
-    assert len(run("verify").stdout.strip().splitlines()) == 8
-    r = run("verify", "--model", "examples/cartpole.py")  # a user model, values from examples/cartpole.toml
-    assert r.returncode == 0 and "CasADi" in r.stdout, r.stdout + r.stderr
+        assert lines and all(line.startswith(("PASS", "SKIP")) for line in lines)
+    minitaur = run("verify").stdout.strip().splitlines()
+    assert len(minitaur) == 11 and all(line.startswith("PASS") for line in minitaur)
+    r = run("verify", "examples/cartpole.toml", "--model", "examples/cartpole.py")  # a user model and its config
+    assert r.returncode == 0 and "PASS  A, B = CasADi AD" in r.stdout and "FAIL" not in r.stdout, r.stdout + r.stderr
 
 
 def test_derive_json_parses_back_to_the_paper(capsys):

@@ -28,7 +28,8 @@ def test_wheel_carries_the_data(installed):
     wheel, _ = installed
     names = set(zipfile.ZipFile(wheel).namelist())
     for f in ("modelgen/templates/c_header.h.j2", "modelgen/templates/sim.c.j2", "modelgen/examples/minitaur.toml",
-              "modelgen/examples/cartpole.py", "modelgen/examples/firmware/startup.c",
+              "modelgen/examples/cartpole.py", "modelgen/examples/reaction_wheel.py", "modelgen/py.typed",
+              "modelgen/examples/minitaur_legs.toml", "modelgen/examples/firmware/startup.c",
               "modelgen/examples/firmware/Makefile", "modelgen/examples/firmware/stm32f303vc.ld"):
         assert f in names, f
 
@@ -52,7 +53,11 @@ def test_installed_build_from_another_directory(installed, tmp_path):
     r = _run(target, tmp_path, "verify")
     here = subprocess.run([sys.executable, "-m", "modelgen.cli", "verify"], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0 and "FAIL" not in r.stdout, r.stdout + r.stderr
-    assert r.stdout.count("PASS") == here.stdout.count("PASS") == 8  # every check, none skipped
+    passes = lambda out: sum(line.startswith("PASS") for line in out.splitlines())
+    assert passes(r.stdout) == passes(here.stdout) == 11 and "SKIP" not in r.stdout  # every check
+    r = _run(target, tmp_path, "simulate", "--model", str(target / "modelgen" / "examples" / "reaction_wheel.py"),
+             str(target / "modelgen" / "examples" / "reaction_wheel.toml"), "--out", str(tmp_path / "rw"))
+    assert r.returncode == 0 and "reaction_wheel: converged" in r.stdout, r.stdout + r.stderr
     probe = subprocess.run([sys.executable, "-c", "import modelgen; print(modelgen.TEMPLATES)"], capture_output=True,
                            text=True, cwd=tmp_path, env=dict(os.environ, PYTHONPATH=str(target)))
     assert probe.stdout.strip().startswith(str(target))  # the package's own data, not the checkout's

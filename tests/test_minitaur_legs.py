@@ -26,7 +26,8 @@ def test_verify_passes_every_check():
                        capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stdout + r.stderr
     lines = r.stdout.splitlines()
-    assert len(lines) == 6 and all(line.startswith("PASS") for line in lines)
+    assert len(lines) == 10 and sum(line.startswith("PASS") for line in lines) == 9
+    assert [line for line in lines if not line.startswith("PASS")][0].startswith("SKIP  Euler-Lagrange equations = paper")
     assert any("massless minitaur model's (symbolic)" in line for line in lines)
     assert any("link middles = 5-bar kinematics" in line for line in lines)
 

@@ -88,12 +88,40 @@ def _ops_text(ops) -> str:
     return ", ".join(f"{ops[k]} {k}" for k in keys if ops.get(k))
 
 
+SYMBOLIC_LDL_MAX = 3  # coordinates; above, M(q) is factored numerically in the generated C
+
+
 @lru_cache(maxsize=None)
 def _ldl(model: Model):
-    """Symbolic L D L^T of M, once per model (the costly symbolic step of a header), with the
-    model's named functions opaque while factoring: trig polynomials, closed forms after."""
+    """L D L^T of M, once per model (the costly symbolic step of a header). Small models: a
+    symbolic factorization with each entry simplified (named functions opaque while factoring:
+    trig polynomials, closed forms after), where identities can make pivots constant. Larger
+    models: the factorization of a generic symmetric matrix of placeholders m_ij, which the
+    kernel binds to M's entries: an unrolled numeric LDL^T in the C, O(n^3) operations."""
+    n = len(model.coordinates)
+    if n > SYMBOLIC_LDL_MAX:
+        return None
     L, D = symbolic_ldl(derive_implicit(model).M)
     return L.applyfunc(model.explicit), [model.explicit(d) for d in D]
+
+
+def _generic_ldl(n: int):
+    """Unit lower L and pivots D of a generic symmetric n x n matrix of symbols M_i_j (i >= j),
+    as straight-line steps: [(symbol, expr)], L entries and 1/D as symbols."""
+    m = {(i, j): sp.Symbol(f"M_{i}_{j}", real=True) for i in range(n) for j in range(i + 1)}
+    steps, L, invD = [], sp.eye(n), [None] * n
+    D = [None] * n
+    for j in range(n):
+        d = m[j, j] - sum((L[j, k] ** 2 * D[k] for k in range(j)), sp.Integer(0))
+        D[j] = sp.Symbol(f"D_{j}", real=True)
+        steps.append((D[j], d))
+        invD[j] = sp.Symbol(f"iD_{j}", real=True)
+        steps.append((invD[j], 1 / D[j]))
+        for i in range(j + 1, n):
+            e = (m[i, j] - sum((L[i, k] * L[j, k] * D[k] for k in range(j)), sp.Integer(0))) * invD[j]
+            L[i, j] = sp.Symbol(f"L_{i}_{j}", real=True)
+            steps.append((L[i, j], e))
+    return m, steps, L, invD
 
 
 def _forward_dynamics_kernel(model: Model, values: dict) -> Kernel:
@@ -101,6 +129,8 @@ def _forward_dynamics_kernel(model: Model, values: dict) -> Kernel:
     over the right-hand side and the non-constant factors, then straight-line substitution."""
     eom = derive(model)
     n = len(model.coordinates)
+    if _ldl(model) is None:
+        return _numeric_ldl_kernel(model, eom, values)
     L, D = _ldl(model)
     rhs = list(fold(eom.Q - eom.h, values))
     lower = [(i, j) for i in range(n) for j in range(i) if L[i, j] != 0]
@@ -116,6 +146,21 @@ def _forward_dynamics_kernel(model: Model, values: dict) -> Kernel:
     outputs = [(f"xdot[{i}]", sp.Symbol(f"x[{n + i}]")) for i in range(n)]
     outputs += [(f"xdot[{n + i}]", qdd[i]) for i in range(n)]
     return Kernel(k.temporaries + steps, outputs)
+
+
+def _numeric_ldl_kernel(model: Model, eom, values: dict) -> Kernel:
+    """M(q) and Q - h by CSE, then an unrolled LDL^T of M and the substitutions."""
+    n = len(model.coordinates)
+    m, ldl_steps, L, invD = _generic_ldl(n)
+    keys = sorted(m)
+    exprs = list(fold(eom.Q - eom.h, values)) + [fold(eom.M[i, j], values) for i, j in keys]
+    k = cse_kernel([None] * len(exprs), exprs)
+    reduced = [e for _, e in k.outputs]
+    bind = [(m[ij], e) for ij, e in zip(keys, reduced[n:])]
+    steps, qdd = ldl_substitution(L, invD, reduced[:n])
+    outputs = [(f"xdot[{i}]", sp.Symbol(f"x[{n + i}]")) for i in range(n)]
+    outputs += [(f"xdot[{n + i}]", qdd[i]) for i in range(n)]
+    return Kernel(k.temporaries + bind + ldl_steps + steps, outputs)
 
 
 def _symbol_names(model: Model, state="x", inputs="u") -> dict:

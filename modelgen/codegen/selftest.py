@@ -15,6 +15,11 @@ from modelgen.codegen.reference import S, ControllerStep, StepDesign, lqr_contro
 # the largest float error over 10^4 states per function and model is written beside it; the
 # bound is at most 10x that, so a constant printed to 4 significant digits fails.
 SELF_TEST_BOUND = {"float": 1e-5, "double": 5e-14}
+# Models whose M(q) is factored numerically in the C (codegen.SYMBOLIC_LDL_MAX): the forward
+# dynamics' rounding grows with the condition number of M, as a backward-stable solve's does
+# (the CasADi reference's too). Measured |error| / (max|ref| cond(M)) at 300 states per model,
+# cart_pendulum_3 ... 12: at most 4.1e-15 (double), 4.0e-9 (float); these are 12x that.
+PER_CONDITION_BOUND = {"float": 5e-8, "double": 5e-14}
 
 
 def _lit(v, scalar):
@@ -79,15 +84,25 @@ def self_test_source(model, config, gains, x_eq, u_eq) -> str:
 
     cm = casadi_model(model)
     p = [config.parameters[k] for k in cm.parameter_names]
+    from modelgen.codegen import _ldl
+    numeric_ldl = _ldl(model) is None
+    if numeric_ldl:
+        from modelgen.mechanics import derive
+        M_of = sp.lambdify([list(model.coordinates), list(model.parameter_symbols)], derive(model).M, "numpy")
     for k in range(2):
         x = state(0.3, 1.0)
         u = rnd(rng.uniform(config.u_min, config.u_max))
         ref = np.array(cm.forward_dynamics(x, u, p)).ravel()
+        widen = 1.0
+        if numeric_ldl:
+            cond = np.linalg.cond(np.array(M_of(list(x[:n]), [config.parameters[q.name] for q in model.parameters]),
+                                           dtype=float))
+            widen = max(1.0, PER_CONDITION_BOUND[scalar] * cond / SELF_TEST_BOUND[scalar])
         e.start()
         e.block(f"forward_dynamics at a random state {k + 1}",
                 [e.arr("x", x), e.arr("u", u), e.arr("want", ref), f"{real} got[{nx}];",
                  f"if ({P}_forward_dynamics(x, u, got) != {PU}_STATUS_OK) return {e.check};",
-                 e.close("got", "want", nx, np.max(np.abs(ref)))])
+                 e.close("got", "want", nx, widen * np.max(np.abs(ref)))])
 
     values = {model.symbol(k): v for k, v in config.parameters.items()}
     T = sp.lambdify(model.states, model.explicit(model.kinetic).subs(values), "numpy")

@@ -3,18 +3,30 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import re
 from pathlib import Path
 
 from modelgen.errors import InputError
 from modelgen.model import Model
+from modelgen.models import cart_pendulum
 
 BUILTIN = ("minitaur", "minitaur_legs", "acrobot", "lemma_acrobot")
+FAMILY = re.compile(r"cart_pendulum_([1-9][0-9]?)")  # cart_pendulum_N: N links on a cart (scale)
+
+
+def is_builtin(name: str) -> bool:
+    m = FAMILY.fullmatch(name)
+    return name in BUILTIN or bool(m and int(m.group(1)) <= cart_pendulum.MAX_LINKS)
 
 
 def get(name: str) -> Model:
-    """A built-in model by name."""
-    if name not in BUILTIN:
-        raise InputError(f"unknown model {name!r} (built-in models: {', '.join(BUILTIN)})")
+    """A built-in model by name (or cart_pendulum_N, N = 1 ... 20)."""
+    if not is_builtin(name):
+        raise InputError(f"unknown model {name!r} (built-in models: {', '.join(BUILTIN)}, "
+                         f"cart_pendulum_N for N = 1 ... {cart_pendulum.MAX_LINKS})")
+    m = FAMILY.fullmatch(name)
+    if m:
+        return cart_pendulum.model(int(m.group(1)))
     return importlib.import_module(f"modelgen.models.{name}").MODEL
 
 
