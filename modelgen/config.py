@@ -15,10 +15,6 @@ import numpy as np
 from modelgen.errors import InputError
 from modelgen.model import Model
 
-C_KEYWORDS = frozenset("""auto break case char const continue default do double else enum extern float
-for goto if inline int long register restrict return short signed sizeof static struct switch typedef
-union unsigned void volatile while _Bool _Complex _Imaginary""".split())
-
 SCHEMA = {
     "model": str,
     "parameters": dict,
@@ -282,8 +278,12 @@ def load_data(model: Model, data: dict, where: str, text: str) -> Config:
     if fw["scalar"] not in ("float", "double"):
         raise InputError(f"{where}: 'firmware.scalar' must be \"float\" or \"double\", got {fw['scalar']!r}")
     prefix = fw["prefix"]
-    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", prefix) or prefix in C_KEYWORDS:
-        raise InputError(f"{where}: 'firmware.prefix' {prefix!r} is not a C identifier")
+    from modelgen.codegen.text import identifier_problem
+    why = identifier_problem(prefix)
+    if why:
+        raise InputError(f"{where}: 'firmware.prefix' {c_comment_safe(prefix)} {why}")
+    if len(prefix) > 40:
+        raise InputError(f"{where}: 'firmware.prefix' is {len(prefix)} characters (at most 40)")
     u_min = _vector(fw["u_min"], k, where, "firmware.u_min")
     u_max = _vector(fw["u_max"], k, where, "firmware.u_max")
     from modelgen.linearization import equilibrium_values
@@ -314,6 +314,11 @@ def load_data(model: Model, data: dict, where: str, text: str) -> Config:
                   None if cap is None else float(cap), apply_cap, gains, rate, fw["scalar"], prefix,
                   u_min, u_max, legs, None if limit is None else float(limit), tau_f, safety=safety, encoder=encoder,
                   derivative_cap_coordinates=cap_coords, simulation=simulation)
+
+
+def c_comment_safe(text) -> str:
+    """A user's string quoted for a one-line message (control characters escaped)."""
+    return repr(str(text)[:80])
 
 
 def state_value(model: Model, name: str, value, where: str) -> float:

@@ -149,6 +149,14 @@ class Model:
         for p in self.parameters:
             if not isinstance(p, Parameter) or not isinstance(p.symbol, sp.Symbol):
                 raise ModelError(f"{who}: parameters must be Parameter(symbol, unit, description), got {p!r}")
+            if not (isinstance(p.unit, str) and isinstance(p.description, str)):
+                raise ModelError(f"{who}: parameter {p.symbol}: unit and description must be strings")
+        from modelgen.codegen.text import C_KEYWORDS, CXX_KEYWORDS, IDENTIFIER
+        for s in self.coordinates + self.inputs + tuple(p.symbol for p in self.parameters):
+            # these names become C identifiers (parameters) and the header's comments
+            if not IDENTIFIER.fullmatch(s.name) or s.name in C_KEYWORDS | CXX_KEYWORDS or "__" in s.name:
+                raise ModelError(f"{who}: symbol name {s.name!r} must be a C identifier (a letter, then letters, "
+                                 "digits or _; no keyword, no double underscore)")
         for what, units, syms in (("coordinate_units", self.coordinate_units, self.coordinates),
                                   ("input_units", self.input_units, self.inputs)):
             if units and len(units) != len(syms):

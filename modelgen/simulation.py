@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
+import functools
 import hashlib
 import os
 import subprocess
@@ -218,29 +219,83 @@ def _metrics_layout(nx: int):
     return layout, len(METRICS) + nx
 
 
+COMPILE_FLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-Werror")
+
+
 def cache_dir() -> Path:
-    d = Path(os.environ.get("MODELGEN_CACHE", Path(tempfile.gettempdir()) / "modelgen-cache"))
-    d.mkdir(parents=True, exist_ok=True)
+    """The per-user compile cache: $MODELGEN_CACHE, else $XDG_CACHE_HOME/modelgen, else
+    ~/.cache/modelgen; created with mode 0700. A directory another user owns, or that group or
+    others may write, is refused: a library planted there would run as us."""
+    env = os.environ.get("MODELGEN_CACHE")
+    if env:
+        d = Path(env)
+    else:
+        base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+        d = Path(base) / "modelgen"
+    try:
+        d.mkdir(mode=0o700, parents=True, exist_ok=True)
+        st = d.lstat()
+    except OSError as exc:
+        raise InputError(f"compile cache {d}: cannot create it: {exc.strerror}") from None
+    import stat
+    if not stat.S_ISDIR(st.st_mode):
+        raise InputError(f"compile cache {d}: not a directory (a symlink or file is refused)")
+    if st.st_uid != os.getuid():
+        raise InputError(f"compile cache {d}: owned by uid {st.st_uid}, not by you (uid {os.getuid()}): refused")
+    if st.st_mode & 0o022:
+        raise InputError(f"compile cache {d}: writable by group or others (mode {stat.S_IMODE(st.st_mode):o}): "
+                         "refused; chmod 700 it or remove it")
     return d
 
 
+@functools.lru_cache(maxsize=None)
+def compiler_identity(cc: str = "gcc") -> str:
+    """The compiler's resolved path and its --version text: part of every cache key."""
+    import shutil
+    path = shutil.which(cc)
+    if path is None:
+        raise InputError(f"simulation needs a C compiler: {cc} not found on PATH")
+    r = subprocess.run([path, "--version"], capture_output=True, text=True)
+    return f"{os.path.realpath(path)}\n{r.stdout}"
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
 def compile_sources(sources: dict) -> Path:
-    """Compile {filename: text} (sim.c + headers) into a shared library, cached by content."""
-    key = hashlib.sha256("\0".join(f"{k}\0{v}" for k, v in sorted(sources.items())).encode()).hexdigest()[:20]
-    lib = cache_dir() / f"sim_{key}.so"
-    if lib.exists():
-        return lib
-    with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:
+    """Compile {filename: text} (sim.c + headers) into a shared library, cached by the sources,
+    the compiler (path and version) and the flags. The library's sha256 is recorded beside it
+    and checked before every load: a library that does not match is rebuilt, never loaded."""
+    ident = compiler_identity()
+    material = "\0".join([ident, " ".join(COMPILE_FLAGS), *(f"{k}\0{v}" for k, v in sorted(sources.items()))])
+    key = hashlib.sha256(material.encode()).hexdigest()[:32]
+    d = cache_dir()
+    lib, record = d / f"sim_{key}.so", d / f"sim_{key}.sha256"
+    try:
+        if lib.is_file() and record.is_file() and record.read_text().strip() == _digest(lib):
+            return lib
+    except OSError:
+        pass
+    with tempfile.TemporaryDirectory(dir=d) as tmp:
         for name, text in sources.items():
             Path(tmp, name).write_text(text)
         out = Path(tmp) / "sim.so"
-        cmd = ["gcc", "-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-Werror", "-I", tmp,
-               str(Path(tmp) / "sim.c"), "-o", str(out), "-lm"]
+        cmd = [ident.split("\n")[0], *COMPILE_FLAGS, "-I", tmp, str(Path(tmp) / "sim.c"), "-o", str(out), "-lm"]
         r = subprocess.run(cmd, capture_output=True, text=True)
         if r.returncode != 0:
             raise RuntimeError(f"compiling the simulation failed:\n{r.stderr}")
+        digest = _digest(out)
+        Path(tmp, "rec").write_text(digest + "\n")
         os.replace(out, lib)  # atomic: concurrent workers may race to the same key
+        os.replace(Path(tmp, "rec"), record)
     return lib
+
+
+def load_library(sources: dict):
+    """ctypes handle of the compiled sources (compile_sources verified its content against the
+    key's record; the cache is private to this user, so no one else can swap it after)."""
+    return ctypes.CDLL(str(compile_sources(sources)))
 
 
 @dataclass(frozen=True)
@@ -259,7 +314,7 @@ class SimProgram:
     spectral_radius: float = float("nan")  # of the sampled closed loop (certificate); >= 1: unstable
 
     def run(self, x0: np.ndarray, seeds: np.ndarray, trace: bool = False):
-        lib = ctypes.CDLL(str(compile_sources(dict(self.sources))))
+        lib = load_library(dict(self.sources))
         x0 = np.ascontiguousarray(x0, dtype=np.float64).reshape(-1, self.nx)
         n = x0.shape[0]
         seeds = np.ascontiguousarray(seeds, dtype=np.uint64).reshape(n)

@@ -181,7 +181,7 @@ def c_checks(model: Model, cfg):
     name_st = "generated C header's self-test = the Python references (float and double)"
     if shutil.which("gcc") is None:
         return [(name_fd, None, "no gcc on PATH"), (name_st, None, "no gcc on PATH")]
-    from modelgen.simulation import compile_sources
+    from modelgen.simulation import load_library
     failed, fd = [], None
     for scalar in ("double", "float"):
         c = cfg.with_scalar(scalar)
@@ -192,7 +192,7 @@ def c_checks(model: Model, cfg):
                 f"int mg_fd(const {r} *x, const {r} *u, {r} *xdot) {{ return {P}_forward_dynamics(x, u, xdot); }}\n"
                 "int mg_self_test(void);\n"
                 f"int mg_self_test(void) {{ return {P}_self_test(); }}\n")
-        lib = ctypes.CDLL(str(compile_sources({f"{P}.h": files[f"{P}.h"], "sim.c": shim})))
+        lib = load_library({f"{P}.h": files[f"{P}.h"], "sim.c": shim})
         n = lib.mg_self_test()
         if n != 0:
             failed.append(f"{scalar}: check {n} failed")

@@ -61,7 +61,7 @@ CASES = {
     "R not PD": (edit("u_max = [30.0, 10.0]", "R_diag = [1.0, 0.0]"), "'lqr.R' is not positive definite"),
     "Bryson zero": (edit("u_max = [30.0, 10.0]", "u_max = [30.0, 0.0]"), "'lqr.u_max' entries must be positive"),
     "prefix not identifier": (edit('prefix = "minitaur"', 'prefix = "3-legs"'), "'firmware.prefix' '3-legs' is not a C identifier"),
-    "prefix keyword": (edit('prefix = "minitaur"', 'prefix = "float"'), "is not a C identifier"),
+    "prefix keyword": (edit('prefix = "minitaur"', 'prefix = "float"'), "'firmware.prefix' 'float' is a C or C++ keyword"),
     "scalar": (edit('scalar = "float"', 'scalar = "half"'), "'firmware.scalar' must be"),
     "limits exclude holding input": (edit("u_max = [120.0, 14.0]", "u_max = [40.0, 14.0]"),
                                      "holding input F = 49.05 lies outside"),

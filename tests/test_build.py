@@ -22,7 +22,8 @@ def run(*args, env=None):
 def test_default_build_report_matches_independent_design(tmp_path, capsys):
     assert main(["build", "--out", str(tmp_path)]) == 0
     assert "controllable: True" in capsys.readouterr().out
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["minitaur.h", "report.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".modelgen.lock", "minitaur.h", "modelgen-manifest.json",
+                                                          "report.json"]
     rep = json.loads((tmp_path / "report.json").read_text())
     for key in ("model", "parameters", "equilibrium", "A", "B", "Q", "R", "K", "P", "eig_closed_loop", "dt",
                 "K_discrete", "eig_closed_loop_discrete", "controllable", "states", "inputs"):

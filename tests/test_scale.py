@@ -14,7 +14,7 @@ from modelgen.errors import VerificationError
 from modelgen.linearization import linearize, numeric_linearization
 from modelgen.mechanics import derive
 from modelgen.numerics import casadi_model
-from modelgen.simulation import compile_sources
+from modelgen.simulation import load_library
 
 
 def c_forward_dynamics(model, cfg):
@@ -22,7 +22,7 @@ def c_forward_dynamics(model, cfg):
     files, rep = build_outputs(model, cfg)
     shim = (f'#include "{P}.h"\nint mg_fd(const {r} *x, const {r} *u, {r} *xdot);\n'
             f"int mg_fd(const {r} *x, const {r} *u, {r} *xdot) {{ return {P}_forward_dynamics(x, u, xdot); }}\n")
-    lib = ctypes.CDLL(str(compile_sources({f"{P}.h": files[f"{P}.h"], "sim.c": shim})))
+    lib = load_library({f"{P}.h": files[f"{P}.h"], "sim.c": shim})
     dp = ctypes.POINTER(ctypes.c_double)
 
     def f(x, u):

@@ -16,6 +16,7 @@ import sympy as sp
 
 from modelgen import TEMPLATES, __version__
 from modelgen.codegen.c_printer import CPrinter, c_literal
+from modelgen.codegen.text import c_comment
 from modelgen.codegen.kernels import Kernel, cse_kernel, fold, ldl_substitution, symbolic_ldl
 from modelgen.mechanics import derive, derive_implicit
 from modelgen.model import Model, ddot, time_derivative
@@ -223,7 +224,8 @@ def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq) -> tuple[str, 
 
     leg = _leg_functions(model, config, values, real, sincos) if model.extras.get("leg") else []
 
-    params = [(p.name, lit(config.parameters[p.name]), p.unit, p.description) for p in model.parameters]
+    params = [(p.name, lit(config.parameters[p.name]), c_comment(p.unit), c_comment(p.description))
+              for p in model.parameters]
     from modelgen.codegen.selftest import self_test_source
     from modelgen.config import Safety, measured_inputs, step_outputs
     is_leg = bool(model.extras.get("leg"))
@@ -241,6 +243,7 @@ def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq) -> tuple[str, 
         leg_doc = dict(k_delta=f"{-1.0 / (2 * M[0, 0]):.6g}", delta_text=f"{l_eq:g}")
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)), undefined=jinja2.StrictUndefined,
                              trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=True)
+    env.filters["comment"] = c_comment
     text = env.get_template("c_header.h.j2").render(
         P=P, PU=P.upper(), real=real, scalar=config.scalar, version=__version__, model=model,
         model_hash=model_hash(model), config=config, n=n, nx=2 * n, nu=nu, params=params,
@@ -249,7 +252,7 @@ def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq) -> tuple[str, 
         u_min=[lit(v) for v in config.u_min], u_max=[lit(v) for v in config.u_max],
         K=[[lit(v) for v in row] for row in gains], dt=lit(config.dt), rate=lit(config.rate_hz),
         Q=_matrix_text(config.Q), R=_matrix_text(config.R), funcs=funcs, leg=leg, ops_text=_ops_text,
-        param_text=", ".join(f"{p.name} = {config.parameters[p.name]!r} {p.unit}" for p in model.parameters),
+        param_text=", ".join(f"{p.name} = {config.parameters[p.name]!r} {c_comment(p.unit)}" for p in model.parameters),
         function_name=function_name, zero=lit(0.0), uses_sincos=any("sincos" in f.ops for f in funcs + leg),
         alpha=lit(config.dt / (config.velocity_filter_tau + config.dt)),
         motor_limit=config.motor_torque_limit, motor_limit_lit=lit(config.motor_torque_limit or 1e30),
