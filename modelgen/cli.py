@@ -46,7 +46,7 @@ def _parser() -> argparse.ArgumentParser:
         q.add_argument("--sensors", choices=["ideal", "paper"], default="ideal",
                        help="ideal sensors, or the paper's (12-bit/9 useful encoders, IMU noise, filtered rates)")
         q.add_argument("--strict-contact", action="store_true", help="classify runs whose toe lifts off as lifted_off, or slips (|GRF_x| > mu GRF_y, mu = 0.8) as slipped")
-        q.add_argument("--seed", type=int, default=2016)
+        q.add_argument("--seed", type=_seed, default=2016, help="base seed, 0 <= SEED < 2^63 (default 2016)")
 
     s_ = sub.add_parser("simulate", help="simulate one closed-loop trajectory and plot it")
     sim_options(s_)
@@ -71,6 +71,36 @@ def _parser() -> argparse.ArgumentParser:
     r = sub.add_parser("reproduce", help="run all of the paper's studies into one report directory")
     sim_options(r)
     scale_options(r)
+    return p
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 0 <= v < 2**63:
+        raise argparse.ArgumentTypeError(f"{v} is outside [0, 2^63)")
+    return v
+
+
+def _out_path(text: str, what: str):
+    """An output path: not empty, its directory writable, not an existing directory for a
+    file stem (nor a file for a directory)."""
+    import os
+    from pathlib import Path
+    if not text or not text.strip():
+        raise InputError(f"--out: an empty path ({what})")
+    p = Path(text)
+    if what == "directory" and p.exists() and not p.is_dir():
+        raise InputError(f"--out {text}: exists and is not a directory")
+    if what == "file stem" and p.is_dir():
+        raise InputError(f"--out {text}: is a directory; give a path stem such as {text.rstrip('/')}/run")
+    probe = p if (what == "directory" and p.exists()) else next((q for q in p.parents if q.exists()), Path("."))
+    if what == "file stem" and p.parent.exists():
+        probe = p.parent
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise InputError(f"--out {text}: {probe} is not writable")
     return p
 
 
@@ -221,7 +251,14 @@ def initial_state(model, config, items, aliases):
         given[name] = math.radians(value) if unit == "deg" else value
     for name, v in given.items():
         offset[states.index(name)] = v
-    return x_eq + offset
+    x0 = x_eq + offset
+    leg = model.extras.get("leg")
+    if leg:
+        L1, L2 = (config.parameters[k] for k in leg)
+        l0 = x0[[q.name for q in model.coordinates].index(model.extras["leg_length"])]
+        if not L2 - L1 < l0 < L1 + L2:
+            raise InputError(f"initial leg length {l0:g} m is outside the leg's reach ({L2 - L1:g}, {L1 + L2:g}) m")
+    return x0
 
 
 def cmd_simulate(args) -> int:
@@ -250,8 +287,15 @@ def cmd_simulate(args) -> int:
             raise InputError(f"--plant {item!r}: {value!r} is not a number") from None
         if not plant[name] > 0 and model.parameter(name).symbol.is_positive:
             raise InputError(f"--plant {item!r}: {name} must be positive")
+    _out_path(args.out, "file stem")
     x0 = initial_state(model, config, args.x0, {"gamma0": args.gamma0, "phi0": args.phi0, "l0": args.l0})
-    prog = program(model, config, plant, _settings(args, config), "reduced" if args.reduced_gains else None)
+    settings = _settings(args, config)
+    n_trace = 4 * len(model.states) + len(model.inputs) + 2
+    trace_bytes = settings.t_final * config.rate_hz * n_trace * 8
+    if trace_bytes > 2e9:
+        raise InputError(f"--t-final {settings.t_final:g} s: the trajectory would take {trace_bytes / 1e9:.3g} GB "
+                         "(at most 2 GB); shorten it")
+    prog = program(model, config, plant, settings, "reduced" if args.reduced_gains else None)
     tr = simulate(prog, x0, args.seed)
     png, csv_path = write_trajectory(tr, model, args.out)
     m = tr.metrics
@@ -290,8 +334,6 @@ def _study_options(args, progress, config):
 
 
 def cmd_study(args, names=None) -> int:
-    from pathlib import Path
-
     from modelgen import studies
     from modelgen.config import load_for
     from modelgen.progress import Progress
@@ -306,7 +348,7 @@ def cmd_study(args, names=None) -> int:
     owner, executor = _executor(args)
     with owner:
         opts.executor = executor
-        out = Path(args.out)
+        out = _out_path(args.out, "directory")
         if names is None:
             results = [studies.run_study(args.name, model, config, opts, out)]
         else:
@@ -334,6 +376,17 @@ def main(argv=None) -> int:
     except InputError as exc:
         print(f"modelgen: error: {exc}", file=sys.stderr)
         return 2
+    except SystemExit:
+        raise
+    except Exception as exc:  # a bug of ours: one line, the full traceback in a log, exit 3
+        import tempfile
+        import traceback
+        fd, log = tempfile.mkstemp(prefix="modelgen-crash-", suffix=".log")
+        with open(fd, "w") as fh:
+            fh.write(traceback.format_exc())
+        print(f"modelgen: internal error: {type(exc).__name__}: {str(exc).splitlines()[0][:200] if str(exc) else ''} "
+              f"(full traceback: {log}; please report it)", file=sys.stderr)
+        return 3
     except BrokenPipeError:  # output piped into head & co.
         return 0
     except KeyboardInterrupt:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
 import re
 import tomllib
 from dataclasses import dataclass
@@ -27,6 +28,7 @@ SCHEMA = {
     "encoder": {"counts_per_rev": int, "zero_count": list, "zero_angle": list, "direction": list},
     "simulation": {"t_final": float, "settle_time": float, "tol_q": dict, "fall_q": dict, "x0": dict},
 }
+FLOAT_SAFE = 1e30      # a float header's literals stay well below FLT_MAX (3.4e38), products included
 HOLD_FRACTION = 0.25   # default tol_q: this fraction of the coordinate's weight scale (x_max)
 FALL_MULTIPLE = 6.0    # default fall_q: this many times the weight scale
 
@@ -111,6 +113,17 @@ def builtin_path(name: str) -> Path:
 
 
 def read_text(path: str | Path) -> str:
+    import stat
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise InputError(f"{path}: config file not found") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read config: {exc.strerror}") from None
+    if not stat.S_ISREG(st.st_mode):  # a FIFO or device would block or never end
+        raise InputError(f"{path}: not a regular file")
+    if st.st_size > 1 << 20:
+        raise InputError(f"{path}: config is {st.st_size} bytes (at most 1 MiB)")
     try:
         return Path(path).read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -124,6 +137,10 @@ def parse_toml(text: str, where: str) -> dict:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{where}: malformed TOML: {exc}") from None
+    except RecursionError:
+        raise InputError(f"{where}: malformed TOML: nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer of thousands of digits
+        raise InputError(f"{where}: malformed TOML: {str(exc).splitlines()[0][:120]}") from None
 
 
 def _check_keys(table: dict, schema: dict, where: str, prefix: str = "") -> None:
@@ -149,12 +166,22 @@ def _check_keys(table: dict, schema: dict, where: str, prefix: str = "") -> None
             raise InputError(f"{where}: '{full}' must be a {expected.__name__}, got {type(value).__name__}")
 
 
+NUMBER_RANGE = (1e-100, 1e100)   # |value| of any config number (or exactly 0): beyond, LAPACK and float fail
+
+
 def _number(value, where, key) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise InputError(f"{where}: '{key}' must be a number, got {value!r}")
-    if not math.isfinite(value):
+        raise InputError(f"{where}: '{key}' must be a number, got {str(value)[:40]!r}")
+    try:
+        v = float(value)
+    except OverflowError:
+        raise InputError(f"{where}: '{key}' is too large to be a number") from None
+    if not math.isfinite(v):
         raise InputError(f"{where}: '{key}' must be finite, got {value!r}")
-    return float(value)
+    if v != 0 and not (NUMBER_RANGE[0] <= abs(v) <= NUMBER_RANGE[1]):
+        raise InputError(f"{where}: '{key}' = {v:g} is outside the supported magnitudes "
+                         f"[{NUMBER_RANGE[0]:g}, {NUMBER_RANGE[1]:g}] (or 0)")
+    return v
 
 
 def _vector(value, n, where, key) -> np.ndarray:
@@ -215,9 +242,11 @@ def _check_parameters(model: Model, values: dict, where: str) -> dict:
         from modelgen.linearization import equilibrium_values
         x_eq, _ = equilibrium_values(model, out)
         l_eq = float(x_eq[[q.name for q in model.coordinates].index(model.extras["leg_length"])])
-        if not (L2 - L1 < l_eq < L1 + L2):
-            raise InputError(f"{where}: equilibrium leg length {l_eq:g} m (parameters) is outside the leg's "
-                             f"reach ({L2 - L1:g}, {L1 + L2:g}) m")
+        # strictly inside, with a margin that survives float rounding (the header checks in float)
+        margin = 1e-6 * (L1 + L2)
+        if not (L2 - L1 + margin < l_eq < L1 + L2 - margin):
+            raise InputError(f"{where}: equilibrium leg length {l_eq:g} m (parameters) is not inside the leg's "
+                             f"reach ({L2 - L1:g}, {L1 + L2:g}) m by at least {margin:g} m")
     return out
 
 
@@ -296,12 +325,12 @@ def load_data(model: Model, data: dict, where: str, text: str) -> Config:
             raise InputError(f"{where}: holding input {u.name} = {u_eq:g} lies outside "
                              f"[firmware.u_min[{i}], firmware.u_max[{i}]] = [{u_min[i]:g}, {u_max[i]:g}]")
     tau_f = _number(fw.get("velocity_filter_tau", 0.0), where, "firmware.velocity_filter_tau")
-    if tau_f < 0:
-        raise InputError(f"{where}: 'firmware.velocity_filter_tau' must be >= 0, got {tau_f:g}")
+    if not 0 <= tau_f <= 10.0:
+        raise InputError(f"{where}: 'firmware.velocity_filter_tau' must be in [0, 10] s, got {tau_f:g}")
     leg = data.get("leg", {})
     legs = leg.get("legs")
-    if legs is not None and legs < 1:
-        raise InputError(f"{where}: 'leg.legs' must be at least 1")
+    if legs is not None and not 1 <= legs <= 8:
+        raise InputError(f"{where}: 'leg.legs' must be in [1, 8], got {legs}")
     limit = leg.get("motor_torque_limit")
     if limit is not None and not (math.isfinite(limit) and limit > 0):
         raise InputError(f"{where}: 'leg.motor_torque_limit' must be a positive number")
@@ -310,6 +339,13 @@ def load_data(model: Model, data: dict, where: str, text: str) -> Config:
     safety = _safety(data.get("safety", {}), model, u_min, u_max, limit, where)
     encoder = _encoder(data["encoder"], model, legs, where) if "encoder" in data else None
     simulation = _simulation(data.get("simulation", {}), model, lqr, Q, where)
+    if fw["scalar"] == "float":
+        big = [(f"firmware.u_min[{i}]", v) for i, v in enumerate(u_min)] + \
+              [(f"firmware.u_max[{i}]", v) for i, v in enumerate(u_max)] + \
+              [(f"parameters.{k}", v) for k, v in params.items()]
+        for key, v in big:
+            if abs(v) > FLOAT_SAFE:
+                raise InputError(f"{where}: '{key}' = {v:g} does not fit the float header (|value| <= {FLOAT_SAFE:g})")
     return Config(where, text, model.name, params, Q, R, f"Q: {q_rule}, R: {r_rule}",
                   None if cap is None else float(cap), apply_cap, gains, rate, fw["scalar"], prefix,
                   u_min, u_max, legs, None if limit is None else float(limit), tau_f, safety=safety, encoder=encoder,

@@ -140,6 +140,14 @@ def plant_values(model, plant, nominal: dict, overrides: dict | None) -> dict:
     if missing:
         raise InputError(f"plant {plant.name}: no value for parameter {missing[0]!r} (not in {model.name}'s config)")
     merged = {**nominal, **{k: float(v) for k, v in (overrides or {}).items()}}
+    for p in plant.parameters:
+        v = merged.get(p.name)
+        if v is not None and not np.isfinite(v):
+            raise InputError(f"plant parameter {p.name} = {v!r} is not finite")
+        if v is not None and p.symbol.is_positive and not v > 0:
+            raise InputError(f"plant parameter {p.name} = {v:g} is not physical: {p.description} must be positive")
+        if v is not None and p.symbol.is_nonnegative and not v >= 0:
+            raise InputError(f"plant parameter {p.name} = {v:g} is not physical: {p.description} must be >= 0")
     return {k: float(merged[k]) for k in names}
 
 

@@ -22,7 +22,12 @@ def c_literal(value: float, scalar: str) -> str:
     if not np.isfinite(v):
         raise ValueError(f"cannot print non-finite constant {v!r} as C")
     if scalar == "float":
-        f = np.float32(v)
+        with np.errstate(over="ignore"):
+            f = np.float32(v)
+        if not np.isfinite(f):
+            from modelgen.errors import InputError
+            raise InputError(f"a constant of the design, {v:g}, overflows float: use firmware.scalar = \"double\" "
+                             "or smaller values")
         if f == 0:
             return "0.0f"
         a = abs(float(f))

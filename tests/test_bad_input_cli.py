@@ -1,0 +1,101 @@
+"""The bad-input classes of issue 11 through the CLI: one line, exit 2, nothing written;
+a bug of ours: one line, a log, exit 3."""
+import os
+import subprocess
+import sys
+
+import pytest
+
+from modelgen import ROOT
+
+BASE = (ROOT / "examples" / "minitaur.toml").read_text()
+
+
+def run(*args, cwd=ROOT, timeout=300):
+    return subprocess.run([sys.executable, "-m", "modelgen.cli", *args], capture_output=True, text=True, cwd=cwd,
+                          timeout=timeout)
+
+
+def one_line(r, *fragments, code=2):
+    assert r.returncode == code, (r.returncode, r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    for f in fragments:
+        assert f in r.stderr, (f, r.stderr)
+
+
+CONFIGS = {
+    "delta at the end of the reach": (BASE.replace("delta = 0.20 ", "delta = 0.30 "), "not inside the leg's reach"),
+    "absurd leg count": (BASE.replace("legs = 2 ", "legs = 9223372036854775807 "), "'leg.legs' must be in [1, 8]"),
+    "absurd filter constant": (BASE.replace("velocity_filter_tau = 0.005", "velocity_filter_tau = 1e308"),
+                               "velocity_filter_tau"),
+    "denormal mass": (BASE.replace("m = 5.0 ", "m = 5e-320 "), "outside the supported magnitudes"),
+    "huge inertia": (BASE.replace("I_b = 0.131", "I_b = 1e308"), "outside the supported magnitudes"),
+    "5000-digit integer": (BASE.replace("m = 5.0 ", "m = 1" + "0" * 5000 + " "), "malformed TOML"),
+    "deep nesting": ("a = " + "[" * 5000 + "]" * 5000 + "\n" + BASE, "malformed TOML"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CONFIGS))
+def test_bad_configs(case, tmp_path):
+    text, fragment = CONFIGS[case]
+    (tmp_path / "c.toml").write_text(text)
+    r = run("build", str(tmp_path / "c.toml"), "--out", str(tmp_path / "o"))
+    one_line(r, fragment)
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_fifo_config_is_refused_without_hanging(tmp_path):
+    fifo = tmp_path / "c.toml"
+    os.mkfifo(fifo)
+    one_line(run("build", str(fifo), "--out", str(tmp_path / "o"), timeout=60), "not a regular file")
+
+
+@pytest.mark.parametrize("args,fragment", [
+    (["--seed", "-1"], "outside [0, 2^63)"),
+    (["--seed", str(2**64)], "outside [0, 2^63)"),
+    (["--t-final", "1e9"], "at most 2 GB"),
+    (["--t-final", "5e5"], "at most 2 GB"),
+    (["--mass-error", "-100"], "plant parameter m = 0 is not physical"),
+    (["--leg-error", "-150"], "plant parameter L2"),
+    (["--gamma0", "inf"], "--gamma0 must be finite"),
+    (["--l0", "0.5"], "outside the leg's reach"),
+    (["--out", ""], "empty path"),
+])
+def test_bad_simulate_options(args, fragment, tmp_path):
+    full = args if "--out" in args else [*args, "--out", str(tmp_path / "t")]
+    one_line(run("simulate", *full), fragment)
+    assert not (tmp_path / "t.csv").exists()
+
+
+def test_study_horizon_is_bounded(tmp_path):
+    one_line(run("study", "fig7", "--grid", "3", "--t-final", "1e9", "--out", str(tmp_path / "s")), "control periods")
+    assert not (tmp_path / "s").exists()
+
+
+def test_simulate_out_is_a_directory(tmp_path):
+    one_line(run("simulate", "--out", str(tmp_path)), "is a directory")
+
+
+def test_study_out_is_a_file(tmp_path):
+    (tmp_path / "f").write_text("x")
+    one_line(run("study", "fig7", "--grid", "3", "--out", str(tmp_path / "f")), "exists and is not a directory")
+
+
+def test_check_reads_non_utf8_outputs_without_a_traceback(tmp_path):
+    out = tmp_path / "o"
+    assert run("build", "--out", str(out)).returncode == 0
+    (out / "minitaur.h").write_bytes(b"\xff\xfe\x00garbage")
+    r = run("build", "--check", "--out", str(out))
+    assert r.returncode == 1 and "minitaur.h" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_an_internal_error_is_one_line_with_a_log_and_exit_3(tmp_path):
+    code = ("import modelgen.build as b\n"
+            "def boom(*a, **k):\n    raise RuntimeError('simulated bug')\n"
+            "b.build_outputs = boom\n"
+            "from modelgen.cli import main\nimport sys\nsys.exit(main(['build', '--out', sys.argv[1]]))\n")
+    r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "o")], capture_output=True, text=True, cwd=ROOT)
+    one_line(r, "internal error: RuntimeError: simulated bug", "full traceback:", code=3)
+    log = r.stderr.split("full traceback: ")[1].split(";")[0]
+    assert "Traceback" in open(log).read()
+    os.unlink(log)
