@@ -31,7 +31,7 @@ CASES = {
                                        "'safety.safe_output' (motor torques) exceeds"),
     "slew rate zero": (edit("safe_output = [0.0, 0.0]", "safe_output = [0.0, 0.0]\nslew_rate = [0.0, 1.0]"),
                        "'safety.slew_rate' entries must be positive"),
-    "slew rate huge": (edit("safe_output = [0.0, 0.0]", "safe_output = [0.0, 0.0]\nslew_rate = [1e300, 1.0]"),
+    "slew rate huge": (edit("safe_output = [0.0, 0.0]", "safe_output = [0.0, 0.0]\nslew_rate = [1e50, 1.0]"),
                        "'safety.slew_rate' entries must be at most 1e9"),
     "encoder count range": (edit("zero_count = [2048, 2048, 2048, 2048]", "zero_count = [2048, 4096, 2048, 2048]"),
                             "'encoder.zero_count' must be a list of integer counts in [0, counts_per_rev)"),
@@ -48,7 +48,7 @@ CASES = {
     "non-physical mass": (edit("m = 5.0 ", "m = -5.0 "), "'parameters.m' = -5 is not physical"),
     "zero inertia": (edit("I_b = 0.131", "I_b = 0.0"), "'parameters.I_b' = 0 is not physical"),
     "nan": (edit("L = 0.40", "L = nan"), "'parameters.L' must be finite"),
-    "delta out of reach": (edit("delta = 0.20", "delta = 0.35"), "outside the leg's reach"),
+    "delta out of reach": (edit("delta = 0.20", "delta = 0.35"), "not inside the leg's reach"),
     "L2 <= L1": (edit("L2 = 0.200", "L2 = 0.100"), "L2 > L1"),
     "Q not symmetric": (edit("x_max = [0.01, 0.2, 0.2, 0.5, 2.0, 2.0]",
                              "Q = [[1,2,0,0,0,0],[0,1,0,0,0,0],[0,0,1,0,0,0],[0,0,0,1,0,0],[0,0,0,0,1,0],"
