@@ -21,7 +21,8 @@
  * Operation counts per call:
  *   minitaur_forward_dynamics: 15 add, 36 mul, 1 div, 2 neg, 2 sincos
  *   minitaur_energy: 8 add, 17 mul, 2 sincos
- *   minitaur_ground_reaction_force: 13 add, 23 mul, 2 neg, 2 sincos
+ *   minitaur_ground_reaction_force_from: 13 add, 23 mul, 2 neg, 2 sincos
+ *   minitaur_ground_reaction_force: 28 add, 59 mul, 1 div, 4 neg, 4 sincos
  *   minitaur_leg_from_motors: 6 add, 5 mul, 1 neg, 1 sqrt, 1 sincos
  *   minitaur_motors_from_leg: 7 add, 3 mul, 1 div, 3 neg, 1 acos
  *   minitaur_virtual_inputs: 5 add, 14 mul, 2 div, 1 sqrt
@@ -186,13 +187,11 @@ static inline minitaur_real minitaur_energy(const minitaur_real x[6])
     return 49.05f*x[0]*t1 + 0.0655f*(x[5]*x[5]) + 9.81f*t2 + 2.5f*(t6*t6) + 2.5f*(t7*t7);
 }
 
-/* Ground reaction force at the toe (N), massless legs: GRF = m (a_com + g).
- * The toe lifts off when grf[1] <= 0 and slips when |grf[0]| > mu grf[1].
- * x, u as for forward_dynamics; non-finite values propagate (IEEE) to grf. */
-static inline void minitaur_ground_reaction_force(const minitaur_real x[6], const minitaur_real u[2], minitaur_real grf[2])
+/* Ground reaction force at the toe (N) from a state and its derivative (as forward_dynamics
+ * gives it): Newton on the whole system, GRF = M (a_com + g), M the total mass. Lets a
+ * simulator reuse the derivative it already has (its RK4 stage) instead of a second solve. */
+static inline void minitaur_ground_reaction_force_from(const minitaur_real x[6], const minitaur_real xdot[6], minitaur_real grf[2])
 {
-    minitaur_real xdot[6];
-    minitaur_forward_dynamics(x, u, xdot);
     const minitaur_real t4 = 5.0f*xdot[3];
     const minitaur_real t5 = (x[5]*x[5]);
     const minitaur_real t6 = 5.0f*xdot[4]*x[0];
@@ -206,6 +205,16 @@ static inline void minitaur_ground_reaction_force(const minitaur_real x[6], cons
     const minitaur_real t10 = x[3]*t0;
     grf[0] = 5.0f*x[4]*(t0*t9 - t7) - xdot[5]*t2 - t0*t4 - t1*t6 - t3*t5 - t7*t8;
     grf[1] = xdot[5]*t3 - t0*t6 + t1*t4 - t10*t8 - t2*t5 + t8*(-t1*t9 - t10) + 49.05f;
+}
+
+/* Ground reaction force at the toe (N): GRF = M (a_com + g), M the total mass.
+ * The toe lifts off when grf[1] <= 0 and slips when |grf[0]| > mu grf[1].
+ * x, u as for forward_dynamics; non-finite values propagate (IEEE) to grf. */
+static inline void minitaur_ground_reaction_force(const minitaur_real x[6], const minitaur_real u[2], minitaur_real grf[2])
+{
+    minitaur_real xdot[6];
+    minitaur_forward_dynamics(x, u, xdot);
+    minitaur_ground_reaction_force_from(x, xdot, grf);
 }
 
 /* LQR state feedback u = u_eq - K (x - x_eq), each input saturated to [u_min, u_max].

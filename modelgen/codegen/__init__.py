@@ -213,14 +213,21 @@ def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq) -> tuple[str, 
         k = cse_kernel(["grf[0]", "grf[1]"], [fold(e, values) for e in grf])
         gp = CPrinter(config.scalar, {**_symbol_names(model),
                                       **{ddot(q): f"xdot[{n + i}]" for i, q in enumerate(model.coordinates)}})
-        body = f"    {real} xdot[{2 * n}];\n    {P}_forward_dynamics(x, u, xdot);\n" + _render_kernel(k, gp, real,
-                                                                                                sincos=sincos)
         funcs.append(CFunction(
-            "Ground reaction force at the toe (N), massless legs: GRF = m (a_com + g).\n"
+            "Ground reaction force at the toe (N) from a state and its derivative (as forward_dynamics\n"
+            " * gives it): Newton on the whole system, GRF = M (a_com + g), M the total mass. Lets a\n"
+            " * simulator reuse the derivative it already has (its RK4 stage) instead of a second solve.",
+            f"static inline void {P}_ground_reaction_force_from(const {real} x[{2 * n}], const {real} xdot[{2 * n}], "
+            f"{real} grf[2])", _render_kernel(k, gp, real, sincos=sincos), _ops(k, sincos)))
+        funcs.append(CFunction(
+            "Ground reaction force at the toe (N): GRF = M (a_com + g), M the total mass.\n"
             " * The toe lifts off when grf[1] <= 0 and slips when |grf[0]| > mu grf[1].\n"
             " * x, u as for forward_dynamics; non-finite values propagate (IEEE) to grf.",
             f"static inline void {P}_ground_reaction_force(const {real} x[{2 * n}], const {real} u[{nu}], "
-            f"{real} grf[2])", body, _ops(k, sincos)))
+            f"{real} grf[2])",
+            f"    {real} xdot[{2 * n}];\n    {P}_forward_dynamics(x, u, xdot);\n    {P}_ground_reaction_force_from(x, xdot, grf);",
+            {key: _ops(fd, sincos).get(key, 0) + _ops(k, sincos).get(key, 0)
+             for key in set(_ops(fd, sincos)) | set(_ops(k, sincos))}))
 
     leg = _leg_functions(model, config, values, real, sincos) if model.extras.get("leg") else []
 
