@@ -3,7 +3,7 @@
 Each route runs in a fresh Python process (no caches shared), after imports, and
 is timed over the same work: Euler-Lagrange equations, Lemma 2.1 (modelgen only;
 the baseline gets it for free) and A, B at the upright equilibrium.
-Prints both times and the ratio; target ratio <= 0.3.
+Five interleaved runs of each; prints min and median and the median paired ratio (target <= 0.25).
 """
 import subprocess
 import sys
@@ -60,9 +60,16 @@ def run(code: str) -> float:
 
 
 if __name__ == "__main__":
-    repeats = 3
-    ours = min(run(MODELGEN) for _ in range(repeats))
-    base = min(run(BASELINE) for _ in range(repeats))
-    print(f"sympy.physics.mechanics LagrangesMethod + Linearizer: {base:.3f} s")
-    print(f"modelgen derive + Lemma 2.1 + linearize:             {ours:.3f} s")
-    print(f"ratio modelgen / baseline: {ours / base:.3f} (target <= 0.3)")
+    import statistics
+    repeats = 5
+    ours, base, ratios = [], [], []
+    for _ in range(repeats):  # interleaved, so load drifts hit both routes alike
+        ours.append(run(MODELGEN))
+        base.append(run(BASELINE))
+        ratios.append(ours[-1] / base[-1])
+    print(f"sympy.physics.mechanics LagrangesMethod + Linearizer: min {min(base):.3f} s, median "
+          f"{statistics.median(base):.3f} s")
+    print(f"modelgen derive + Lemma 2.1 + linearize:             min {min(ours):.3f} s, median "
+          f"{statistics.median(ours):.3f} s")
+    print(f"ratio modelgen / baseline: min {min(ours) / min(base):.3f}, median of the paired ratios "
+          f"{statistics.median(ratios):.3f} (target <= 0.25 median)")

@@ -1,10 +1,20 @@
-"""Forward dynamics C from three generators, side by side: CasADi's CodeGenerator, sympy
-cse + ccode (the usual hand route), and modelgen's header. Same model, same parameter
-values, same compiler and flags (gcc -O2, double). Reports instructions per call under
-callgrind (deterministic; libm included) and ns per call. Target: modelgen <= 0.5x CasADi.
+"""Forward dynamics C from three generators, side by side, on the Minitaur stance model:
+
+- CasADi: the paper's Lagrangian written directly in CasADi's SX API (eq. 7-12; not from
+  modelgen's expressions), M and the right-hand side by AD, the solve by CasADi, C by its
+  CodeGenerator;
+- sympy cse + ccode of M \\ (Q - h) (the usual hand route);
+- modelgen's header, with its inline polynomial sincos, and a variant with glibc's sin/cos.
+
+Same parameter values and compiler. Reports, per generator: instructions per call (callgrind,
+libm included; deterministic) and ns per call, min and median of 5 interleaved runs, for
+independent calls (inputs from a table) and dependent calls (each output nudges the next input,
+as RK4 stages do), at gcc -O2 and at -O3 -march=native. Issue 13's target: modelgen at least
+1.5x faster than CasADi in time for dependent calls at -O2.
 """
 import re
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -17,19 +27,19 @@ from modelgen import models
 from modelgen.build import build_outputs
 from modelgen.config import builtin
 from modelgen.mechanics import derive
-from modelgen.numerics import casadi_model
 
 N_CALLS = 1000
 N_TIMED = 2_000_000
 
 DRIVER = r"""
 #include <stdio.h>
+#include <stdlib.h>
 #include <time.h>
 #include "casadi_fd.h"
-#include "mg_plant.h"
+#include "MG_HEADER"
 void sympy_fd(const double *x, const double *u, double *xdot);
 __attribute__((noinline)) void casadi_call(const double *x, const double *u, double *xdot) {
-    const double *arg[2] = {x, u}; double *res[1] = {xdot}; casadi_int iw[1]; double w[CASADI_SZ_W];
+    const double *arg[2] = {x, u}; double *res[1] = {xdot}; casadi_int iw[CASADI_SZ_IW]; double w[CASADI_SZ_W];
     casadi_fd(arg, res, iw, w, 0);
 }
 __attribute__((noinline)) void mg_call(const double *x, const double *u, double *xdot) {
@@ -38,16 +48,22 @@ __attribute__((noinline)) void mg_call(const double *x, const double *u, double 
 __attribute__((noinline)) void sympy_call(const double *x, const double *u, double *xdot) { sympy_fd(x, u, xdot); }
 static double X[64][6], U[64][2];
 int main(int argc, char **argv) {
-    int which = argv[1][0] - '0', n = atoi(argv[2]), i, k;
-    double xdot[6], acc = 0;
+    int which = argv[1][0] - '0', n = atoi(argv[2]), dependent = argc > 3, i, k;
+    double xdot[6], acc = 0, x[6];
     void (*f)(const double *, const double *, double *) = which == 0 ? casadi_call : which == 1 ? sympy_call : mg_call;
     for (i = 0; i < 64; ++i) {
         for (k = 0; k < 6; ++k) X[i][k] = (k == 0 ? 0.2 : k == 2 ? 1.5707963 : 0.0) + 0.01 * ((i * 7 + k * 3) % 11 - 5);
         U[i][0] = 49.0 + (i % 5); U[i][1] = 0.1 * (i % 7 - 3);
     }
+    for (k = 0; k < 6; ++k) x[k] = X[0][k];
     struct timespec t0, t1;
     clock_gettime(CLOCK_MONOTONIC, &t0);
-    for (i = 0; i < n; ++i) { f(X[i & 63], U[i & 63], xdot); acc += xdot[5]; }
+    if (dependent) {
+        for (i = 0; i < n; ++i) { f(x, U[0], xdot); for (k = 0; k < 6; ++k) x[k] += 1e-9 * xdot[k]; }
+        acc = x[5];
+    } else {
+        for (i = 0; i < n; ++i) { f(X[i & 63], U[i & 63], xdot); acc += xdot[5]; }
+    }
     clock_gettime(CLOCK_MONOTONIC, &t1);
     printf("%.3f %g\n", ((t1.tv_sec - t0.tv_sec) * 1e9 + (t1.tv_nsec - t0.tv_nsec)) / n, acc);
     return 0;
@@ -55,17 +71,28 @@ int main(int argc, char **argv) {
 """
 
 
-def casadi_source(model, values, d: Path):
-    cm = casadi_model(model)
-    x, u = ca.SX.sym("x", 6), ca.SX.sym("u", 2)
-    p = [values[k] for k in cm.parameter_names]
-    f = ca.Function("casadi_fd", [x, u], [cm.forward_dynamics(x, u, p)])
+def casadi_source(values, d: Path):
+    """The Minitaur stance Lagrangian (paper eq. 7-12) in SX: T, U and the input power."""
+    m, I_b, L, g = (values[k] for k in ("m", "I_b", "L", "g"))
+    q, qd, u = ca.SX.sym("q", 3), ca.SX.sym("qd", 3), ca.SX.sym("u", 2)
+    l, gamma, phi = q[0], q[1], q[2]
+    x_cm = -l * ca.sin(gamma) + L / 2 * ca.cos(phi)
+    y_cm = l * ca.cos(gamma) + L / 2 * ca.sin(phi)
+    vx, vy = ca.jtimes(x_cm, q, qd), ca.jtimes(y_cm, q, qd)
+    T = m / 2 * (vx**2 + vy**2) + I_b / 2 * qd[2] ** 2
+    Lag = T - m * g * y_cm
+    Q = ca.vertcat(u[0], u[1], -u[1])  # tau on beta = gamma - phi, F on l
+    dL_dqd = ca.gradient(Lag, qd)
+    M = ca.jacobian(dL_dqd, qd)
+    rhs = ca.gradient(Lag, q) - ca.jacobian(dL_dqd, q) @ qd + Q
+    f = ca.Function("casadi_fd", [ca.vertcat(q, qd), u], [ca.vertcat(qd, ca.solve(M, rhs))])
     cg = ca.CodeGenerator("casadi_fd.c", {"with_header": True})
     cg.add(f)
     cg.generate(str(d) + "/")
-    sz_w = f.sz_w()
     h = (d / "casadi_fd.h").read_text()
-    (d / "casadi_fd.h").write_text(h + f"\n#define CASADI_SZ_W {max(sz_w, 1)}\n")
+    (d / "casadi_fd.h").write_text(h + f"\n#define CASADI_SZ_W {max(f.sz_w(), 1)}\n#define CASADI_SZ_IW "
+                                   f"{max(f.sz_iw(), 1)}\n")
+    return f
 
 
 def sympy_source(model, values, d: Path):
@@ -76,7 +103,6 @@ def sympy_source(model, values, d: Path):
     names = {s: sp.Symbol(f"x[{i}]") for i, s in enumerate(model.states)}
     names.update({s: sp.Symbol(f"u[{i}]") for i, s in enumerate(model.inputs)})
     outs = [e.xreplace(names) for e in list(model.velocities) + list(qdd)]
-    outs = [o.xreplace(names) for o in outs]
     reps, red = sp.cse(outs)
     lines = ["#include <math.h>", "void sympy_fd(const double *x, const double *u, double *xdot) {"]
     lines += [f"    const double {s} = {sp.ccode(e)};" for s, e in reps]
@@ -84,43 +110,77 @@ def sympy_source(model, values, d: Path):
     (d / "sympy_fd.c").write_text("\n".join(lines) + "\n}\n")
 
 
+def glibc_variant(header: str) -> str:
+    """modelgen's header with its polynomial sincos replaced by glibc's sin and cos."""
+    start = header.index("static inline void mg_plant_sincos(")
+    body_start = header.index("{", start)
+    depth, i = 0, body_start
+    while True:
+        depth += {"{": 1, "}": -1}.get(header[i], 0)
+        if depth == 0:
+            break
+        i += 1
+    return header[:body_start] + "{\n    *s_out = sin(x);\n    *c_out = cos(x);\n}" + header[i + 1:]
+
+
 def callgrind_ir(exe: Path, which: int, fn: str) -> float:
     out = exe.parent / f"cg.{which}"
     subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", f"--toggle-collect={fn}",
                     str(exe), str(which), str(N_CALLS)], check=True, capture_output=True)
-    text = out.read_text()
-    total = int(re.search(r"^summary:\s+(\d+)", text, re.M).group(1))
+    total = int(re.search(r"^summary:\s+(\d+)", out.read_text(), re.M).group(1))
     return total / N_CALLS
+
+
+def timed(exe: Path, which: int, dependent: bool) -> float:
+    args = [str(exe), str(which), str(N_TIMED)] + (["dep"] if dependent else [])
+    return float(subprocess.run(args, capture_output=True, text=True, check=True).stdout.split()[0])
 
 
 def main():
     if shutil.which("valgrind") is None:
         sys.exit("valgrind not found (Debian package valgrind)")
+    import dataclasses
     model, cfg = models.get("minitaur"), builtin("minitaur")
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
-        casadi_source(model, cfg.parameters, d)
+        casadi_source(cfg.parameters, d)
         sympy_source(model, cfg.parameters, d)
-        plant = cfg.with_scalar("double")
-        import dataclasses
-        plant = dataclasses.replace(plant, prefix="mg_plant")
-        (d / "mg_plant.h").write_text(build_outputs(model, plant)[0]["mg_plant.h"])
-        (d / "driver.c").write_text(DRIVER.replace("#include <stdio.h>", "#include <stdio.h>\n#include <stdlib.h>"))
-        exe = d / "bench"
-        subprocess.run(["gcc", "-O2", "-I", str(d), str(d / "driver.c"), str(d / "casadi_fd.c"), str(d / "sympy_fd.c"),
-                        "-o", str(exe), "-lm"], check=True)
-        rows = []
-        for which, name, fn in ((0, "CasADi CodeGenerator", "casadi_call"), (1, "sympy cse + ccode", "sympy_call"),
-                                (2, "modelgen", "mg_call")):
-            ir = callgrind_ir(exe, which, fn)
-            ns = float(subprocess.run([str(exe), str(which), str(N_TIMED)], capture_output=True, text=True,
-                                      check=True).stdout.split()[0])
-            rows.append((name, ir, ns))
-    base = rows[0][1]
-    print("minitaur forward dynamics, gcc -O2, double; instructions per call (callgrind, libm included)")
-    for name, ir, ns in rows:
-        print(f"  {name:22s} {ir:8.1f} instructions  {ns:7.1f} ns/call  ratio to CasADi {ir / base:.2f}")
-    print("target: modelgen <= 0.5x CasADi's instruction count")
+        plant = dataclasses.replace(cfg.with_scalar("double"), prefix="mg_plant")
+        header = build_outputs(model, plant)[0]["mg_plant.h"]
+        (d / "mg_plant.h").write_text(header)
+        (d / "mg_glibc.h").write_text(glibc_variant(header))
+        exes = {}
+        for opt in ("-O2", "-O3 -march=native"):
+            for variant, hdr in (("inline sincos", "mg_plant.h"), ("glibc sin/cos", "mg_glibc.h")):
+                src = d / f"driver_{len(exes)}.c"
+                src.write_text(DRIVER.replace("MG_HEADER", hdr))
+                exe = d / f"bench_{len(exes)}"
+                subprocess.run(["gcc", *opt.split(), "-I", str(d), str(src), str(d / "casadi_fd.c"),
+                                str(d / "sympy_fd.c"), "-o", str(exe), "-lm"], check=True)
+                exes[(opt, variant)] = exe
+        generators = [(0, "CasADi (SX Lagrangian)", "casadi_call"), (1, "sympy cse + ccode", "sympy_call"),
+                      (2, "modelgen", "mg_call")]
+        for opt in ("-O2", "-O3 -march=native"):
+            print(f"\nminitaur forward dynamics, gcc {opt}, double")
+            print(f"  {'generator':34s} {'instr/call':>10s}  {'independent ns min/med':>22s}  "
+                  f"{'dependent ns min/med':>20s}  dependent vs CasADi")
+            rows = []
+            for variant in ("inline sincos", "glibc sin/cos"):
+                exe = exes[(opt, variant)]
+                for which, name, fn in generators:
+                    if which != 2 and variant != "inline sincos":
+                        continue
+                    label = name + (f" ({variant})" if which == 2 else "")
+                    ind, dep = [], []
+                    for _ in range(5):
+                        ind.append(timed(exe, which, False))
+                        dep.append(timed(exe, which, True))
+                    rows.append((label, callgrind_ir(exe, which, fn), ind, dep))
+            base = min(rows[0][3])
+            for label, ir, ind, dep in rows:
+                print(f"  {label:34s} {ir:10.1f}  {min(ind):9.1f} / {statistics.median(ind):9.1f}  "
+                      f"{min(dep):9.1f} / {statistics.median(dep):8.1f}  {min(dep) / base:.2f}x")
+    print("\ntarget (issue 13): modelgen's dependent-call time at most 1/1.5 of CasADi's at -O2")
 
 
 if __name__ == "__main__":
