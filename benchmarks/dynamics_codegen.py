@@ -125,8 +125,10 @@ def glibc_variant(header: str) -> str:
 
 def callgrind_ir(exe: Path, which: int, fn: str) -> float:
     out = exe.parent / f"cg.{which}"
-    subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", f"--toggle-collect={fn}",
-                    str(exe), str(which), str(N_CALLS)], check=True, capture_output=True)
+    r = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", f"--toggle-collect={fn}",
+                        str(exe), str(which), str(N_CALLS)], capture_output=True)
+    if r.returncode != 0:  # e.g. -march=native code valgrind cannot decode
+        return float("nan")
     total = int(re.search(r"^summary:\s+(\d+)", out.read_text(), re.M).group(1))
     return total / N_CALLS
 

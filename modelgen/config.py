@@ -495,6 +495,8 @@ def load_for(config_path: str | None, model_file: str | None) -> tuple[Model, Co
 
     if config_path is None and model_file is not None and models.is_builtin(model_file):
         return models.get(model_file), builtin(model_file)  # --model NAME: a built-in with its config
+    if model_file is not None and not (model_file.endswith(".py") or "/" in model_file):
+        models.get(model_file)  # not a file path and not a built-in name: "unknown model ..."
     if config_path is None:
         if model_file is not None:
             raise InputError(f"{model_file}: a model file needs a CONFIG with its parameter values")

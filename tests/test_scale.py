@@ -107,3 +107,13 @@ def test_cart_pendulum_simulates(tmp_path):
     model, cfg = models.get("cart_pendulum_3"), builtin("cart_pendulum_3")
     import modelgen as mg
     assert mg.simulate(model, cfg).outcome == "converged"  # from theta1 = 1 deg (its config)
+
+
+@pytest.mark.parametrize("name", ["cart_pendulum_0", "cart_pendulum_21", "cart_pendulum_05"])
+def test_family_names_out_of_range_are_unknown(name, tmp_path):
+    import subprocess
+    import sys
+    from modelgen import ROOT
+    r = subprocess.run([sys.executable, "-m", "modelgen.cli", "build", "--model", name, "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 2 and f"unknown model '{name}'" in r.stderr and "N = 1 ... 20" in r.stderr
