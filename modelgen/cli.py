@@ -296,6 +296,13 @@ def cmd_simulate(args) -> int:
         raise InputError(f"--t-final {settings.t_final:g} s: the trajectory would take {trace_bytes / 1e9:.3g} GB "
                          "(at most 2 GB); shorten it")
     prog = program(model, config, plant, settings, "reduced" if args.reduced_gains else None)
+    note = ""
+    if config.simulation.substeps == "auto":
+        from modelgen.simulation import SUBSTEP_TOL, choose_substeps, with_substeps
+        tol = config.simulation.substep_tol or SUBSTEP_TOL
+        s, err = choose_substeps(prog, x0, tol, args.seed)
+        prog = with_substeps(prog, s)
+        note = f", RK4 substeps {s} (estimated error {err:.2g} <= {tol:g})"
     tr = simulate(prog, x0, args.seed)
     png, csv_path = write_trajectory(tr, model, args.out)
     m = tr.metrics
@@ -304,7 +311,7 @@ def cmd_simulate(args) -> int:
         liftoff = "none" if m["liftoff_time"] < 0 else f"at {m['liftoff_time']:.3f} s"
         contact = f"min normal force {m['min_normal_force']:.3g} N, liftoff {liftoff}, "
     print(f"{model.name}: {tr.outcome} (t_end {m['t_end']:.3f} s, {contact}"
-          f"saturated steps {int(m['saturated_steps'])}) -> {png}, {csv_path}")
+          f"saturated steps {int(m['saturated_steps'])}{note}) -> {png}, {csv_path}")
     return 0
 
 

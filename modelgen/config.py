@@ -26,7 +26,8 @@ SCHEMA = {
     "leg": {"legs": int, "motor_torque_limit": float},
     "safety": {"max_rate": list, "hold_ticks": int, "safe_output": list, "slew_rate": list},
     "encoder": {"counts_per_rev": int, "zero_count": list, "zero_angle": list, "direction": list},
-    "simulation": {"t_final": float, "settle_time": float, "tol_q": dict, "fall_q": dict, "x0": dict},
+    "simulation": {"t_final": float, "settle_time": float, "tol_q": dict, "fall_q": dict, "x0": dict,
+                   "substeps": object, "substep_tol": float},
 }
 FLOAT_SAFE = 1e30      # a float header's literals stay well below FLT_MAX (3.4e38), products included
 HOLD_FRACTION = 0.25   # default tol_q: this fraction of the coordinate's weight scale (x_max)
@@ -44,6 +45,8 @@ class Simulation:
     fall_q: tuple                  # "fell": |q - q_eq| beyond these
     x0: tuple                      # initial offset from the equilibrium, per state (SI)
     origin: dict                   # per key: "config" or how the default was derived
+    substeps: int | str | None = None   # RK4 substeps per period, "auto", or None (the caller's default)
+    substep_tol: float | None = None    # the tolerance of "auto" (simulation.SUBSTEP_TOL if None)
 
 
 @dataclass(frozen=True)
@@ -162,6 +165,8 @@ def _check_keys(table: dict, schema: dict, where: str, prefix: str = "") -> None
         elif expected is bool:
             if not isinstance(value, bool):
                 raise InputError(f"{where}: '{full}' must be true or false, got {value!r}")
+        elif expected is object:
+            pass  # checked where it is read
         elif not isinstance(value, expected):
             raise InputError(f"{where}: '{full}' must be a {expected.__name__}, got {type(value).__name__}")
 
@@ -414,7 +419,17 @@ def _simulation(table: dict, model: Model, lqr: dict, Q: np.ndarray, where: str)
     states = [s.name for s in model.states]
     for k, v in table.get("x0", {}).items():
         x0[states.index(k) if k in states else 0] = state_value(model, k, v, f"{where}: 'simulation.x0'")
-    return Simulation(times["t_final"], times["settle_time"], bands["tol_q"], bands["fall_q"], tuple(x0), origin)
+    substeps = table.get("substeps")
+    if substeps is not None and substeps != "auto" and not (isinstance(substeps, int) and not isinstance(substeps, bool)
+                                                            and 1 <= substeps <= 64):
+        raise InputError(f"{where}: 'simulation.substeps' must be an integer in [1, 64] or \"auto\", got {substeps!r}")
+    tol = table.get("substep_tol")
+    if tol is not None:
+        tol = _number(tol, where, "simulation.substep_tol")
+        if not 0 < tol < 1:
+            raise InputError(f"{where}: 'simulation.substep_tol' must be in (0, 1), got {tol:g}")
+    return Simulation(times["t_final"], times["settle_time"], bands["tol_q"], bands["fall_q"], tuple(x0), origin,
+                      substeps, tol)
 
 
 def measured_inputs(model: Model) -> list[str]:

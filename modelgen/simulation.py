@@ -84,6 +84,8 @@ class SimSettings:
             base["t_final"] = sim.t_final
         if sim is not None and sim.settle_time is not None:
             base["settle_time"] = sim.settle_time
+        if sim is not None and isinstance(sim.substeps, int):
+            base["substeps"] = sim.substeps
         return cls(**{**base, **{k: v for k, v in overrides.items() if v is not None}})
 
     def criteria(self, model, cfg):
@@ -460,3 +462,40 @@ def run_many(prog: SimProgram, x0: np.ndarray, seeds: np.ndarray, executor=None,
         if progress:
             progress(b - a)
     return outcome, metrics
+
+
+SUBSTEP_TOL = 1e-6      # auto substeps: max |x_s - x_2s| over a run, relative to max(1, |x|) per state
+SUBSTEP_CHOICES = (1, 2, 4, 8, 16, 32)
+
+
+def with_substeps(prog: SimProgram, substeps: int) -> SimProgram:
+    """The same program with another RK4 substep count (a runtime setting: no recompile)."""
+    layout, _ = _settings_layout(prog.nx // 2)
+    idx = dict(layout)["substeps"]
+    s = list(prog.settings)
+    s[idx] = float(substeps)
+    return dataclasses.replace(prog, settings=tuple(s))
+
+
+def choose_substeps(prog: SimProgram, x0, tol: float = SUBSTEP_TOL, seed: int = 0) -> tuple[int, float]:
+    """The smallest RK4 substep count s whose run from ``x0`` differs from the run with 2s by at
+    most ``tol`` (max over time and states of |x_s - x_2s| / max(1, |x_2s|)): Richardson's
+    estimate of the error of s, since RK4's error falls 16x when the step halves. Returns
+    (s, estimated error); InputError if even the largest choice misses ``tol``."""
+    if not (isinstance(tol, float) and 0 < tol < 1):
+        raise InputError(f"substep tolerance must be in (0, 1), got {tol!r}")
+    runs = {}
+
+    def traj(s):
+        if s not in runs:
+            runs[s] = simulate(with_substeps(prog, s), x0, seed).x
+        return runs[s]
+    for s in SUBSTEP_CHOICES[:-1]:
+        a, b = traj(s), traj(2 * s)
+        n = min(len(a), len(b))
+        if n == 0:
+            continue
+        err = float(np.max(np.abs(a[:n] - b[:n]) / np.maximum(1.0, np.abs(b[:n]))))
+        if len(a) == len(b) and err <= tol:
+            return s, err
+    raise InputError(f"no RK4 substep count up to {SUBSTEP_CHOICES[-1]} meets the tolerance {tol:g} from this start")

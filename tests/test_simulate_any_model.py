@@ -121,3 +121,37 @@ def test_minitaur_flags_are_aliases_of_x0(tmp_path):
     assert a.returncode == b.returncode == 0
     assert (tmp_path / "a.csv").read_text() == (tmp_path / "b.csv").read_text()
     assert "grf_x" in (tmp_path / "a.csv").read_text().splitlines()[0]
+
+
+def _rw_double():
+    from modelgen.config import load as _load
+    model = _rw_model()
+    return model, _load(model, RW, "rw.toml").with_scalar("double")
+
+
+def test_auto_substeps_meet_their_tolerance_and_no_fewer_would():
+    """choose_substeps: the returned s has the estimated error (s vs 2s) within tol and s/2
+    has not. With a double controller RK4's error falls about 16x per halving (order 4):
+    measured 16.1x and 15.3x from 1 to 2 to 4 substeps on the reaction wheel from 20 deg."""
+    import modelgen as mg
+    from modelgen import simulation as S
+    model, cfg = _rw_double()
+    prog = S.program(model, cfg, {}, S.SimSettings.from_config(cfg))
+    x0 = mg.initial_state(model, cfg, {"theta": "20 deg"})
+    runs = {s: S.simulate(S.with_substeps(prog, s), x0).x for s in (1, 2, 4, 8)}
+    err = {s: float(np.max(np.abs(runs[s] - runs[2 * s]) / np.maximum(1, np.abs(runs[2 * s])))) for s in (1, 2, 4)}
+    assert 8 < err[1] / err[2] < 32 and 8 < err[2] / err[4] < 32
+    tol = float(np.sqrt(err[2] * err[4]))  # between the errors of 2 and 4 substeps
+    s, e = S.choose_substeps(prog, x0, tol)
+    assert s == 4 and e == pytest.approx(err[4]) and err[2] > tol
+
+
+def test_auto_substeps_from_the_config(tmp_path):
+    text = RW.replace("t_final = 3.0", 't_final = 3.0\nsubsteps = "auto"\nsubstep_tol = 1e-6')
+    (tmp_path / "rw.toml").write_text(text)
+    r = run("simulate", "--model", str(EX / "reaction_wheel.py"), str(tmp_path / "rw.toml"), "--out", str(tmp_path / "t"))
+    assert r.returncode == 0 and "RK4 substeps" in r.stdout and "<= 1e-06" in r.stdout, r.stdout + r.stderr
+    bad = RW.replace("t_final = 3.0", "t_final = 3.0\nsubsteps = 0")
+    (tmp_path / "bad.toml").write_text(bad)
+    r = run("simulate", "--model", str(EX / "reaction_wheel.py"), str(tmp_path / "bad.toml"))
+    assert r.returncode == 2 and "'simulation.substeps' must be an integer in [1, 64]" in r.stderr
