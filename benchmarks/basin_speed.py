@@ -1,12 +1,29 @@
-"""Basin map speed: a 100 x 100 grid (10^4 trajectories of 2 s at 1 kHz), target <= 10 s.
+"""Basin map speed, per core, against the best plain-Python alternative.
 
-Side by side in this script: the same trajectories as a plain numpy RK4 loop in Python
-(ideal sensors, the same LQR law, saturation and RK4 substeps), run on a sample and
-extrapolated by simulated steps (runs that fall stop early in both).
+Two maps of 10^4 trajectories of 2 s at 1 kHz: the paper's +-20 deg map (most cells fall
+early) and an all-converging +-1 deg map (every run lasts until it is decided). For each:
+
+- modelgen's simulation (the generated float controller and double plant in C) on one worker
+  process, and on all cores;
+- a batch-vectorised numpy RK4: all trajectories in one array, the same plant equations
+  (lambdified from the same sympy source), the same discrete LQR law with the input clamp,
+  the same 2 RK4 substeps, ideal sensors, runs dropped from the batch once they leave the fall
+  limits or the leg's reach; 2 s for every run still in the batch (no convergence test: a
+  generous baseline, it skips our per-step sensor, estimator and certificate work);
+- the forward-dynamics bound: forward-dynamics calls per control step (8: 2 substeps x 4
+  stages, the ground force sharing the first) x the measured ns per dependent call of the
+  generated double forward dynamics, x the steps simulated; modelgen's per-core time over it.
+
+Targets (issue 13): the all-converging map at most 2 s per core, and at least 20x per core
+against the batched numpy baseline.
 """
 import os
+import statistics
+import subprocess
+import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import numpy as np
 import sympy as sp
@@ -18,63 +35,116 @@ from modelgen.mechanics import derive
 from modelgen.simulation import SimSettings, program, run_many
 from modelgen.studies import seeds_for, x0_grid
 
-GRID, SPAN = 100, 20.0
+GRID = 100
+CALLS_PER_STEP = 8
 
 
-def numpy_baseline(model, cfg, X, settings):
+def numpy_batched(model, cfg, X, settings):
+    """All runs in one array; returns (seconds, control steps simulated)."""
     eom = derive(model)
     values = {model.symbol(k): v for k, v in cfg.parameters.items()}
     args = list(model.states) + list(model.inputs)
-    M = sp.lambdify(args, eom.M.subs(values), "numpy")
-    rhs = sp.lambdify(args, (eom.Q - eom.h).subs(values), "numpy")
+    M = sp.lambdify(args, list(eom.M.subs(values)), "numpy")        # flat lists: entries may be
+    rhs = sp.lambdify(args, list((eom.Q - eom.h).subs(values)), "numpy")  # constants or arrays
     rep = build_outputs(model, cfg)[1]
     K = np.array(rep["K_discrete"])
     x_eq, u_eq = np.array(rep["equilibrium"]["x_eq"]), np.array(rep["equilibrium"]["u_eq"])
-    tol_q, fall_q = settings.criteria(model, cfg)
     n = len(model.coordinates)
-
-    def f(x, u):
-        qdd = np.linalg.solve(np.array(M(*x, *u), float), np.array(rhs(*x, *u), float).ravel())
-        return np.concatenate([x[n:], qdd])
-
-    steps_done = 0
+    _, fall_q = settings.criteria(model, cfg)
+    L1, L2 = cfg.parameters["L1"], cfg.parameters["L2"]
     h = cfg.dt / settings.substeps
-    for x0 in X:
-        x = x0.copy()
-        for _ in range(int(round(settings.t_final / cfg.dt))):
-            u = np.clip(u_eq - K @ (x - x_eq), cfg.u_min, cfg.u_max)
-            for _ in range(settings.substeps):
-                k1 = f(x, u); k2 = f(x + h / 2 * k1, u); k3 = f(x + h / 2 * k2, u); k4 = f(x + h * k3, u)
-                x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            steps_done += 1
-            if np.any(np.abs(x[:n] - x_eq[:n]) > fall_q):
-                break
-    return steps_done
+
+    def f(x, u):  # x: (b, nx), u: (b, nu)
+        cols = [x[:, i] for i in range(x.shape[1])] + [u[:, j] for j in range(u.shape[1])]
+        b = x.shape[0]
+        Mb = np.stack([np.broadcast_to(np.asarray(e, float), (b,)) for e in M(*cols)], axis=-1).reshape(b, n, n)
+        rb = np.stack([np.broadcast_to(np.asarray(e, float), (b,)) for e in rhs(*cols)], axis=-1)
+        return np.concatenate([x[:, n:], np.linalg.solve(Mb, rb[..., None])[..., 0]], axis=1)
+
+    x = np.array(X, float)
+    steps = 0
+    t = time.perf_counter()
+    for _ in range(int(round(settings.t_final / cfg.dt))):
+        if len(x) == 0:
+            break
+        u = np.clip(u_eq - (x - x_eq) @ K.T, cfg.u_min, cfg.u_max)
+        for _ in range(settings.substeps):
+            k1 = f(x, u); k2 = f(x + h / 2 * k1, u); k3 = f(x + h / 2 * k2, u); k4 = f(x + h * k3, u)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        steps += len(x)
+        keep = np.all(np.abs(x[:, :n] - x_eq[:n]) <= fall_q, axis=1) & (x[:, 0] > L2 - L1) & (x[:, 0] < L1 + L2)
+        x = x[keep]
+    return time.perf_counter() - t, steps
+
+
+def ns_per_dependent_call(model, cfg):
+    """The generated double forward dynamics, each output feeding the next input."""
+    import dataclasses
+    plant = dataclasses.replace(cfg.with_scalar("double"), prefix="mg_plant")
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        (d / "mg_plant.h").write_text(build_outputs(model, plant)[0]["mg_plant.h"])
+        (d / "b.c").write_text(r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+#include "mg_plant.h"
+int main(int argc, char **argv) {
+    int n = atoi(argv[1]), i, k; double x[6] = {0.2, 0.01, 1.56, 0, 0, 0}, u[2] = {49.05, 0.0}, xd[6];
+    struct timespec t0, t1; clock_gettime(CLOCK_MONOTONIC, &t0);
+    for (i = 0; i < n; ++i) { mg_plant_forward_dynamics(x, u, xd); for (k = 0; k < 6; ++k) x[k] += 1e-9 * xd[k]; }
+    clock_gettime(CLOCK_MONOTONIC, &t1);
+    printf("%.3f %g\n", ((t1.tv_sec - t0.tv_sec) * 1e9 + (t1.tv_nsec - t0.tv_nsec)) / n, x[1]);
+    return 0;
+}
+""")
+        subprocess.run(["gcc", "-O2", "-I", str(d), str(d / "b.c"), "-o", str(d / "b"), "-lm"], check=True)
+        return min(float(subprocess.run([str(d / "b"), "2000000"], capture_output=True, text=True,
+                                        check=True).stdout.split()[0]) for _ in range(5))
+
+
+def modelgen_time(prog, X, seeds, workers):
+    t = time.perf_counter()
+    if workers == 1:
+        outcome, metrics = run_many(prog, X, seeds, None, chunk=250)
+    else:
+        with ProcessPoolExecutor(workers) as ex:
+            outcome, metrics = run_many(prog, X, seeds, ex, chunk=250)
+    return time.perf_counter() - t, outcome, metrics
 
 
 if __name__ == "__main__":
     model, cfg = models.get("minitaur"), builtin("minitaur")
     settings = SimSettings(t_final=2.0)
     prog = program(model, cfg, settings=settings)
-    axis = np.linspace(-SPAN, SPAN, GRID)
-    G, P = np.meshgrid(axis, axis)
-    X = x0_grid(model, cfg, G.ravel(), P.ravel())
-    seeds = seeds_for(0, len(X))
-    prog.run(X[:1], seeds[:1])  # compile once, outside the timing
+    ns_call = ns_per_dependent_call(model, cfg)
     workers = os.cpu_count() or 2
-    t = time.perf_counter()
-    with ProcessPoolExecutor(workers) as ex:
-        outcome, metrics = run_many(prog, X, seeds, ex, chunk=250)
-    ours = time.perf_counter() - t
-    total_steps = int(np.round(metrics[:, 0] / cfg.dt).sum())
-    rng = np.random.default_rng(1)
-    sample = rng.choice(len(X), 20, replace=False)
-    t = time.perf_counter()
-    sample_steps = numpy_baseline(model, cfg, X[sample], settings)
-    base_sample = time.perf_counter() - t
-    base = base_sample / sample_steps * total_steps
-    print(f"{GRID} x {GRID} basin map, {total_steps} control steps simulated, {workers} worker processes")
-    print(f"  outcomes: {dict(zip(*np.unique(outcome, return_counts=True)))}")
-    print(f"modelgen (generated C controller + plant, RK4): {ours:.2f} s (target <= 10 s)")
-    print(f"numpy RK4 loop in Python, extrapolated from {len(sample)} runs ({sample_steps} steps): {base:.1f} s")
-    print(f"speed-up: {base / ours:.0f}x (aim >= 100x)")
+    print(f"generated double forward dynamics: {ns_call:.1f} ns per dependent call (min of 5)")
+    for span in (20.0, 1.0):
+        axis = np.linspace(-span, span, GRID)
+        G, P = np.meshgrid(axis, axis)
+        X = x0_grid(model, cfg, G.ravel(), P.ravel())
+        seeds = seeds_for(0, len(X))
+        prog.run(X[:1], seeds[:1])  # compile once, outside the timing
+        one, two = [], []
+        for _ in range(3):  # interleaved
+            t1, outcome, metrics = modelgen_time(prog, X, seeds, 1)
+            t2, _, _ = modelgen_time(prog, X, seeds, workers)
+            one.append(t1)
+            two.append(t2)
+        steps = int(np.round(metrics[:, 0] / cfg.dt).sum())
+        t_np, steps_np = numpy_batched(model, cfg, X, settings)
+        bound = steps * CALLS_PER_STEP * ns_call * 1e-9
+        counts = {["converged", "fell", "lifted_off", "not_converged", "slipped", "holds"][k]: int(v)
+                  for k, v in zip(*np.unique(outcome, return_counts=True))}
+        print(f"\n{GRID} x {GRID} map over +-{span:g} deg: {steps} control steps simulated; outcomes {counts}")
+        print(f"  modelgen, 1 worker:          min {min(one):6.2f} s, median {statistics.median(one):6.2f} s "
+              f"({1e9 * min(one) / steps:.0f} ns per control step)")
+        print(f"  modelgen, {workers} workers:         min {min(two):6.2f} s, median {statistics.median(two):6.2f} s")
+        print(f"  batched numpy RK4, 1 core:   {t_np:6.2f} s for {steps_np} steps "
+              f"({1e9 * t_np / steps_np:.0f} ns per step); per-step ratio numpy / modelgen "
+              f"{(t_np / steps_np) / (min(one) / steps):.1f}x (target >= 20x)")
+        print(f"  forward-dynamics bound:      {bound:6.2f} s ({CALLS_PER_STEP} calls x {ns_call:.1f} ns per step); "
+              f"modelgen per core / bound {min(one) / bound:.2f}")
+        if span == 1.0:
+            print(f"  target: the all-converging map at most 2 s per core: {min(one):.2f} s")
