@@ -42,7 +42,8 @@ def load_config(model: Model, source: str | Path | Mapping[str, Any] | None = No
     if isinstance(source, Mapping):
         text = json.dumps(source, sort_keys=True, default=str)  # the provenance hash covers the dict's content
         return config.load_data(model, dict(source), "config dict", text)
-    if isinstance(source, Path) or (isinstance(source, str) and "\n" not in source and source.endswith(".toml")):
+    if isinstance(source, Path) or (isinstance(source, str) and "\n" not in source
+                                    and (source.endswith(".toml") or Path(source).is_file())):
         return config.load(model, config.read_text(source), str(source))
     return config.load(model, str(source), "config text")
 
@@ -80,9 +81,8 @@ def write(model: Model, config, out: str | Path) -> list[str]:
 
 def initial_state(model: Model, config, x0: Mapping[str, float | str] | None = None) -> np.ndarray:
     """Equilibrium + the config's simulation.x0 + ``x0`` offsets by state name (SI, or "5 deg")."""
-    from modelgen.cli import initial_state as _initial
-    items = [f"{k}={v}" for k, v in (x0 or {}).items()]
-    return _initial(model, config, items, {})
+    from modelgen.simulation import initial_state as _initial
+    return _initial(model, config, dict(x0 or {}))
 
 
 def simulate(model: Model, config, x0: Mapping[str, float | str] | None = None, t_final: float | None = None,

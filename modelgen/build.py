@@ -127,7 +127,7 @@ def build_outputs(model, config) -> tuple[dict, dict]:
     return files, report
 
 
-def _check_out_dir(out: Path) -> None:
+def check_out_dir(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: output path exists and is not a directory")
     probe = out if out.exists() else next((p for p in out.parents if p.exists()), Path("."))
@@ -164,7 +164,7 @@ def write_atomically(out: Path, files: dict) -> list[str]:
     the renames, then the manifest (renamed last). A reader or `--check` that finds files not
     matching the manifest knows a build was interrupted. Returns the stray temporaries of an
     earlier, killed build that were removed."""
-    _check_out_dir(out)
+    check_out_dir(out)
     temps = []
     try:
         out.mkdir(parents=True, exist_ok=True)

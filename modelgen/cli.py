@@ -87,20 +87,18 @@ def _seed(text: str) -> int:
 def _out_path(text: str, what: str):
     """An output path: not empty, its directory writable, not an existing directory for a
     file stem (nor a file for a directory)."""
-    import os
     from pathlib import Path
+
+    from modelgen.build import check_out_dir
     if not text or not text.strip():
         raise InputError(f"--out: an empty path ({what})")
     p = Path(text)
-    if what == "directory" and p.exists() and not p.is_dir():
-        raise InputError(f"--out {text}: exists and is not a directory")
-    if what == "file stem" and p.is_dir():
-        raise InputError(f"--out {text}: is a directory; give a path stem such as {text.rstrip('/')}/run")
-    probe = p if (what == "directory" and p.exists()) else next((q for q in p.parents if q.exists()), Path("."))
-    if what == "file stem" and p.parent.exists():
-        probe = p.parent
-    if not os.access(probe, os.W_OK | os.X_OK):
-        raise InputError(f"--out {text}: {probe} is not writable")
+    if what == "file stem":
+        if p.is_dir():
+            raise InputError(f"--out {text}: is a directory; give a path stem such as {text.rstrip('/')}/run")
+        check_out_dir(p.parent)  # the stem's directory: a directory, writable (created if missing)
+    else:
+        check_out_dir(p)
     return p
 
 
@@ -213,52 +211,20 @@ def _settings(args, config):
     return st
 
 
-def initial_state(model, config, items, aliases):
-    """Equilibrium + the config's simulation.x0 + --x0 NAME=VALUE items (+ the stance aliases)."""
-    import math
-
-    import numpy as np
-
-    from modelgen.config import state_value
-    from modelgen.linearization import equilibrium_values
-    x_eq, _ = equilibrium_values(model, config.parameters)
-    offset = np.array(config.simulation.x0, float)
-    states = [s.name for s in model.states]
+def _x0_items(items) -> dict:
+    """--x0 NAME=VALUE items as {name: number or "N deg" string}; later items win."""
     given = {}
     for item in items:
         name, eq, value = item.partition("=")
         if not eq:
-            raise InputError(f"--x0 {item!r}: expected NAME=VALUE (states: {', '.join(states)})")
+            raise InputError(f"--x0 {item!r}: expected NAME=VALUE")
         value = value.strip()
         try:
             value = float(value)
         except ValueError:
             pass
-        given[name.strip()] = state_value(model, name.strip(), value, f"--x0 {item!r}")
-    stance = {"gamma0": (model.extras.get("leg_angle"), "deg"), "phi0": (model.extras.get("pitch"), "deg"),
-              "l0": (model.extras.get("leg_length"), "m")}
-    for flag, value in aliases.items():
-        if value is None:
-            continue
-        name, unit = stance[flag]
-        if name is None:
-            raise InputError(f"--{flag.replace('_', '-')} is for the stance models; model {model.name} has states "
-                             f"{', '.join(states)}: use --x0 NAME=VALUE")
-        if not math.isfinite(value):
-            raise InputError(f"--{flag} must be finite, got {value!r}")
-        if name in given:
-            raise InputError(f"--{flag} and --x0 {name}=... both set {name}")
-        given[name] = math.radians(value) if unit == "deg" else value
-    for name, v in given.items():
-        offset[states.index(name)] = v
-    x0 = x_eq + offset
-    leg = model.extras.get("leg")
-    if leg:
-        L1, L2 = (config.parameters[k] for k in leg)
-        l0 = x0[[q.name for q in model.coordinates].index(model.extras["leg_length"])]
-        if not L2 - L1 < l0 < L1 + L2:
-            raise InputError(f"initial leg length {l0:g} m is outside the leg's reach ({L2 - L1:g}, {L1 + L2:g}) m")
-    return x0
+        given[name.strip()] = (value, f"--x0 {item!r}")
+    return given
 
 
 def cmd_simulate(args) -> int:
@@ -288,7 +254,8 @@ def cmd_simulate(args) -> int:
         if not plant[name] > 0 and model.parameter(name).symbol.is_positive:
             raise InputError(f"--plant {item!r}: {name} must be positive")
     _out_path(args.out, "file stem")
-    x0 = initial_state(model, config, args.x0, {"gamma0": args.gamma0, "phi0": args.phi0, "l0": args.l0})
+    from modelgen.simulation import initial_state
+    x0 = initial_state(model, config, _x0_items(args.x0), {"gamma0": args.gamma0, "phi0": args.phi0, "l0": args.l0})
     settings = _settings(args, config)
     n_trace = 4 * len(model.states) + len(model.inputs) + 2
     trace_bytes = settings.t_final * config.rate_hz * n_trace * 8
@@ -376,12 +343,17 @@ COMMANDS = {"verify": cmd_verify, "derive": cmd_derive, "build": cmd_build, "sim
             "study": cmd_study, "reproduce": cmd_reproduce}
 
 
+def _one_line(text: str) -> str:
+    return "".join(ch if ch.isprintable() else repr(ch)[1:-1] for ch in text)
+
+
 def main(argv=None) -> int:
     try:
         args = _parser().parse_args(argv)
         return COMMANDS[args.command](args)
     except InputError as exc:
-        print(f"modelgen: error: {exc}", file=sys.stderr)
+        # one line whatever the message quotes (a key or path holding a newline)
+        print(f"modelgen: error: {_one_line(str(exc))}", file=sys.stderr)
         return 2
     except SystemExit:
         raise

@@ -312,10 +312,10 @@ def load_data(model: Model, data: dict, where: str, text: str) -> Config:
     if fw["scalar"] not in ("float", "double"):
         raise InputError(f"{where}: 'firmware.scalar' must be \"float\" or \"double\", got {fw['scalar']!r}")
     prefix = fw["prefix"]
-    from modelgen.codegen.text import identifier_problem
+    from modelgen.identifiers import identifier_problem
     why = identifier_problem(prefix)
     if why:
-        raise InputError(f"{where}: 'firmware.prefix' {c_comment_safe(prefix)} {why}")
+        raise InputError(f"{where}: 'firmware.prefix' {_quoted(prefix)} {why}")
     if len(prefix) > 40:
         raise InputError(f"{where}: 'firmware.prefix' is {len(prefix)} characters (at most 40)")
     u_min = _vector(fw["u_min"], k, where, "firmware.u_min")
@@ -357,7 +357,7 @@ def load_data(model: Model, data: dict, where: str, text: str) -> Config:
                   derivative_cap_coordinates=cap_coords, simulation=simulation)
 
 
-def c_comment_safe(text) -> str:
+def _quoted(text) -> str:
     """A user's string quoted for a one-line message (control characters escaped)."""
     return repr(str(text)[:80])
 
@@ -418,7 +418,8 @@ def _simulation(table: dict, model: Model, lqr: dict, Q: np.ndarray, where: str)
     x0 = [0.0] * (2 * n)
     states = [s.name for s in model.states]
     for k, v in table.get("x0", {}).items():
-        x0[states.index(k) if k in states else 0] = state_value(model, k, v, f"{where}: 'simulation.x0'")
+        value = state_value(model, k, v, f"{where}: 'simulation.x0'")  # refuses a k that is not a state
+        x0[states.index(k)] = value
     substeps = table.get("substeps")
     if substeps is not None and substeps != "auto" and not (isinstance(substeps, int) and not isinstance(substeps, bool)
                                                             and 1 <= substeps <= 64):

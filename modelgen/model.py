@@ -151,7 +151,7 @@ class Model:
                 raise ModelError(f"{who}: parameters must be Parameter(symbol, unit, description), got {p!r}")
             if not (isinstance(p.unit, str) and isinstance(p.description, str)):
                 raise ModelError(f"{who}: parameter {p.symbol}: unit and description must be strings")
-        from modelgen.codegen.text import C_KEYWORDS, CXX_KEYWORDS, IDENTIFIER
+        from modelgen.identifiers import C_KEYWORDS, CXX_KEYWORDS, IDENTIFIER
         for s in self.coordinates + self.inputs + tuple(p.symbol for p in self.parameters):
             # these names become C identifiers (parameters) and the header's comments
             if not IDENTIFIER.fullmatch(s.name) or s.name in C_KEYWORDS | CXX_KEYWORDS or "__" in s.name:

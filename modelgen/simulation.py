@@ -412,6 +412,48 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
                       cert.spectral_radius)
 
 
+def initial_state(model, config, offsets: dict | None = None, aliases: dict | None = None) -> np.ndarray:
+    """Equilibrium + the config's simulation.x0 + ``offsets`` by state name (a number in SI, or
+    "5 deg" for an angle; a value may come as (value, where) for error messages) + the stance
+    aliases {"gamma0": deg, "phi0": deg, "l0": m} (refused for a model without the stance leg).
+    The leg length must start inside the leg's reach."""
+    import math
+
+    from modelgen.config import state_value
+    from modelgen.linearization import equilibrium_values
+    x_eq, _ = equilibrium_values(model, config.parameters)
+    offset = np.array(config.simulation.x0, float)
+    states = [s.name for s in model.states]
+    given = {}
+    for name, value in (offsets or {}).items():
+        value, where = value if isinstance(value, tuple) else (value, f"initial state {name!r}")
+        given[name] = state_value(model, name, value, where)
+    stance = {"gamma0": (model.extras.get("leg_angle"), "deg"), "phi0": (model.extras.get("pitch"), "deg"),
+              "l0": (model.extras.get("leg_length"), "m")}
+    for flag, value in (aliases or {}).items():
+        if value is None:
+            continue
+        name, unit = stance[flag]
+        if name is None:
+            raise InputError(f"--{flag.replace('_', '-')} is for the stance models; model {model.name} has states "
+                             f"{', '.join(states)}: use --x0 NAME=VALUE")
+        if not math.isfinite(value):
+            raise InputError(f"--{flag} must be finite, got {value!r}")
+        if name in given:
+            raise InputError(f"--{flag} and --x0 {name}=... both set {name}")
+        given[name] = math.radians(value) if unit == "deg" else value
+    for name, v in given.items():
+        offset[states.index(name)] = v
+    x0 = x_eq + offset
+    leg = model.extras.get("leg")
+    if leg:
+        L1, L2 = (config.parameters[k] for k in leg)
+        l0 = x0[[q.name for q in model.coordinates].index(model.extras["leg_length"])]
+        if not L2 - L1 < l0 < L1 + L2:
+            raise InputError(f"initial leg length {l0:g} m is outside the leg's reach ({L2 - L1:g}, {L1 + L2:g}) m")
+    return x0
+
+
 @dataclass
 class Trajectory:
     t: np.ndarray

@@ -31,6 +31,8 @@ CONFIGS = {
     "denormal mass": (BASE.replace("m = 5.0 ", "m = 5e-320 "), "outside the supported magnitudes"),
     "huge inertia": (BASE.replace("I_b = 0.131", "I_b = 1e308"), "outside the supported magnitudes"),
     "5000-digit integer": (BASE.replace("m = 5.0 ", "m = 1" + "0" * 5000 + " "), "malformed TOML"),
+    "a key holding a newline": (BASE.replace("[parameters]", '[parameters]\n"m\\n#define X" = 1.0'),
+                                "unknown parameter"),
     "deep nesting": ("a = " + "[" * 5000 + "]" * 5000 + "\n" + BASE, "malformed TOML"),
 }
 
