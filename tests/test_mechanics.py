@@ -87,3 +87,41 @@ def test_model_rejects_undeclared_symbols():
     with pytest.raises(ValueError, match="undeclared symbols c"):
         Model(name="bad", coordinates=(x,), parameters=(), inputs=(sp.Symbol("u", real=True),), kinetic=dot(x) ** 2,
               potential=c * x, power=sp.Integer(0))
+
+
+def _euler_lagrange_by_time_functions(model):
+    """Independent reference: q(t) as sympy functions of time, d/dt dL/dq' - dL/dq + dD/dq' - dP/dq'
+    by sympy's own chain rule, back in plain symbols."""
+    t = sp.Symbol("t")
+    qf = [sp.Function(q.name)(t) for q in model.coordinates]
+    to_t = {**{q: f for q, f in zip(model.coordinates, qf)},
+            **{v: f.diff(t) for v, f in zip(model.velocities, qf)}}
+    back = {**{f.diff(t, 2): a for f, a in zip(qf, model.accelerations)},
+            **{f.diff(t): v for f, v in zip(qf, model.velocities)}}
+    back2 = {f: q for f, q in zip(qf, model.coordinates)}
+    Lag = (model.kinetic - model.potential).subs(to_t)
+    D, P = model.dissipation.subs(to_t), model.power.subs(to_t)
+    rows = []
+    for f in qf:
+        fd = f.diff(t)
+        e = Lag.diff(fd).diff(t) - Lag.diff(f) + D.diff(fd) - P.diff(fd)
+        rows.append(e.subs(back).subs(back2))
+    return sp.Matrix(rows)
+
+
+def test_derivation_equals_time_function_euler_lagrange():
+    from modelgen.models import get
+    x, y, theta = (sp.Symbol(s, real=True) for s in ("x", "y", "theta"))
+    Bz, m, k = (sp.Symbol(s, positive=True) for s in ("B_z", "m", "k"))
+    ux = sp.Symbol("u_x", real=True)
+    # a charge in a magnetic field: T has terms linear in the velocities (gyroscopic), and a
+    # coordinate-dependent inertia term, so every branch of the monomial bookkeeping is used
+    magnetic = Model(name="magnetic", coordinates=(x, y, theta),
+                     parameters=(Parameter(Bz, "T", "field"), Parameter(m, "kg", "mass"), Parameter(k, "N/m", "k")),
+                     inputs=(ux,), kinetic=m / 2 * (dot(x) ** 2 + dot(y) ** 2) + Bz / 2 * (x * dot(y) - y * dot(x))
+                     + m * x ** 2 * sp.cos(theta) ** 2 * dot(theta) ** 2 / 2 + m * sp.sin(y) * dot(x) * dot(theta),
+                     potential=k * (x ** 2 + y ** 2) / 2, power=ux * dot(x), dissipation=k * dot(theta) ** 2 / 2)
+    for model in (minitaur.MODEL, acrobot.MODEL, get("cart_pendulum_3"), magnetic):
+        ref = _euler_lagrange_by_time_functions(model)
+        assert (derive(model).residual - ref).applyfunc(sp.expand).applyfunc(sp.simplify) == sp.zeros(*ref.shape), \
+            model.name
