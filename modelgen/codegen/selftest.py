@@ -60,8 +60,6 @@ def _rounded(v, scalar):
 
 
 def self_test_source(model, config, gains, x_eq, u_eq) -> str:
-    from modelgen.numerics import casadi_model
-
     P, scalar = config.prefix, config.scalar
     real, PU = f"{P}_real", P.upper()
     n = len(model.coordinates)
@@ -82,33 +80,32 @@ def self_test_source(model, config, gains, x_eq, u_eq) -> str:
             x[0] = x_eq[0] + rng.uniform(-0.3, 0.3) * min(x_eq[0] - (L2 - L1), L1 + L2 - x_eq[0])
         return rnd(x)
 
-    cm = casadi_model(model)
-    p = [config.parameters[k] for k in cm.parameter_names]
+    # the reference: sympy's M, Q - h, T and U as numpy code, q'' by LAPACK (not the C's LDL^T)
+    from modelgen.mechanics import derive
+    eom = derive(model)
+    pvals = [config.parameters[q.name] for q in model.parameters]
+    ref_of = sp.lambdify([list(model.states), list(model.inputs), list(model.parameter_symbols)],
+                         [eom.M, eom.Q - eom.h, model.explicit(model.kinetic), model.explicit(model.potential)],
+                         "numpy", cse=True)
     from modelgen.codegen import _ldl
     numeric_ldl = _ldl(model) is None
-    if numeric_ldl:
-        from modelgen.mechanics import derive
-        M_of = sp.lambdify([list(model.coordinates), list(model.parameter_symbols)], derive(model).M, "numpy")
     for k in range(2):
         x = state(0.3, 1.0)
         u = rnd(rng.uniform(config.u_min, config.u_max))
-        ref = np.array(cm.forward_dynamics(x, u, p)).ravel()
+        M, rhs = (np.array(v, dtype=float) for v in ref_of(list(x), list(u), pvals)[:2])
+        ref = np.concatenate([x[n:], np.linalg.solve(M, rhs.ravel())])
         widen = 1.0
         if numeric_ldl:
-            cond = np.linalg.cond(np.array(M_of(list(x[:n]), [config.parameters[q.name] for q in model.parameters]),
-                                           dtype=float))
-            widen = max(1.0, PER_CONDITION_BOUND[scalar] * cond / SELF_TEST_BOUND[scalar])
+            widen = max(1.0, PER_CONDITION_BOUND[scalar] * np.linalg.cond(M) / SELF_TEST_BOUND[scalar])
         e.start()
         e.block(f"forward_dynamics at a random state {k + 1}",
                 [e.arr("x", x), e.arr("u", u), e.arr("want", ref), f"{real} got[{nx}];",
                  f"if ({P}_forward_dynamics(x, u, got) != {PU}_STATUS_OK) return {e.check};",
                  e.close("got", "want", nx, widen * np.max(np.abs(ref)))])
 
-    values = {model.symbol(k): v for k, v in config.parameters.items()}
-    T = sp.lambdify(model.states, model.explicit(model.kinetic).subs(values), "numpy")
-    U = sp.lambdify(model.states, model.explicit(model.potential).subs(values), "numpy")
+    energy_of = lambda x: [float(v) for v in ref_of(list(x), [0.0] * len(model.inputs), pvals)[2:]]
     x = state(0.3, 1.0)
-    t_, u_ = float(T(*x)), float(U(*x))
+    t_, u_ = energy_of(x)
     e.start()
     e.block("energy", [e.arr("x", x), e.arr("want", [t_ + u_]), f"const {real} got = {P}_energy(x);",
                        e.close("&got", "want", 1, abs(t_) + abs(u_))])
