@@ -285,7 +285,8 @@ def test_batched_kernel_bit_for_bit_with_the_scalar_loop(name):
 
 def test_lane_forward_dynamics_equals_scalar_including_redone_lanes(tmp_path):
     """<prefix>_forward_dynamics_lanes against <prefix>_forward_dynamics on random states with
-    angles in every quadrant, beyond the reduction's range (1e7 rad) and NaN: bit for bit; the
+    angles in every quadrant, at the edges of the scalar quadrant +-1 shortcut, beyond the
+    reduction's range (1e7 rad) and NaN: bit for bit; the
     loop over lanes is vectorised at -O2 (gcc's report)."""
     import subprocess
     from modelgen.codegen import c_header
@@ -312,6 +313,13 @@ int main(void) {
         if (it == 5) X[1][3] = 1e7;
         if (it == 6) X[2][0] = NAN;
         if (it == 7) { X[1][1] = 0.7853981633974483; X[2][2] = -0.7853981633974483; X[1][4] = -0.0; }
+        if (it == 8 || it == 9) {  /* the edges of the scalar function's quadrant +-1 shortcut */
+            const double edge[8] = { 2.356194490192345, nextafter(2.356194490192345, 0.0),
+                                     nextafter(2.356194490192345, 9.0), 0.7853981633974484,
+                                     nextafter(0.7853981633974484, 9.0), 1.5707963267948966,
+                                     3.5 * 0.7853981633974483, 1.5707963267341256 };
+            for (j = 0; j < 8; ++j) X[1][j] = X[2][7 - j] = (it == 8 ? 1.0 : -1.0) * edge[j];
+        }
         lp_forward_dynamics_lanes((const double (*)[8])X, (const double (*)[8])U, XD);
         for (j = 0; j < 8; ++j) {
             double x[6], u[2], xd[6];
