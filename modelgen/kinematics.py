@@ -19,7 +19,7 @@ the paper's sign convention, with beta = gamma - phi.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 import sympy as sp
@@ -94,13 +94,7 @@ class FiveBarLeg:
 
     @cached_property
     def _numeric(self):
-        L1, L2 = self._values()
-        leg = FiveBarLeg(sp.Float(L1), sp.Float(L2))
-        fwd = sp.lambdify((_theta1, _theta2, _phi), leg.forward(_theta1, _theta2, _phi), "numpy")
-        inv = sp.lambdify((_l, _gamma, _phi), leg.inverse(_l, _gamma, _phi), "numpy")
-        virt = sp.lambdify((_tau1, _tau2, _l), leg.virtual_inputs(_tau1, _tau2, _l), "numpy")
-        motor = sp.lambdify((_F, _tau, _l), leg.motor_torques(_F, _tau, _l), "numpy")
-        return L1, L2, fwd, inv, virt, motor
+        return _numeric_maps(*self._values())
 
     def check_length(self, l):
         L1, L2 = self._values()
@@ -129,6 +123,18 @@ class FiveBarLeg:
         self.check_length(l)
         t1, t2 = self._numeric[5](np.asarray(F, float) / legs, np.asarray(tau, float) / legs, l)
         return np.asarray(t1, float), np.asarray(t2, float)
+
+
+@lru_cache(maxsize=64)
+def _numeric_maps(L1: float, L2: float):
+    """The numeric 5-bar maps for one geometry, lambdified once per process (every leg object
+    with these lengths shares them)."""
+    leg = FiveBarLeg(sp.Float(L1), sp.Float(L2))
+    fwd = sp.lambdify((_theta1, _theta2, _phi), leg.forward(_theta1, _theta2, _phi), "numpy")
+    inv = sp.lambdify((_l, _gamma, _phi), leg.inverse(_l, _gamma, _phi), "numpy")
+    virt = sp.lambdify((_tau1, _tau2, _l), leg.virtual_inputs(_tau1, _tau2, _l), "numpy")
+    motor = sp.lambdify((_F, _tau, _l), leg.motor_torques(_F, _tau, _l), "numpy")
+    return L1, L2, fwd, inv, virt, motor
 
 
 def check_geometry(L1: float, L2: float) -> None:
