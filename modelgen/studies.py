@@ -746,14 +746,21 @@ def study_recoverable(model, cfg, opts, out):
     by trajectory optimisation (design.recoverable), beside the default design's basin radius."""
     import json
 
-    from modelgen.design.recoverable import GroundModel, RecoveryProblem, check_recovery, ray_limit
+    from modelgen.design.recoverable import GroundModel, check_recovery, ray_limits, _problem
     name, title = "recoverable", "The physical limit: the largest recoverable error, any controller"
-    quick = opts.grid < 11  # quick runs (tests, --grid < 11): a coarser discretisation and resolution
-    intervals, substeps, resolution = 50, 4, (2.0 if quick else 0.25)  # 5 ms RK4 steps: defects ~1e-7
+    quick = opts.grid < 11  # quick runs (tests, --grid < 11): a coarser resolution
+    # 10 ms RK4 steps (50 intervals x 2 substeps over 1 s): the replay defects are measured below
+    intervals, substeps, resolution = 50, 2, (2.0 if quick else 0.5)
     ground = GroundModel(mu=opts.settings.mu)
-    problem = RecoveryProblem(model, cfg, horizon=1.0, intervals=intervals, substeps=substeps, ground=ground)
+    # successes take 30-170 IPOPT iterations here; a solve still failing at 200 counts as no
+    # recovery found (the radius is then the largest error with a recovery found in 200)
+    max_iter = 200
+    kw = dict(horizon=1.0, intervals=intervals, substeps=substeps, ground=ground,
+              ipopt={"max_iter": max_iter, "max_wall_time": 15.0})
+    problem = _problem(model, cfg, kw)
     angles = [float(a) for a in np.arange(N_DIRECTIONS) * 360.0 / N_DIRECTIONS]
-    rays = [ray_limit(problem, a, r_max=45.0, resolution=resolution) for a in angles]
+    rays = ray_limits(model, cfg, angles, opts.executor, kw, progress=opts.progress, r_max=45.0,
+                      resolution=resolution)
     lqr = radii(model, cfg, opts)
     worst = min(rays, key=lambda r: r.radius_deg)
     check = check_recovery(problem, worst.recovery) if worst.recovery is not None else None
@@ -771,7 +778,7 @@ def study_recoverable(model, cfg, opts, out):
     results = {"study": name, "recoverable_radius_min_deg": round(r_min, 4),
                "recoverable_radius_paper_line_deg": round(rays[angles.index(PAPER_LINE_DEG)].radius_deg, 4),
                "resolution_deg": resolution, "r_max_deg": 45.0, "horizon_s": problem.horizon,
-               "discretisation": {"intervals": intervals, "rk4_substeps": substeps},
+               "discretisation": {"intervals": intervals, "rk4_substeps": substeps}, "ipopt_max_iter": max_iter,
                "ground_model": ground.text(cfg), "terminal_set": "V(x) <= level of the simulator's convergence "
                f"certificate (level {problem.certificate.level:.6g})", "solver": "CasADi Opti + IPOPT (local)",
                "default_lqr": lqr.as_dict(), "worst_direction_check": check, "cases": cases,
@@ -798,7 +805,8 @@ def study_recoverable(model, cfg, opts, out):
           "simulator calls a run converged, from which the LQR holds it. Direct multiple shooting in CasADi, "
           f"IPOPT, horizon {problem.horizon:g} s, {intervals} intervals of piecewise-constant hip torques, each "
           f"integrated by RK4 with {substeps} substeps; doubling from 2 deg, then bisection to {resolution:g} deg; "
-          "each solve's status is in recoverable.json.", "",
+          f"at most {max_iter} IPOPT iterations per solve (a failed warm start is retried cold); each solve's "
+          "status is in recoverable.json.", "",
           f"- ground model: {ground.text(cfg)}",
           f"- terminal set: V(x) = (x - x_ss)' P (x - x_ss) <= {problem.certificate.level:.4g} (the simulator's "
           "convergence certificate of the default design)",

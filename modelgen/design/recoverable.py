@@ -133,17 +133,17 @@ class RecoveryProblem:
         X0 = opti.parameter(nx)
         lim = cfg.motor_torque_limit
         opti.subject_to(X[:, 0] == X0)
-        for k in range(intervals):
-            opti.subject_to(X[:, k + 1] == step(X[:, k], T[:, k]))
-            opti.subject_to(opti.bounded(-lim, T[:, k], lim))
-            G = self.grf(X[:, k], T[:, k])
-            opti.subject_to(G[1] >= 0)
-            opti.subject_to(opti.bounded(-ground.mu * G[1], G[0], ground.mu * G[1]))
-        for k in range(intervals + 1):
-            lk, gk, pk = X[il, k], X[ig, k], X[ip, k]
-            opti.subject_to(opti.bounded(abs(L2 - L1) + ground.reach_margin, lk, L1 + L2 - ground.reach_margin))
-            opti.subject_to(lk * ca.cos(gk) >= ground.body_clearance)
-            opti.subject_to(lk * ca.cos(gk) + L * ca.sin(pk) >= ground.body_clearance)
+        # all intervals in one mapped call each (one node of the expression graph, not one per
+        # interval: IPOPT's derivative evaluations stay cheap)
+        opti.subject_to(X[:, 1:] == step.map(intervals)(X[:, :-1], T))
+        opti.subject_to(opti.bounded(-lim, ca.vec(T), lim))
+        G = self.grf.map(intervals)(X[:, :-1], T)
+        opti.subject_to(G[1, :] >= 0)
+        opti.subject_to(opti.bounded(-ground.mu * G[1, :], G[0, :], ground.mu * G[1, :]))
+        lk, gk, pk = X[il, :], X[ig, :], X[ip, :]
+        opti.subject_to(opti.bounded(abs(L2 - L1) + ground.reach_margin, lk, L1 + L2 - ground.reach_margin))
+        opti.subject_to(lk * ca.cos(gk) >= ground.body_clearance)
+        opti.subject_to(lk * ca.cos(gk) + L * ca.sin(pk) >= ground.body_clearance)
         dx = X[:, -1] - cert.x_ss
         P = ca.DM(cert.P)
         self.V = lambda xe: float((xe - cert.x_ss) @ cert.P @ (xe - cert.x_ss))
@@ -234,6 +234,44 @@ def ray_limit(problem: RecoveryProblem, direction_deg: float, r_start: float = 2
         else:
             hi = mid
     return RayLimit(direction_deg, lo, hi, resolution, solves, best)
+
+
+_PROBLEMS: dict = {}  # per process: problems built by ray tasks, keyed by what defines them
+
+
+def _problem(model, cfg, problem_kw: dict) -> RecoveryProblem:
+    import hashlib
+    import pickle
+    key = hashlib.sha256(pickle.dumps((model, cfg, sorted(problem_kw.items())))).hexdigest()
+    if key not in _PROBLEMS:
+        _PROBLEMS[key] = RecoveryProblem(model, cfg, **problem_kw)
+    return _PROBLEMS[key]
+
+
+def _ray_task(model, cfg, problem_kw: dict, direction_deg: float, ray_kw: dict) -> RayLimit:
+    return ray_limit(_problem(model, cfg, problem_kw), direction_deg, **ray_kw)
+
+
+def ray_limits(model, cfg, directions_deg, executor=None, problem_kw: dict | None = None,
+               progress=None, **ray_kw) -> list[RayLimit]:
+    """ray_limit along every direction, one task per direction over ``executor`` (any
+    concurrent.futures executor: processes or Dask; None runs here). Each worker process builds
+    the problem once and reuses it for every ray it gets. Results in the order of directions."""
+    problem_kw = dict(problem_kw or {})
+    if executor is None:
+        out = []
+        for a in directions_deg:
+            out.append(_ray_task(model, cfg, problem_kw, a, ray_kw))
+            if progress:
+                progress(1)
+        return out
+    futures = [executor.submit(_ray_task, model, cfg, problem_kw, float(a), ray_kw) for a in directions_deg]
+    out = []
+    for f in futures:
+        out.append(f.result())
+        if progress:
+            progress(1)
+    return out
 
 
 def check_recovery(problem: RecoveryProblem, rec: Recovery, rtol: float = 1e-10) -> dict:
