@@ -44,6 +44,13 @@ class Sensors:
     imu_bias: float = 0.0             # rad
     imu_drift: float = 0.0            # rad/s
     velocity_filter_tau: float = -1.0  # s; < 0: ideal rates, 0: raw differences
+    # a rate gyro on the body (stance models): phi' measured, not differentiated; its white noise
+    # density (rad/s/sqrt(Hz); < 0: no gyro) and bias (rad/s). With pitch_filter_tau > 0 the pitch is
+    # a complementary filter of gyro and IMU pitch: phi_est <- b (phi_est + gyro dt) + (1 - b) phi_imu,
+    # b = tau / (tau + dt), so the IMU error is low-passed and the gyro's bias gives tau * bias
+    gyro_noise_density: float = -1.0
+    gyro_bias: float = 0.0
+    pitch_filter_tau: float = 0.0
 
     def check(self):
         if self.encoder_bits < 0 or not (0 <= self.encoder_useful_bits <= self.encoder_bits):
@@ -52,6 +59,24 @@ class Sensors:
             raise InputError("sensors: imu_noise_rms must be >= 0")
         if not self.imu_tau >= 0:
             raise InputError("sensors: imu_tau must be >= 0")
+        if not (self.pitch_filter_tau >= 0 and np.isfinite(self.gyro_bias) and np.isfinite(self.gyro_noise_density)):
+            raise InputError("sensors: need pitch_filter_tau >= 0 and finite gyro noise and bias")
+        if self.pitch_filter_tau > 0 and self.gyro_noise_density < 0:
+            raise InputError("sensors: pitch_filter_tau fuses the gyro: it needs gyro_noise_density >= 0")
+
+
+# MPU-6000 rate gyro, minitaur.md: 0.005 deg/s/sqrt(Hz); the bias after a standstill calibration at
+# start-up is our assumption (the +-20 deg/s zero-rate offset is the uncalibrated spread)
+GYRO_NOISE_DENSITY = np.radians(0.005)   # rad/s/sqrt(Hz)
+GYRO_BIAS = np.radians(0.1)              # rad/s
+
+
+def gyro_sensors(base: "Sensors", pitch_filter_tau: float = 1.0, noise_density: float = GYRO_NOISE_DENSITY,
+                 bias: float = GYRO_BIAS) -> "Sensors":
+    """``base`` with the pitch rate from the gyro and the pitch from a complementary filter."""
+    import dataclasses
+    return dataclasses.replace(base, gyro_noise_density=noise_density, gyro_bias=bias,
+                               pitch_filter_tau=pitch_filter_tau)
 
 
 def paper_sensors(useful_bits: int = 9) -> Sensors:
@@ -110,7 +135,7 @@ class SimSettings:
 def _settings_layout(nq: int):
     names = ["dt", "steps", "substeps", "settle_steps", "encoder_lsb", "encoder_noise_counts", "imu_noise",
              "imu_bias", "imu_drift", "velocity_filter_tau", "motor_limit", "mu", "strict_contact", "open_loop",
-             "v_c", "imu_tau"]
+             "v_c", "imu_tau", "gyro_noise", "gyro_bias", "pitch_filter_tau"]
     layout = [(n, i) for i, n in enumerate(names)]
     base = len(names)
     nx = 2 * nq
@@ -428,6 +453,9 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
     values = dict(dt=dt, steps=steps, substeps=settings.substeps, settle_steps=int(round(settings.settle_time / dt)),
                   encoder_lsb=lsb, encoder_noise_counts=noise_counts, imu_noise=sen.imu_noise_rms, imu_tau=sen.imu_tau,
                   imu_bias=sen.imu_bias, imu_drift=sen.imu_drift, velocity_filter_tau=sen.velocity_filter_tau,
+                  # per-sample white noise of the gyro at the loop rate: density * sqrt(rate)
+                  gyro_noise=sen.gyro_noise_density / np.sqrt(dt) if sen.gyro_noise_density >= 0 else -1.0,
+                  gyro_bias=sen.gyro_bias, pitch_filter_tau=sen.pitch_filter_tau,
                   motor_limit=cfg.motor_torque_limit or 0.0, mu=settings.mu,
                   strict_contact=1.0 if settings.strict_contact else 0.0,
                   open_loop=1.0 if settings.open_loop else 0.0)

@@ -342,3 +342,59 @@ int main(void) {
                   and "loop vectorized" in l]
     assert any(first < k < first + 8 for k in vectorised), r.stderr
     assert subprocess.run([str(tmp_path / "t")], capture_output=True, text=True, check=True).stdout.strip() == "0"
+
+
+def _held_run(minitaur, sensors, seed=5, t_final=3.0):
+    model, cfg = minitaur
+    prog = program(model, cfg, settings=SimSettings(t_final=t_final, sensors=sensors))
+    return simulate(prog, near_upright(model, cfg, 0.0, 0.0), seed)
+
+
+def test_gyro_sensing_exact_gyro_equals_ideal_rates(minitaur):
+    """A noise- and bias-free gyro without fusion, with ideal rate sensing: the firmware sees the
+    ideal state up to the float rounding of (gamma - phi)' + phi' (the relative rate from the
+    encoders, the pitch rate from the gyro)."""
+    from modelgen.simulation import gyro_sensors
+    ideal = _held_run(minitaur, Sensors())
+    tr = _held_run(minitaur, gyro_sensors(Sensors(), pitch_filter_tau=0.0, noise_density=0.0, bias=0.0))
+    assert tr.outcome == ideal.outcome
+    assert np.abs(tr.x_est - ideal.x_est).max() < 1e-5  # float controller state, |x| ~ 1.6
+
+
+def test_gyro_noise_and_bias_reach_the_rate_estimate(minitaur):
+    """The pitch rate the firmware sees is the true rate plus the bias plus white noise of RMS
+    density / sqrt(dt) (sample std within 3 sigma of its own sampling error)."""
+    from modelgen.simulation import gyro_sensors
+    model, cfg = minitaur
+    density, bias = 2e-3, 0.01
+    tr = _held_run(minitaur, gyro_sensors(Sensors(), pitch_filter_tau=0.0, noise_density=density, bias=bias))
+    err = tr.x_est[1:, 5] - tr.x[1:, 5]
+    want = density / np.sqrt(cfg.dt)
+    n = len(err)
+    assert abs(err.mean() - bias) < 4 * want / np.sqrt(n)
+    assert abs(err.std() / want - 1) < 3 / np.sqrt(2 * n)
+
+
+def test_complementary_pitch_filter_spread_and_bias_offset(minitaur):
+    """With IMU pitch noise sigma (white) and the complementary filter b = tau / (tau + dt):
+    the pitch estimate's error is stationary from the first tick with std
+    sigma sqrt((1 - b) / (1 + b)), and a gyro bias leaves the offset tau * bias."""
+    from modelgen.simulation import gyro_sensors
+    model, cfg = minitaur
+    sigma, tau, bias = 0.02, 0.01, 0.05
+    base = dataclasses.replace(Sensors(), imu_noise_rms=sigma)
+    tr = _held_run(minitaur, gyro_sensors(base, pitch_filter_tau=tau, noise_density=0.0, bias=bias))
+    err = tr.x_est[:, 2] - tr.x[:, 2]
+    b = tau / (tau + cfg.dt)
+    want = sigma * np.sqrt((1 - b) / (1 + b))
+    n_eff = len(err) * (1 - b) / (1 + b)   # AR(1) with coefficient b: effective independent samples
+    assert abs(err.mean() - tau * bias) < 4 * want / np.sqrt(n_eff)
+    assert abs(err.std() / want - 1) < 4 / np.sqrt(2 * n_eff)
+    # the first tick already has the stationary spread: over an ensemble of seeds
+    model, cfg = minitaur
+    prog = program(model, cfg, settings=SimSettings(t_final=0.3, sensors=gyro_sensors(
+        base, pitch_filter_tau=tau, noise_density=0.0, bias=bias)))
+    x0 = near_upright(model, cfg, 0.0, 0.0)
+    first = np.array([simulate(prog, x0, seed).x_est[0, 2] - x0[2] for seed in range(400)])
+    assert abs(first.mean() - tau * bias) < 4 * want / np.sqrt(len(first))
+    assert abs(first.std() / want - 1) < 4 / np.sqrt(2 * len(first))
