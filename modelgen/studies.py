@@ -749,8 +749,9 @@ def study_recoverable(model, cfg, opts, out):
     from modelgen.design.recoverable import GroundModel, check_recovery, ray_limits, _problem
     name, title = "recoverable", "The physical limit: the largest recoverable error, any controller"
     quick = opts.grid < 11  # quick runs (tests, --grid < 11): a coarser resolution
-    # 10 ms RK4 steps (50 intervals x 2 substeps over 1 s): the replay defects are measured below
-    intervals, substeps, resolution = 50, 2, (2.0 if quick else 0.5)
+    # 5 ms RK4 steps (50 intervals x 4 substeps over 1 s): near the limit the recoveries fold the
+    # leg to its reach with l' ~ 1 m/s, where 10 ms steps left replay defects of 0.03 (5 ms: 4e-4)
+    intervals, substeps, resolution = 50, 4, (2.0 if quick else 0.5)
     ground = GroundModel(mu=opts.settings.mu)
     # successes take 30-170 IPOPT iterations here; a solve still failing at 200 counts as no
     # recovery found (the radius is then the largest error with a recovery found in 200)
@@ -775,13 +776,24 @@ def study_recoverable(model, cfg, opts, out):
                       "solves": [{"r_deg": round(r, 4), "status": st, "iterations": it} for r, st, it in ray.solves]})
     r_min = min(r.radius_deg for r in rays)
     ratio = r_min / lqr.radius_min if lqr.radius_min > 0 else float("inf")
+    # the paper blames LQR, not the hardware: judged by whether the actuators allow clearly more
+    # than the LQR's basin (worst directions; the limit's bracket is `resolution`, the LQR's 0.1 deg)
+    gap = (r_min - resolution) / (lqr.radius_min + RESOLUTION_DEG) if lqr.radius_min + RESOLUTION_DEG > 0 else 0
+    claims = [_claim("Sec. 4: local LQR designs are too fragile for Minitaur's stance; the limit is the design, "
+                     "not the actuators", "LQR fails; nonlinear control pursued",
+                     f"with these motors recoveries exist from {r_min:.1f} deg in the worst direction; the default "
+                     f"LQR's basin there is {lqr.radius_min:.1f} deg ({ratio:.1f}x less)",
+                     "reproduced" if gap >= 1.5 else "contradicted",
+                     f"criterion: the physical limit at least 1.5x the LQR radius after taking the brackets against "
+                     f"the claim ((limit - {resolution:g}) / (LQR + {RESOLUTION_DEG:g}) = {gap:.2f}); IPOPT is local, "
+                     "so the limit is a recovery found, not a bound proven")]
     results = {"study": name, "recoverable_radius_min_deg": round(r_min, 4),
                "recoverable_radius_paper_line_deg": round(rays[angles.index(PAPER_LINE_DEG)].radius_deg, 4),
                "resolution_deg": resolution, "r_max_deg": 45.0, "horizon_s": problem.horizon,
                "discretisation": {"intervals": intervals, "rk4_substeps": substeps}, "ipopt_max_iter": max_iter,
                "ground_model": ground.text(cfg), "terminal_set": "V(x) <= level of the simulator's convergence "
                f"certificate (level {problem.certificate.level:.6g})", "solver": "CasADi Opti + IPOPT (local)",
-               "default_lqr": lqr.as_dict(), "worst_direction_check": check, "cases": cases,
+               "default_lqr": lqr.as_dict(), "worst_direction_check": check, "cases": cases, "claims": claims,
                "criteria": _criteria(model, cfg, opts)}
     (out / f"{name}.json").write_text(json.dumps(results, indent=2, default=float) + "\n")
     header = ["direction (deg)", f"recoverable radius (deg, +{resolution:g})", "first error without a recovery (deg)",
@@ -818,7 +830,7 @@ def study_recoverable(model, cfg, opts, out):
           _markdown_table(header, rows), "", f"![{name}]({name}.png)", "",
           f"Worst direction: {r_min:.2f} deg (the default LQR design: {lqr.radius_min:.1f} deg, "
           f"{ratio:.1f}x less); on the paper's line: {rays[angles.index(PAPER_LINE_DEG)].radius_deg:.2f} deg "
-          f"(LQR {lqr.radius_paper_line:.1f} deg).", "", *chk, ""]
+          f"(LQR {lqr.radius_paper_line:.1f} deg).", "", *chk, "", *_claims_md(claims)]
     (out / f"{name}.md").write_text("\n".join(md))
     return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", f"{name}.json"])
 
@@ -835,7 +847,7 @@ STUDIES = {
 }
 
 
-NOT_IN_REPRODUCE = ("recoverable",)
+NOT_IN_REPRODUCE = ()
 
 
 def run_study(name, model, cfg, opts: StudyOptions, out: Path) -> StudyResult:
@@ -864,7 +876,7 @@ def reproduce(model, cfg, opts: StudyOptions, out: Path) -> list[StudyResult]:
     opts.check()
     if not model.extras.get("leg"):
         raise InputError(f"reproduce needs the paper's stance model with a 5-bar leg (model {model.name} has none)")
-    # the paper's studies; "recoverable" (beyond the paper, minutes of IPOPT) runs on its own
+    # the paper's studies, then beyond it: "recoverable" (minutes of IPOPT)
     names = [n for n in STUDIES if n not in NOT_IN_REPRODUCE and (n != "legmass" or model.name == "minitaur")]
     for name in names:
         _check_study(name, cfg, model)

@@ -118,14 +118,21 @@ class RecoveryProblem:
         self.certificate = cert
         # one RK4 interval
         h = horizon / intervals / substeps
-        xk = x
-        for _ in range(substeps):
+        xk, inner = x, []
+        for j in range(substeps):
             k1 = self.f(xk, tq)
             k2 = self.f(xk + h / 2 * k1, tq)
             k3 = self.f(xk + h / 2 * k2, tq)
             k4 = self.f(xk + h * k3, tq)
+            inner.append(xk + h / 2 * k2)  # a midpoint estimate, for the reach constraint between nodes
             xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            if j < substeps - 1:
+                inner.append(xk)
         step = ca.Function("step", [x, tq], [xk])
+        # the leg lengths inside each interval (RK4 midpoints and substep ends): the reach holds
+        # there too, not only at the nodes (near full flexion the 5-bar is singular, and an
+        # optimiser otherwise dips into it between nodes)
+        inner_l = ca.Function("inner_l", [x, tq], [ca.vertcat(*[v[il] for v in inner])])
 
         opti = ca.Opti()
         X = opti.variable(nx, intervals + 1)
@@ -141,7 +148,9 @@ class RecoveryProblem:
         opti.subject_to(G[1, :] >= 0)
         opti.subject_to(opti.bounded(-ground.mu * G[1, :], G[0, :], ground.mu * G[1, :]))
         lk, gk, pk = X[il, :], X[ig, :], X[ip, :]
-        opti.subject_to(opti.bounded(abs(L2 - L1) + ground.reach_margin, lk, L1 + L2 - ground.reach_margin))
+        reach = (abs(L2 - L1) + ground.reach_margin, L1 + L2 - ground.reach_margin)
+        opti.subject_to(opti.bounded(reach[0], lk, reach[1]))
+        opti.subject_to(opti.bounded(reach[0], ca.vec(inner_l.map(intervals)(X[:, :-1], T)), reach[1]))
         opti.subject_to(lk * ca.cos(gk) >= ground.body_clearance)
         opti.subject_to(lk * ca.cos(gk) + L * ca.sin(pk) >= ground.body_clearance)
         dx = X[:, -1] - cert.x_ss
