@@ -51,6 +51,9 @@ class Sensors:
     gyro_noise_density: float = -1.0
     gyro_bias: float = 0.0
     pitch_filter_tau: float = 0.0
+    # a steady-state Kalman filter instead (stance models; design.estimator): white accelerations
+    # (one per coordinate) as its process noise; it fuses the encoders, the IMU pitch and the gyro
+    kalman_process_noise: tuple | None = None
 
     def check(self):
         if self.encoder_bits < 0 or not (0 <= self.encoder_useful_bits <= self.encoder_bits):
@@ -63,6 +66,8 @@ class Sensors:
             raise InputError("sensors: need pitch_filter_tau >= 0 and finite gyro noise and bias")
         if self.pitch_filter_tau > 0 and self.gyro_noise_density < 0:
             raise InputError("sensors: pitch_filter_tau fuses the gyro: it needs gyro_noise_density >= 0")
+        if self.kalman_process_noise is not None and self.pitch_filter_tau > 0:
+            raise InputError("sensors: the Kalman filter fuses the IMU pitch itself: pitch_filter_tau must be 0")
 
 
 # MPU-6000 rate gyro, minitaur.md: 0.005 deg/s/sqrt(Hz); the bias after a standstill calibration at
@@ -77,6 +82,17 @@ def gyro_sensors(base: "Sensors", pitch_filter_tau: float = 1.0, noise_density: 
     import dataclasses
     return dataclasses.replace(base, gyro_noise_density=noise_density, gyro_bias=bias,
                                pitch_filter_tau=pitch_filter_tau)
+
+
+def kalman_for(model, cfg, report, sensors):
+    """The steady-state Kalman filter (design.estimator) for the design in ``report`` and these
+    sensors; without a gyro (noise density < 0) the measurements are (l, gamma - phi, phi)."""
+    from modelgen import lqr
+    from modelgen.design.estimator import kalman
+    d = lqr.design(np.array(report["A"]), np.array(report["B"]), cfg.Q, cfg.R, cfg.dt)
+    d = dataclasses.replace(d, K_discrete=np.array(report["K_discrete"]))
+    gyro = sensors.gyro_noise_density if sensors.gyro_noise_density >= 0 else None
+    return kalman(model, cfg, d, sensors, gyro, sensors.kalman_process_noise)
 
 
 def paper_sensors(useful_bits: int = 9) -> Sensors:
@@ -132,15 +148,20 @@ class SimSettings:
         return tuple(tol_q), tuple(fall_q)
 
 
-def _settings_layout(nq: int):
+def _settings_layout(nq: int, nu: int):
     names = ["dt", "steps", "substeps", "settle_steps", "encoder_lsb", "encoder_noise_counts", "imu_noise",
              "imu_bias", "imu_drift", "velocity_filter_tau", "motor_limit", "mu", "strict_contact", "open_loop",
-             "v_c", "imu_tau", "gyro_noise", "gyro_bias", "pitch_filter_tau"]
+             "v_c", "imu_tau", "gyro_noise", "gyro_bias", "pitch_filter_tau", "kf", "kf_ny", "kf_n"]
     layout = [(n, i) for i, n in enumerate(names)]
-    base = len(names)
     nx = 2 * nq
-    layout += [("tol_q", base), ("fall_q", base + nq), ("x_ss", base + 2 * nq), ("v_p", base + 2 * nq + nx)]
-    return layout, base + 2 * nq + nx + nx * nx
+    k = len(names)
+    # arrays: name, length
+    na = nx + 1  # the Kalman filter's state: x, and the gyro's bias
+    for name, size in (("tol_q", nq), ("fall_q", nq), ("x_ss", nx), ("v_p", nx * nx), ("kf_ad", na * na),
+                       ("kf_bd", na * nu), ("kf_c", 4 * na), ("kf_l", na * 4), ("kf_p0", na * na)):
+        layout.append((name, k))
+        k += size
+    return layout, k
 
 
 @dataclass(frozen=True)
@@ -432,7 +453,7 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
                                x_eq, report["equilibrium"]["u_eq"], lanes=LANES)
     nq, nu = len(model.coordinates), len(model.inputs)
     nx = 2 * nq
-    s_layout, n_settings = _settings_layout(nq)
+    s_layout, n_settings = _settings_layout(nq, nu)
     m_layout, n_metrics = _metrics_layout(nx)
     leg = bool(model.extras.get("leg"))
     grf = model.com is not None and model.total_mass is not None
@@ -461,15 +482,22 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
                   open_loop=1.0 if settings.open_loop else 0.0)
     cert = certificate(plant, cfg, report, true)
     values["v_c"] = -1.0 if settings.open_loop else cert.level
+    arrays = {"tol_q": tol_q, "fall_q": fall_q, "x_ss": cert.x_ss, "v_p": cert.P.ravel()}
+    values["kf"] = values["kf_ny"] = values["kf_n"] = 0.0
+    if sen.kalman_process_noise is not None:
+        kf = kalman_for(model, cfg, report, sen)
+        ny, na = kf.C.shape
+        values["kf"], values["kf_ny"], values["kf_n"] = 1.0, float(ny), float(na)
+        pad = lambda a, shape: np.pad(a, [(0, shape[0] - a.shape[0]), (0, shape[1] - a.shape[1])])
+        arrays.update(kf_ad=pad(kf.Ad, (nx + 1, nx + 1)), kf_bd=pad(kf.Bd, (nx + 1, nu)), kf_c=pad(kf.C, (4, nx + 1)),
+                      kf_l=pad(kf.L, (nx + 1, 4)),
+                      kf_p0=pad(np.linalg.cholesky(kf.P_post + 1e-18 * np.eye(na)), (nx + 1, nx + 1)))
     vec = np.zeros(n_settings)
     for name, idx in s_layout:
-        if name in ("tol_q", "fall_q"):
-            vec[idx: idx + nq] = {"tol_q": tol_q, "fall_q": fall_q}[name]
-        elif name == "x_ss":
-            vec[idx: idx + nx] = cert.x_ss
-        elif name == "v_p":
-            vec[idx: idx + nx * nx] = cert.P.ravel()
-        else:
+        if name in arrays:
+            a = np.ravel(arrays[name])
+            vec[idx: idx + len(a)] = a
+        elif name in values:
             vec[idx] = values[name]
     sources = ((f"{PLANT_PREFIX}.h", plant_header), (f"{cfg.prefix}.h", ctrl_header), ("sim.c", sim_c))
     return SimProgram(sources, tuple(float(v) for v in vec), nx, nu, steps, n_metrics,
@@ -577,7 +605,7 @@ SUBSTEP_CHOICES = (1, 2, 4, 8, 16, 32)
 
 def with_substeps(prog: SimProgram, substeps: int) -> SimProgram:
     """The same program with another RK4 substep count (a runtime setting: no recompile)."""
-    layout, _ = _settings_layout(prog.nx // 2)
+    layout, _ = _settings_layout(prog.nx // 2, prog.nu)
     idx = dict(layout)["substeps"]
     s = list(prog.settings)
     s[idx] = float(substeps)

@@ -1,0 +1,158 @@
+"""A steady-state discrete Kalman filter for the stance model (issue 12, section 2: LQG).
+
+Designed from the same linear model as the LQR, at the loop rate: x_{k+1} = Ad x_k + Bd u_k + w_k,
+y_k = C x_k + v_k, in deviations from upright. The measurements are what the sensors give
+independently of each other:
+
+    y = (l, beta = gamma - phi, phi, phi' + b)
+
+l and beta from the two motor encoders alone (through the 5-bar), phi from the IMU, phi' from the
+rate gyro. Their noise R_n is the sensors' (encoder quantisation and noisy counts through the
+5-bar's Jacobian, the IMU's RMS pitch error, the gyro's noise density over the loop rate); the
+process noise W = G diag(sigma_a^2) G' dt enters as white accelerations sigma_a per coordinate
+(G = d x_{k+1} / d q'' over one period), the filter's tuning knob.
+
+The filter is the predictor-corrector form the firmware runs each tick:
+    x+ = x- + L (y - C x-),   u = -K x+,   x-_next = Ad x+ + Bd u,
+with L = P C' (C P C' + R_n)^-1 from the DARE of (Ad', C'). By the separation principle the
+closed loop's eigenvalues are those of Ad - Bd K and of the estimator error, (I - L C) Ad.
+With a gyro the filter's state carries the gyro's bias b as well (a random walk), which the IMU
+pitch makes observable; an unestimated bias walks the stance along the LQR's weak direction.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from modelgen.errors import InputError
+
+MEASUREMENTS = ("l", "beta = gamma - phi", "phi (IMU)", "phi' (gyro)")
+
+
+@dataclass(frozen=True)
+class KalmanDesign:
+    Ad: np.ndarray
+    Bd: np.ndarray
+    C: np.ndarray
+    W: np.ndarray           # process noise covariance per period
+    V: np.ndarray           # measurement noise covariance
+    L: np.ndarray           # corrector gain (nx, ny)
+    P_prior: np.ndarray     # stationary a-priori error covariance
+    P_post: np.ndarray      # stationary a-posteriori error covariance (I - L C) P_prior
+    eig_estimator: np.ndarray   # eig((I - L C) Ad)
+    eig_controller: np.ndarray  # eig(Ad - Bd K)
+
+    @property
+    def spectral_radius(self) -> float:
+        return float(max(np.abs(self.eig_estimator).max(), np.abs(self.eig_controller).max()))
+
+
+def stance_measurement_matrix(model) -> np.ndarray:
+    names = [q.name for q in model.coordinates]
+    il, ig, ip = (names.index(model.extras[k]) for k in ("leg_length", "leg_angle", "pitch"))
+    n = len(names)
+    C = np.zeros((4, 2 * n))
+    C[0, il] = 1.0
+    C[1, ig], C[1, ip] = 1.0, -1.0
+    C[2, ip] = 1.0
+    C[3, n + ip] = 1.0
+    return C
+
+
+def encoder_noise_std(sensors) -> float:
+    """RMS error of one motor angle: quantisation (uniform over one count) plus the noisy low
+    counts (uniform over +-k counts, k = 2^(bits - useful) / 2, as the simulator draws them)."""
+    if not sensors.encoder_bits:
+        return 0.0
+    lsb = 2 * np.pi / 2 ** sensors.encoder_bits
+    k = (2 ** (sensors.encoder_bits - sensors.encoder_useful_bits)) // 2
+    return float(lsb * np.sqrt(1 / 12 + ((2 * k + 1) ** 2 - 1) / 12))
+
+
+def measurement_noise(model, cfg, sensors, gyro_noise_density: float) -> np.ndarray:
+    """R_n of y = (l, beta, phi, phi') at the loop rate (a floor of 1e-12 in each unit keeps it
+    positive definite for ideal sensors)."""
+    from modelgen.kinematics import FiveBarLeg
+    L1, L2 = (cfg.parameters[k] for k in model.extras["leg"])
+    leg = FiveBarLeg(L1, L2)
+    from modelgen.linearization import equilibrium_values
+    x_eq, _ = equilibrium_values(model, cfg.parameters)
+    names = [q.name for q in model.coordinates]
+    l0 = float(x_eq[names.index(model.extras["leg_length"])])
+    s_th = encoder_noise_std(sensors)
+    # l depends on (theta2 - theta1)/2 and beta on (theta1 + theta2)/2: each on the mean or the
+    # half-difference of two independent angles, std s_th / sqrt(2)
+    h = 1e-6
+    th = np.ravel(leg.inverse_numeric(l0, 0.0, 0.0))
+    l_of = lambda half: L1 * np.cos(half) + np.sqrt(L2**2 - L1**2 * np.sin(half) ** 2)
+    half = (th[1] - th[0]) / 2
+    dl = abs(l_of(half + h) - l_of(half - h)) / (2 * h)
+    var = [(dl * s_th) ** 2 / 2, s_th**2 / 2, sensors.imu_noise_rms**2,
+           (gyro_noise_density**2 / cfg.dt) if gyro_noise_density > 0 else 0.0]
+    return np.diag(np.maximum(var, 1e-12))
+
+
+def process_noise(model, cfg, Ad, Bd, sigma_a) -> np.ndarray:
+    n = len(model.coordinates)
+    sigma_a = np.asarray(sigma_a, float)
+    if sigma_a.shape != (n,) or np.any(~np.isfinite(sigma_a)) or np.any(sigma_a <= 0):
+        raise InputError(f"{cfg.source}: estimator process noise needs {n} positive accelerations "
+                         f"(one per coordinate), got {sigma_a.tolist()}")
+    dt = cfg.dt
+    # a constant acceleration a over one period moves (q, q') by (a dt^2 / 2, a dt)
+    G = np.vstack([np.eye(n) * dt**2 / 2, np.eye(n) * dt])
+    return G @ np.diag(sigma_a**2) @ G.T / dt
+
+
+# the gyro's bias as a random walk (rad/s per sqrt(s)): our assumption, of the order of the
+# MPU-6000's bias drift over minutes; the filter estimates the bias (an unmodelled bias walks the
+# stance along the LQR's weakly held direction)
+GYRO_BIAS_WALK = 1e-4
+
+
+def kalman(model, cfg, design, sensors, gyro_noise_density: float | None, sigma_a,
+           bias_walk: float = GYRO_BIAS_WALK) -> KalmanDesign:
+    """The steady-state filter for ``design`` (lqr.design's result) and these sensors; without a
+    gyro (``gyro_noise_density`` None) the measurements are (l, gamma - phi, phi). With a gyro the
+    state is augmented by the gyro's bias b (y_4 = phi' + b, b a random walk); the controller uses
+    the first 2n entries."""
+    from scipy.linalg import solve_discrete_are
+    if not model.extras.get("leg"):
+        raise InputError(f"{cfg.source}: the Kalman filter is defined for the stance model's sensors "
+                         f"(model {model.name} has no 5-bar leg)")
+    Ad, Bd = np.asarray(design.Ad, float), np.asarray(design.Bd, float)
+    nx0 = Ad.shape[0]
+    ny = 3 if gyro_noise_density is None else 4
+    C = stance_measurement_matrix(model)[:ny]
+    V = measurement_noise(model, cfg, sensors, gyro_noise_density or 0.0)[:ny, :ny]
+    W = process_noise(model, cfg, Ad, Bd, sigma_a)
+    if ny == 4:
+        Ad = np.block([[Ad, np.zeros((nx0, 1))], [np.zeros((1, nx0)), np.ones((1, 1))]])
+        Bd = np.vstack([Bd, np.zeros((1, Bd.shape[1]))])
+        C = np.hstack([C, np.array([[0.0], [0.0], [0.0], [1.0]])])
+        W = np.block([[W, np.zeros((nx0, 1))], [np.zeros((1, nx0)), np.full((1, 1), bias_walk**2 * cfg.dt)]])
+    _check_detectable(Ad, C, cfg)
+    try:
+        P = solve_discrete_are(Ad.T, C.T, W, V)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise InputError(f"{cfg.source}: Kalman filter design failed: {exc}") from None
+    S = C @ P @ C.T + V
+    L = np.linalg.solve(S.T, (P @ C.T).T).T
+    nx = Ad.shape[0]
+    P_post = (np.eye(nx) - L @ C) @ P
+    eig_e = np.linalg.eigvals((np.eye(nx) - L @ C) @ Ad)
+    K = np.asarray(design.K_discrete, float)
+    eig_c = np.linalg.eigvals(Ad[:nx0, :nx0] - Bd[:nx0] @ K)
+    return KalmanDesign(Ad, Bd, C, W, V, L, P, (P_post + P_post.T) / 2, eig_e, eig_c)
+
+
+def _check_detectable(Ad, C, cfg):
+    """PBH: every eigenvalue of Ad with |z| >= 1 must be seen by C (detectability)."""
+    nx = Ad.shape[0]
+    for z in np.linalg.eigvals(Ad):
+        if abs(z) >= 1 - 1e-9:
+            M = np.vstack([Ad - z * np.eye(nx), C])
+            if np.linalg.matrix_rank(M, tol=1e-9 * max(1.0, np.abs(M).max())) < nx:
+                raise InputError(f"{cfg.source}: the measurements ({', '.join(MEASUREMENTS[:C.shape[0]])}) do not observe the "
+                                 f"mode at z = {z:.6g} of the sampled model: no stable estimator")
