@@ -64,8 +64,9 @@ def _parser() -> argparse.ArgumentParser:
     s_.add_argument("--out", default="simulation", help="output path stem: writes STEM.png and STEM.csv")
 
     st = sub.add_parser("study", help="run one of the paper's robustness studies")
-    st.add_argument("name", help="table1, table2, fig2, gains, fig7 or sensors")
+    st.add_argument("name", help="table1, table2, fig2, gains, fig7, sensors, legmass, recoverable or designs")
     sim_options(st)
+    st.add_argument("more", nargs="*", metavar="DESIGN", help="designs only: more TOML configs to compare")
     scale_options(st)
 
     r = sub.add_parser("reproduce", help="run all of the paper's studies into one report directory")
@@ -315,6 +316,15 @@ def cmd_study(args, names=None) -> int:
     if names is None and args.name not in studies.STUDIES:
         raise InputError(f"unknown study {args.name!r} (studies: {', '.join(studies.STUDIES)})")
     model, config = load_for(args.config, args.model_file)
+    more = getattr(args, "more", None) or []
+    if more and (names is not None or args.name != "designs"):
+        raise InputError(f"only the designs study compares several configs (got {len(more) + 1})")
+    extra = []
+    for path in more:
+        m2, c2 = load_for(path, args.model_file)
+        if m2.name != model.name:
+            raise InputError(f"{path}: model {m2.name} differs from the base config's {model.name}")
+        extra.append(c2)
     progress = Progress()
     opts = _study_options(args, progress, config)
     opts.check()
@@ -324,7 +334,7 @@ def cmd_study(args, names=None) -> int:
         opts.executor = executor
         out = _out_path(args.out, "directory")
         if names is None:
-            results = [studies.run_study(args.name, model, config, opts, out)]
+            results = [studies.run_study(args.name, model, config, opts, out, extra)]
         else:
             results = studies.reproduce(model, config, opts, out)
     progress.done()

@@ -28,7 +28,10 @@ SCHEMA = {
     "encoder": {"counts_per_rev": int, "zero_count": list, "zero_angle": list, "direction": list},
     "simulation": {"t_final": float, "settle_time": float, "tol_q": dict, "fall_q": dict, "x0": dict,
                    "substeps": object, "substep_tol": float},
+    "estimator": {"kind": str, "process_noise": list, "pitch_filter_tau": float, "gyro_noise_density": float,
+                  "gyro_bias": float},
 }
+ESTIMATORS = ("differences", "gyro", "kalman")
 FLOAT_SAFE = 1e30      # a float header's literals stay well below FLT_MAX (3.4e38), products included
 HOLD_FRACTION = 0.25   # default tol_q: this fraction of the coordinate's weight scale (x_max)
 FALL_MULTIPLE = 6.0    # default fall_q: this many times the weight scale
@@ -68,6 +71,20 @@ class Encoder:
 
 
 @dataclass(frozen=True)
+class Estimator:
+    """The [estimator] table (stance models): how the firmware estimates the state.
+    differences: rates by filtered differences (the header's controller step); gyro: the pitch
+    rate from the rate gyro, the pitch by a complementary filter (pitch_filter_tau); kalman: the
+    steady-state Kalman filter of design.estimator (encoders, IMU pitch and gyro; process_noise:
+    white accelerations per coordinate). The gyro's noise density and bias describe the sensor."""
+    kind: str = "differences"
+    process_noise: tuple | None = None
+    pitch_filter_tau: float = 0.0
+    gyro_noise_density: float = 0.0
+    gyro_bias: float = 0.0
+
+
+@dataclass(frozen=True)
 class Config:
     source: str                 # file path, or "built-in NAME"
     text: str                   # the TOML text, for the provenance hash
@@ -91,6 +108,7 @@ class Config:
     derivative_cap_coordinates: tuple | None = None  # indices whose rate gains the cap clips (None: all)
     encoder: Encoder | None = None
     simulation: Simulation | None = None
+    estimator: Estimator = Estimator()
 
     @property
     def rate_int(self) -> int:
@@ -344,6 +362,7 @@ def load_data(model: Model, data: dict, where: str, text: str) -> Config:
     safety = _safety(data.get("safety", {}), model, u_min, u_max, limit, where)
     encoder = _encoder(data["encoder"], model, legs, where) if "encoder" in data else None
     simulation = _simulation(data.get("simulation", {}), model, lqr, Q, where)
+    estimator = _estimator(data.get("estimator", {}), model, where)
     if fw["scalar"] == "float":
         big = [(f"firmware.u_min[{i}]", v) for i, v in enumerate(u_min)] + \
               [(f"firmware.u_max[{i}]", v) for i, v in enumerate(u_max)] + \
@@ -354,7 +373,7 @@ def load_data(model: Model, data: dict, where: str, text: str) -> Config:
     return Config(where, text, model.name, params, Q, R, f"Q: {q_rule}, R: {r_rule}",
                   None if cap is None else float(cap), apply_cap, gains, rate, fw["scalar"], prefix,
                   u_min, u_max, legs, None if limit is None else float(limit), tau_f, safety=safety, encoder=encoder,
-                  derivative_cap_coordinates=cap_coords, simulation=simulation)
+                  derivative_cap_coordinates=cap_coords, simulation=simulation, estimator=estimator)
 
 
 def _quoted(text) -> str:
@@ -474,6 +493,42 @@ def _safety(table: dict, model: Model, u_min, u_max, limit, where: str) -> Safet
         if np.any(slew > 1e9):  # beyond it the per-tick step overflows a float literal
             raise InputError(f"{where}: 'safety.slew_rate' entries must be at most 1e9 (units/s of {', '.join(outs)})")
     return Safety(max_rate, int(hold), safe, slew)
+
+
+def _estimator(table: dict, model: Model, where: str) -> Estimator:
+    if not table:
+        return Estimator()
+    from modelgen.simulation import GYRO_BIAS, GYRO_NOISE_DENSITY
+    kind = table.get("kind", "differences")
+    if kind not in ESTIMATORS:
+        raise InputError(f"{where}: 'estimator.kind' must be one of {', '.join(ESTIMATORS)}, got {_quoted(kind)}")
+    if kind != "differences" and not model.extras.get("leg"):
+        raise InputError(f"{where}: 'estimator.kind' = {kind!r} needs the stance model's IMU and gyro "
+                         f"(model {model.name} has no 5-bar leg)")
+    extra = {"differences": ("process_noise", "pitch_filter_tau", "gyro_noise_density", "gyro_bias"),
+             "gyro": ("process_noise",), "kalman": ("pitch_filter_tau",)}[kind]
+    for key in extra:
+        if key in table:
+            raise InputError(f"{where}: 'estimator.{key}' does not apply to estimator.kind = {kind!r}")
+    noise = None
+    if kind == "kalman":
+        if "process_noise" not in table:
+            raise InputError(f"{where}: estimator.kind = 'kalman' needs 'estimator.process_noise' "
+                             f"(white accelerations, one per coordinate: {', '.join(q.name for q in model.coordinates)})")
+        noise = _vector(table["process_noise"], len(model.coordinates), where, "estimator.process_noise")
+        if np.any(noise <= 0) or np.any(noise > 1e6):
+            raise InputError(f"{where}: 'estimator.process_noise' entries must be in (0, 1e6]")
+        noise = tuple(float(v) for v in noise)
+    tau = _number(table.get("pitch_filter_tau", 1.0 if kind == "gyro" else 0.0), where, "estimator.pitch_filter_tau")
+    if kind == "gyro" and not 0 < tau <= 100:
+        raise InputError(f"{where}: 'estimator.pitch_filter_tau' must be in (0, 100] s, got {tau:g}")
+    density = _number(table.get("gyro_noise_density", GYRO_NOISE_DENSITY), where, "estimator.gyro_noise_density")
+    bias = _number(table.get("gyro_bias", GYRO_BIAS), where, "estimator.gyro_bias")
+    if not 0 <= density <= 1.0:
+        raise InputError(f"{where}: 'estimator.gyro_noise_density' must be in [0, 1] rad/s/sqrt(Hz), got {density:g}")
+    if not abs(bias) <= 1.0:
+        raise InputError(f"{where}: 'estimator.gyro_bias' must be within +-1 rad/s, got {bias:g}")
+    return Estimator(kind, noise, float(tau), float(density), float(bias))
 
 
 def _encoder(table: dict, model: Model, legs, where: str) -> Encoder:

@@ -84,6 +84,17 @@ def gyro_sensors(base: "Sensors", pitch_filter_tau: float = 1.0, noise_density: 
                                pitch_filter_tau=pitch_filter_tau)
 
 
+def estimator_sensors(base: Sensors, est) -> Sensors:
+    """The hardware ``base`` read through a config's [estimator] (config.Estimator): the gyro's
+    noise and bias from the estimator table, the complementary filter or the Kalman filter."""
+    if est.kind == "differences":
+        return base
+    if est.kind == "gyro":
+        return gyro_sensors(base, est.pitch_filter_tau, est.gyro_noise_density, est.gyro_bias)
+    return dataclasses.replace(gyro_sensors(base, 0.0, est.gyro_noise_density, est.gyro_bias),
+                               kalman_process_noise=tuple(est.process_noise))
+
+
 def kalman_for(model, cfg, report, sensors):
     """The steady-state Kalman filter (design.estimator) for the design in ``report`` and these
     sensors; without a gyro (noise density < 0) the measurements are (l, gamma - phi, phi)."""

@@ -748,25 +748,30 @@ def study_recoverable(model, cfg, opts, out):
 
     from modelgen.design.recoverable import GroundModel, check_recovery, ray_limits, _problem
     name, title = "recoverable", "The physical limit: the largest recoverable error, any controller"
-    quick = opts.grid < 11  # quick runs (tests, --grid < 11): a coarser resolution
+    # quick runs (tests, --grid < 11): 4 directions (the paper's line among them), 4 deg resolution
+    quick = opts.grid < 11
     # 5 ms RK4 steps (50 intervals x 4 substeps over 1 s): near the limit the recoveries fold the
     # leg to its reach with l' ~ 1 m/s, where 10 ms steps left replay defects of 0.03 (5 ms: 4e-4)
-    intervals, substeps, resolution = 50, 4, (2.0 if quick else 0.5)
+    intervals, substeps, resolution = 50, 4, (4.0 if quick else 0.5)
     ground = GroundModel(mu=opts.settings.mu)
-    # successes take 30-170 IPOPT iterations here; a solve still failing at 200 counts as no
-    # recovery found (the radius is then the largest error with a recovery found in 200)
-    max_iter = 200
+    # successes take 200-330 IPOPT iterations here (with the reach enforced between nodes); a
+    # solve still failing at 600 counts as no recovery found
+    max_iter = 600
     kw = dict(horizon=1.0, intervals=intervals, substeps=substeps, ground=ground,
-              ipopt={"max_iter": max_iter, "max_wall_time": 15.0})
+              ipopt={"max_iter": max_iter, "max_wall_time": 60.0})
     problem = _problem(model, cfg, kw)
-    angles = [float(a) for a in np.arange(N_DIRECTIONS) * 360.0 / N_DIRECTIONS]
+    all_angles = [float(a) for a in np.arange(N_DIRECTIONS) * 360.0 / N_DIRECTIONS]
+    angles = [0.0, 90.0, 180.0, PAPER_LINE_DEG] if quick else all_angles
     rays = ray_limits(model, cfg, angles, opts.executor, kw, progress=opts.progress, r_max=45.0,
                       resolution=resolution)
     lqr = radii(model, cfg, opts)
+    lqr_at = dict(zip(all_angles, lqr.radius_deg))
+    lqr_min = min(lqr_at[a] for a in angles)  # over the same directions
     worst = min(rays, key=lambda r: r.radius_deg)
     check = check_recovery(problem, worst.recovery) if worst.recovery is not None else None
     rows, cases = [], []
-    for ray, r_lqr in zip(rays, lqr.radius_deg):
+    for ray in rays:
+        r_lqr = lqr_at[ray.direction_deg]
         fail = "none up to 45" if not np.isfinite(ray.first_failure_deg) else f"{ray.first_failure_deg:.2f}"
         last = ray.solves[-1][1] if ray.solves else "-"
         rows.append([f"{ray.direction_deg:g}", f"{ray.radius_deg:.2f}", fail, f"{r_lqr:.1f}", len(ray.solves), last])
@@ -775,21 +780,21 @@ def study_recoverable(model, cfg, opts, out):
                       "lqr_radius_deg": r_lqr,
                       "solves": [{"r_deg": round(r, 4), "status": st, "iterations": it} for r, st, it in ray.solves]})
     r_min = min(r.radius_deg for r in rays)
-    ratio = r_min / lqr.radius_min if lqr.radius_min > 0 else float("inf")
+    ratio = r_min / lqr_min if lqr_min > 0 else float("inf")
     # the paper blames LQR, not the hardware: judged by whether the actuators allow clearly more
     # than the LQR's basin (worst directions; the limit's bracket is `resolution`, the LQR's 0.1 deg)
-    gap = (r_min - resolution) / (lqr.radius_min + RESOLUTION_DEG) if lqr.radius_min + RESOLUTION_DEG > 0 else 0
+    gap = (r_min - resolution) / (lqr_min + RESOLUTION_DEG) if lqr_min + RESOLUTION_DEG > 0 else 0
     claims = [_claim("Sec. 4: local LQR designs are too fragile for Minitaur's stance; the limit is the design, "
                      "not the actuators", "LQR fails; nonlinear control pursued",
                      f"with these motors recoveries exist from {r_min:.1f} deg in the worst direction; the default "
-                     f"LQR's basin there is {lqr.radius_min:.1f} deg ({ratio:.1f}x less)",
+                     f"LQR's basin there is {lqr_min:.1f} deg ({ratio:.1f}x less)",
                      "reproduced" if gap >= 1.5 else "contradicted",
                      f"criterion: the physical limit at least 1.5x the LQR radius after taking the brackets against "
                      f"the claim ((limit - {resolution:g}) / (LQR + {RESOLUTION_DEG:g}) = {gap:.2f}); IPOPT is local, "
                      "so the limit is a recovery found, not a bound proven")]
-    results = {"study": name, "recoverable_radius_min_deg": round(r_min, 4),
+    results = {"study": name, "config_sha256": cfg.digest, "recoverable_radius_min_deg": round(r_min, 4),
                "recoverable_radius_paper_line_deg": round(rays[angles.index(PAPER_LINE_DEG)].radius_deg, 4),
-               "resolution_deg": resolution, "r_max_deg": 45.0, "horizon_s": problem.horizon,
+               "resolution_deg": resolution, "r_max_deg": 45.0, "horizon_s": problem.horizon, "directions_deg": angles,
                "discretisation": {"intervals": intervals, "rk4_substeps": substeps}, "ipopt_max_iter": max_iter,
                "ground_model": ground.text(cfg), "terminal_set": "V(x) <= level of the simulator's convergence "
                f"certificate (level {problem.certificate.level:.6g})", "solver": "CasADi Opti + IPOPT (local)",
@@ -800,7 +805,7 @@ def study_recoverable(model, cfg, opts, out):
               f"default LQR radius (deg, +-{RESOLUTION_DEG:g})", "IPOPT solves", "last status"]
     _write_csv(out / f"{name}.csv", header, rows)
     plots.radius(angles, [r.radius_deg for r in rays], out / f"{name}.png", xlabel="direction in (gamma0, phi0 - 90) (deg)",
-                 extra=[("default LQR basin radius", list(lqr.radius_deg))], marks=[("paper's line", PAPER_LINE_DEG)],
+                 extra=[("default LQR basin radius", [lqr_at[a] for a in angles])], marks=[("paper's line", PAPER_LINE_DEG)],
                  label="recoverable (any controller)")
     chk = ([f"- worst direction {worst.direction_deg:g} deg, recovery at {worst.radius_deg:.2f} deg checked "
             f"independently: every shooting interval replayed by adaptive RK45 from its node ends within "
@@ -828,11 +833,117 @@ def study_recoverable(model, cfg, opts, out):
           "(a lower bound of the true limit of this model, an upper bound for controllers only where failures are "
           "real); trajectories near the limit are acrobatic, with the constraints active", "",
           _markdown_table(header, rows), "", f"![{name}]({name}.png)", "",
-          f"Worst direction: {r_min:.2f} deg (the default LQR design: {lqr.radius_min:.1f} deg, "
+          f"Worst direction: {r_min:.2f} deg (the default LQR design: {lqr_min:.1f} deg, "
           f"{ratio:.1f}x less); on the paper's line: {rays[angles.index(PAPER_LINE_DEG)].radius_deg:.2f} deg "
           f"(LQR {lqr.radius_paper_line:.1f} deg).", "", *chk, "", *_claims_md(claims)]
     (out / f"{name}.md").write_text("\n".join(md))
     return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", f"{name}.json"])
+
+
+SEARCH_SEED = 12         # the weight search's Sobol scramble (designs study): reproducible
+SEARCH_N = 32            # Sobol candidates, then 2 rounds of coordinate refinement
+
+
+def _recoverable_min(model, cfg, opts, out) -> tuple[float, str]:
+    """The physical limit's worst direction: from recoverable.json in ``out`` when it was written
+    for this config (reproduce runs that study first), else computed here."""
+    import json
+    f = out / "recoverable.json"
+    if f.exists():
+        data = json.loads(f.read_text())
+        if data.get("config_sha256") == cfg.digest and data.get("resolution_deg") == (4.0 if opts.grid < 11 else 0.5):
+            return float(data["recoverable_radius_min_deg"]), "recoverable.json"
+    study_recoverable(model, cfg, opts, out)
+    return float(json.loads(f.read_text())["recoverable_radius_min_deg"]), "recoverable.json (computed here)"
+
+
+def study_designs(model, cfg, opts, out, extra_configs=()):
+    """Issue 12, sections 2-3: designs under the paper's conditions (paper's sensors, 5 % mass,
+    1.2 mm l(0) error, motor limits) against the physical limit: the default, the gyro rate,
+    LQG (Kalman filter with the gyro), the best of a seeded weight and process-noise search on
+    the executor, and any configs given."""
+    import json
+
+    from modelgen.design.search import Conditions, config_text, bryson_scales, design_from, score, weight_search
+    name, title = "designs", "Designs under the paper's conditions, against the physical limit"
+    cond = Conditions()
+    limit, limit_src = _recoverable_min(model, cfg, opts, out)
+    quick = opts.grid < 11
+    n_search, refine = (4, 0) if quick else (SEARCH_N, 2)
+    ones = {g: 1.0 for g in ("angles", "angle_rates", "leg", "hip_torque")}
+    search = weight_search(model, cfg, opts, cond, n=n_search, seed=SEARCH_SEED, estimator="kalman", refine=refine)
+    designs = [("default", cfg, "the config as given (rates by filtered differences)"),
+               ("gyro", design_from(cfg, ones, "gyro", "gyro"), "default weights, pitch rate from the gyro, "
+                "complementary pitch filter (1 s)"),
+               ("lqg", design_from(cfg, {**ones, "process_noise": 1.0}, "kalman", "lqg"),
+                "default weights, Kalman filter (encoders, IMU, gyro; process noise 1)"),
+               ("search", search.best, f"best of {len(search.rows)} Kalman designs (Sobol seed {SEARCH_SEED}, "
+                                       f"{n_search} candidates, {refine} refinement rounds)")]
+    designs += [(c.source, c, "given") for c in extra_configs]
+    rows, entries, radii_list = [], [], []
+    for label, c, what in designs:
+        r = score(model, c, opts, cond)
+        radii_list.append((label, r))
+        entries.append({"name": label, "config": c.source, "estimator": c.estimator.kind, "description": what,
+                        "weights": c.weights_rule, "radius_min_deg": round(r.radius_min, 3),
+                        "radius_paper_line_deg": round(r.radius_paper_line, 3), **{"radii": r.as_dict()}})
+        rows.append([label, c.estimator.kind, f"{r.radius_min:.1f}", f"{r.radius_paper_line:.1f}",
+                     f"{r.radius_min / limit:.2f}" if limit > 0 else "-", what])
+    best_label, best_r = max(radii_list, key=lambda lr: lr[1].radius_min)
+    target = max(limit / 2, min(9.0, limit)) if limit >= 18 else limit / 2
+    met = best_r.radius_min >= target
+    # the best searched design as a config: the base TOML with its weights and estimator
+    x, u = bryson_scales(search.best)
+    toml = config_text(cfg.text, x, u, f"weights of the best design of `modelgen study designs` (seed {SEARCH_SEED}): "
+                       f"worst-direction radius {search.best_radius:.2f} deg under the paper's conditions")
+    pn = ", ".join(f"{v:.6g}" for v in search.best.estimator.process_noise)
+    toml += ("\n[estimator]\n# the steady-state Kalman filter (encoders, IMU pitch, gyro rate), as searched\n"
+             f'kind = "kalman"\nprocess_noise = [{pn}]   # white accelerations per coordinate\n')
+    from modelgen.config import load
+    load(model, toml, str(out / "designs_best.toml"))  # the written design must be a valid config
+    (out / "designs_best.toml").write_text(toml)
+    paper_ok = radii_list[0][1].radius_min < 3.0
+    claims = [
+        _claim("3.1.3 / 4: under realistic sensing LQR's basin lies below the ~3 deg IMU floor",
+               "< 3 deg (their design)", f"default design {radii_list[0][1].radius_min:.1f} deg worst direction",
+               "reproduced" if paper_ok else "contradicted", f"same criteria as the sensors study; {cond.text()}"),
+        _claim("4: no local LQR-based design holds Minitaur upright with these sensors",
+               "LQR abandoned for nonlinear control",
+               f"best generated design ({best_label}): {best_r.radius_min:.1f} deg worst direction, "
+               f"{best_r.radius_paper_line:.1f} deg on the paper's line",
+               "contradicted" if best_r.radius_min >= 3.0 else "reproduced",
+               "judged against the paper's 3 deg floor, worst direction, resolution 0.1 deg; an LQR with a Kalman "
+               "filter and a gyro is still a local linear design")]
+    results = {"study": name, "conditions": cond.text(), "recoverable_radius_min_deg": round(limit, 4),
+               "recoverable_source": limit_src, "designs": entries,
+               "target": {"radius_min_deg": round(target, 4), "rule": "at least half the physical limit, and 9 deg "
+                          "(3x the IMU floor) if the limit allows it", "best": best_label,
+                          "best_radius_min_deg": round(best_r.radius_min, 3), "met": bool(met)},
+               "search": {"seed": SEARCH_SEED, "candidates": [
+                   {"label": lab, "factors": {k: round(v, 6) for k, v in f.items()}, "radius_min_deg": rm,
+                    "radius_paper_line_deg": rl, "linearly_stable": st} for lab, f, rm, rl, st in search.rows]},
+               "claims": claims, "criteria": _criteria(model, cfg, opts)}
+    (out / "results.json").write_text(json.dumps(results, indent=2, default=float) + "\n")
+    header = ["design", "estimator", "radius, worst direction (deg)", "radius, paper's line (deg)",
+              "worst / physical limit", "what"]
+    _write_csv(out / f"{name}.csv", header, rows)
+    dirs = radii_list[0][1].directions_deg
+    plots.radius(dirs, radii_list[0][1].radius_deg, out / f"{name}.png", xlabel="direction in (gamma0, phi0 - 90) (deg)",
+                 extra=[(lab, list(r.radius_deg)) for lab, r in radii_list[1:]], marks=[("paper's line", PAPER_LINE_DEG)],
+                 label="default")
+    md = [f"# {title}", "", f"Conditions: {cond.text()}. A run counts if it converges or holds (angles within "
+          "tol_q of upright over the settle window); radii by bisection along 16 rays (issue 7's criteria).", "",
+          _markdown_table(header, rows), "", f"![{name}]({name}.png)", "",
+          f"- physical limit (any controller, ideal knowledge of the state; {limit_src}): {limit:.2f} deg worst direction",
+          f"- target: {target:.2f} deg (half the limit{'; 9 deg allowed' if limit >= 18 else '; the limit is below 18 deg, so 9 deg is out of reach'}): "
+          f"best design {best_label} {best_r.radius_min:.2f} deg: **{'met' if met else 'not met'}**"
+          + ("" if met else f" (short by {target - best_r.radius_min:.2f} deg)"),
+          "- the paper: under 3 deg (its Fig. 5 and section 3.1.3)",
+          "- the best searched design is written as a config: designs_best.toml (its LQR weights and its Kalman filter)",
+          "- the Kalman filter and the gyro rate run in the simulator; the generated header's controller step still "
+          "estimates rates by filtered differences (the filter is not emitted in C yet)", "", *_claims_md(claims)]
+    (out / f"{name}.md").write_text("\n".join(md) + "\n")
+    return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", "results.json", "designs_best.toml"])
 
 
 STUDIES = {
@@ -844,13 +955,14 @@ STUDIES = {
     "sensors": study_sensors,
     "legmass": study_legmass,
     "recoverable": study_recoverable,
+    "designs": study_designs,
 }
 
 
 NOT_IN_REPRODUCE = ()
 
 
-def run_study(name, model, cfg, opts: StudyOptions, out: Path) -> StudyResult:
+def run_study(name, model, cfg, opts: StudyOptions, out: Path, extra_configs=()) -> StudyResult:
     if name not in STUDIES:
         raise InputError(f"unknown study {name!r} (studies: {', '.join(STUDIES)})")
     opts.check()
@@ -860,6 +972,8 @@ def run_study(name, model, cfg, opts: StudyOptions, out: Path) -> StudyResult:
                          f"(model {model.name} has none)")
     _check_study(name, cfg, model)
     out.mkdir(parents=True, exist_ok=True)
+    if name == "designs":
+        return study_designs(model, cfg, opts, out, tuple(extra_configs))
     return STUDIES[name](model, cfg, opts, out)
 
 
@@ -867,6 +981,11 @@ def _check_study(name, cfg, model):
     """What a study needs of the config, checked before anything is written."""
     if name == "gains" and cfg.derivative_gain_cap is None:
         raise InputError(f"{cfg.source}: the gains study needs 'lqr.derivative_gain_cap'")
+    if name in ("recoverable", "designs") and cfg.motor_torque_limit is None:
+        raise InputError(f"{cfg.source}: the {name} study needs 'leg.motor_torque_limit'")
+    if name == "designs":
+        from modelgen.design.search import bryson_scales
+        bryson_scales(cfg)  # diagonal, positive weights: the search scales them
     if name == "legmass" and model.name != "minitaur":
         raise InputError(f"study 'legmass' runs a design for the massless minitaur model on minitaur_legs "
                          f"(model {model.name} is not minitaur)")

@@ -16,6 +16,18 @@ def edit(old, new):
 
 
 CASES = {
+    "estimator kind": (BASE + '\n[estimator]\nkind = "magic"\n', "'estimator.kind' must be one of differences, gyro, kalman"),
+    "kalman without process noise": (BASE + '\n[estimator]\nkind = "kalman"\n', "needs 'estimator.process_noise'"),
+    "kalman process noise length": (BASE + '\n[estimator]\nkind = "kalman"\nprocess_noise = [1.0, 1.0]\n',
+                                    "'estimator.process_noise' must be a list of 3 numbers"),
+    "kalman process noise zero": (BASE + '\n[estimator]\nkind = "kalman"\nprocess_noise = [1.0, 0.0, 1.0]\n',
+                                  "'estimator.process_noise' entries must be in (0, 1e6]"),
+    "kalman with pitch filter": (BASE + '\n[estimator]\nkind = "kalman"\nprocess_noise = [1, 1, 1]\npitch_filter_tau = 1.0\n',
+                                 "'estimator.pitch_filter_tau' does not apply to estimator.kind = 'kalman'"),
+    "gyro filter zero": (BASE + '\n[estimator]\nkind = "gyro"\npitch_filter_tau = 0.0\n',
+                         "'estimator.pitch_filter_tau' must be in (0, 100] s"),
+    "gyro noise negative": (BASE + '\n[estimator]\nkind = "gyro"\ngyro_noise_density = -1e-3\n',
+                            "'estimator.gyro_noise_density' must be in [0, 1]"),
     "malformed": (BASE + "\n[lqr\n", "malformed TOML"),
     "unknown top key": ('colour = "red"\n' + BASE, "unknown key 'colour'"),
     "unknown key in table": (BASE + '\ncolour = "red"\n', "unknown key 'simulation.colour'"),
