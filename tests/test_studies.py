@@ -45,8 +45,22 @@ def test_cli_study_and_reproduce(tmp_path):
     index = (tmp_path / "r" / "index.md").read_text()
     assert "## The paper's claims, judged" in index and "Verdicts:" in index
     for name in ("table1_mass_error", "table2_leg_error", "fig2_leg_length_error", "fig5_6_reduced_gains",
-                 "fig7_ground_reaction", "sensors", "legmass"):
+                 "fig7_ground_reaction", "sensors", "legmass", "recoverable", "designs"):
         assert f"({name}.md)" in index and (tmp_path / "r" / f"{name}.png").is_file()
+    # beyond the paper: the physical limit and the designs, with what issue 12 asks results.json to hold
+    import json
+    from modelgen.config import load
+    res = json.loads((tmp_path / "r" / "results.json").read_text())
+    rec = json.loads((tmp_path / "r" / "recoverable.json").read_text())
+    assert res["recoverable_radius_min_deg"] == rec["recoverable_radius_min_deg"] >= 0
+    names = [d["name"] for d in res["designs"]]
+    assert names[:4] == ["default", "gyro", "lqg", "search"]
+    for d in res["designs"]:
+        assert d["radius_min_deg"] == d["radii"]["radius_min_deg"] >= 0 and d["config"]
+    assert res["target"]["met"] == (res["target"]["best_radius_min_deg"] >= res["target"]["radius_min_deg"])
+    best = load(models.get("minitaur"), (tmp_path / "r" / "designs_best.toml").read_text(), "designs_best.toml")
+    assert best.estimator.kind == "kalman" and len(best.estimator.process_noise) == 3
+    assert "Sec. 4: local LQR designs are too fragile" in index and "no local LQR-based design holds" in index
 
 
 def test_cli_simulate(tmp_path):

@@ -22,7 +22,8 @@ from modelgen.errors import InputError
 @dataclass(frozen=True)
 class Conditions:
     """Section 3's conditions: the paper's sensors (9 useful encoder bits, IMU pitch error RMS
-    0.0723 rad, filtered rates), 5 % mass error, 1.2 mm error of l(0), the torque limits."""
+    0.0723 rad), read through each design's estimator, 5 % mass error, 1.2 mm error of l(0), the
+    torque limits."""
     mass_error: float = 0.05      # true m = (1 + mass_error) m_nominal
     l0_error: float = 0.0012      # m
     useful_bits: int = 9
@@ -30,8 +31,9 @@ class Conditions:
 
     def text(self) -> str:
         imu = "white at the loop rate" if self.imu_tau == 0 else f"Gauss-Markov, correlation {self.imu_tau:g} s"
-        return (f"paper's sensors ({self.useful_bits} useful encoder bits, IMU pitch error 0.0723 rad RMS {imu}, "
-                f"rates by filtered differences), true mass {100 * self.mass_error:+g} %, l(0) error "
+        return (f"paper's sensors ({self.useful_bits} useful encoder bits, IMU pitch error 0.0723 rad RMS {imu}; "
+                f"a rate gyro (MPU-6000 noise, 0.1 deg/s bias) for the designs that read one), true mass "
+                f"{100 * self.mass_error:+g} %, l(0) error "
                 f"{1000 * self.l0_error:g} mm, motor limits through the true 5-bar")
 
     def sensors(self, cfg):

@@ -1,0 +1,57 @@
+"""The design search (issue 12): candidates reproducible from a seed, designs as configs."""
+import numpy as np
+import pytest
+
+from modelgen import models
+from modelgen.config import builtin, load
+from modelgen.design.search import GROUPS, bryson_scales, candidates, config_text, design_from
+from modelgen.errors import InputError
+
+
+@pytest.fixture(scope="module")
+def minitaur():
+    return models.get("minitaur"), builtin("minitaur")
+
+
+def test_candidates_reproducible_from_the_seed_and_start_at_the_default(minitaur):
+    _, cfg = minitaur
+    a, b, c = candidates(cfg, 9, 3, kalman=True), candidates(cfg, 9, 3, kalman=True), candidates(cfg, 9, 4, kalman=True)
+    assert a == b and a != c
+    assert a[0] == {**{g: 1.0 for g in GROUPS}, "process_noise": 1.0}
+    assert len(a) == 9 and len({tuple(sorted(f.items())) for f in a}) == 9
+    for f in a:  # inside the stated ranges
+        assert all(10 ** -1.5 <= f[g] <= 10 ** 1.5 for g in GROUPS) and 0.1 <= f["process_noise"] <= 10 ** 1.5
+
+
+def test_unit_factors_reproduce_the_base_weights_and_factors_scale_bryson(minitaur):
+    _, cfg = minitaur
+    same = design_from(cfg, {g: 1.0 for g in GROUPS}, "differences", "same")
+    assert np.allclose(same.Q, cfg.Q, rtol=1e-12) and np.allclose(same.R, cfg.R, rtol=1e-12)
+    x0, u0 = bryson_scales(cfg)
+    d = design_from(cfg, {**{g: 1.0 for g in GROUPS}, "angles": 2.0, "hip_torque": 0.5, "process_noise": 3.0},
+                    "kalman", "scaled")
+    x, u = bryson_scales(d)
+    assert np.allclose(x / x0, [1, 2, 2, 1, 1, 1]) and np.allclose(u / u0, [1, 0.5])
+    assert d.estimator.kind == "kalman" and d.estimator.process_noise == (3.0, 3.0, 3.0)
+
+
+def test_config_text_round_trips_the_weights(minitaur):
+    model, cfg = minitaur
+    x, u = np.array([0.02, 0.3, 0.1, 1.0, 3.0, 0.7]), np.array([20.0, 4.0])
+    text = config_text(cfg.text, x, u, "a searched design") + '\n[estimator]\nkind = "kalman"\nprocess_noise = [1, 2, 3]\n'
+    c = load(model, text, "round trip")
+    xr, ur = bryson_scales(c)
+    assert np.allclose(xr, x, rtol=1e-5) and np.allclose(ur, u, rtol=1e-5)
+    assert c.estimator.process_noise == (1.0, 2.0, 3.0)
+    # an [estimator] already in the base is replaced, not duplicated
+    again = config_text(text, x, u, "again") + '\n[estimator]\nkind = "gyro"\n'
+    assert load(model, again, "again").estimator.kind == "gyro"
+
+
+def test_search_refuses_non_diagonal_weights(minitaur):
+    import dataclasses
+    _, cfg = minitaur
+    Q = cfg.Q.copy()
+    Q[0, 1] = Q[1, 0] = 1e-3
+    with pytest.raises(InputError, match="diagonal Q and R"):
+        candidates(dataclasses.replace(cfg, Q=Q), 4, 0)
