@@ -121,10 +121,39 @@ def build_outputs(model, config) -> tuple[dict, dict]:
         }
         if config.apply_cap:
             gains = Kd_cap if config.gains == "discrete" else Kc_cap
+    if config.estimator.kind != "differences":
+        report["estimator"] = estimator_report(model, config, d, gains)
     header, report["ops"] = c_header(model, config, gains, x_eq, u_eq)
     files = {f"{config.prefix}.h": header,
              "report.json": json.dumps(report, indent=2, sort_keys=False) + "\n"}
     return files, report
+
+
+def estimator_report(model, config, d, gains) -> dict:
+    """The [estimator] design for report.json: for a Kalman filter its gain and the separation
+    eigenvalues (controller and estimator), designed for the paper's encoder and IMU noise and
+    the config's gyro; detectability is checked (InputError). Not in the header yet."""
+    import dataclasses
+
+    from modelgen.design.estimator import MEASUREMENTS, kalman
+    from modelgen.simulation import paper_sensors
+    est = config.estimator
+    out = {"kind": est.kind, "in_header": False,
+           "note": "simulation (modelgen simulate/study) and this report only: the header's controller step "
+                   "still estimates rates by filtered differences",
+           "gyro_noise_density": est.gyro_noise_density, "gyro_bias": est.gyro_bias}
+    if est.kind == "gyro":
+        out["pitch_filter_tau"] = est.pitch_filter_tau
+        return out
+    dd = dataclasses.replace(d, K_discrete=np.asarray(gains, float)) if config.gains == "discrete" else d
+    kf = kalman(model, config, dd, paper_sensors(9), est.gyro_noise_density, est.process_noise)
+    out.update({"process_noise": list(est.process_noise), "measurements": list(MEASUREMENTS),
+                "state": [s.name for s in model.states] + ["gyro_bias"],
+                "noise_model": "paper's sensors: 9 useful encoder bits, IMU pitch 0.0723 rad RMS; the gyro above",
+                "L": _rows(kf.L), "V": _rows(kf.V), "eig_estimator": _eig(kf.eig_estimator),
+                "eig_controller": _eig(kf.eig_controller),
+                "separation_spectral_radius": float(_round([kf.spectral_radius])[0])})
+    return out
 
 
 def check_out_dir(out: Path) -> None:
@@ -217,6 +246,12 @@ def summary(report: dict, files: dict, out: Path) -> str:
                      f"{'stable' if rg['stable'] else 'UNSTABLE'} (continuous), "
                      f"{'stable' if rg['stable_discrete'] else 'UNSTABLE'} (discrete)"
                      + (" [used in header]" if rg["used_in_header"] else ""))
+    est = report.get("estimator")
+    if est:
+        extra = (f", separation spectral radius {est['separation_spectral_radius']:.6f}"
+                 if "separation_spectral_radius" in est else "")
+        lines.append(f"  estimator: {est['kind']}{extra} (report.json and the simulator only; NOT in the header: "
+                     "its controller step still differentiates)")
     return "\n".join(lines)
 
 

@@ -258,6 +258,11 @@ def cmd_simulate(args) -> int:
     from modelgen.simulation import initial_state
     x0 = initial_state(model, config, _x0_items(args.x0), {"gamma0": args.gamma0, "phi0": args.phi0, "l0": args.l0})
     settings = _settings(args, config)
+    if config.estimator.kind != "differences":  # the config's firmware estimator reads the sensors
+        import dataclasses
+
+        from modelgen.simulation import estimator_sensors
+        settings = dataclasses.replace(settings, sensors=estimator_sensors(settings.sensors, config.estimator))
     n_trace = 4 * len(model.states) + len(model.inputs) + 2
     trace_bytes = settings.t_final * config.rate_hz * n_trace * 8
     if trace_bytes > 2e9:

@@ -133,3 +133,34 @@ def test_reduced_gains_report(tmp_path):
     A, B = np.array(rep["A"]), np.array(rep["B"])
     eig = np.linalg.eigvals(A - B @ Kc)
     assert rg["stable"] == bool(np.all(eig.real < 0))
+
+
+def test_estimator_in_report_and_flagged_as_not_in_the_header(tmp_path):
+    """A config with a Kalman filter: report.json carries its gain and separation eigenvalues
+    (the estimator's and the controller's, both inside the unit circle), and the header and the
+    build's summary say the filter is not in the C."""
+    import json
+    import subprocess
+    import sys
+
+    import numpy as np
+
+    from modelgen import ROOT
+    cfg = tmp_path / "kf.toml"
+    cfg.write_text((ROOT / "examples" / "minitaur.toml").read_text()
+                   + '\n[estimator]\nkind = "kalman"\nprocess_noise = [1.0, 2.0, 3.0]\n')
+    r = subprocess.run([sys.executable, "-m", "modelgen.cli", "build", str(cfg), "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert "estimator: kalman" in r.stdout and "NOT in the header" in r.stdout
+    est = json.loads((tmp_path / "o" / "report.json").read_text())["estimator"]
+    assert est["in_header"] is False and est["process_noise"] == [1.0, 2.0, 3.0]
+    L = np.array(est["L"])
+    assert L.shape == (7, 4)  # 6 states and the gyro's bias; l, gamma - phi, phi, phi' + bias
+    for key in ("eig_estimator", "eig_controller"):
+        assert max(np.hypot(*e) for e in est[key]) < 1
+    import pytest
+    assert est["separation_spectral_radius"] == pytest.approx(
+        max(np.hypot(*e) for e in est["eig_estimator"] + est["eig_controller"]), rel=1e-9)
+    header = (tmp_path / "o" / "minitaur.h").read_text()
+    assert 'kind = "kalman" is NOT in this header' in header
