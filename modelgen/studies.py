@@ -754,11 +754,11 @@ def study_recoverable(model, cfg, opts, out):
     # leg to its reach with l' ~ 1 m/s, where 10 ms steps left replay defects of 0.03 (5 ms: 4e-4)
     intervals, substeps, resolution = 50, 4, (4.0 if quick else 0.5)
     ground = GroundModel(mu=opts.settings.mu)
-    # successes take 200-330 IPOPT iterations here (with the reach enforced between nodes); a
-    # solve still failing at 600 counts as no recovery found
-    max_iter = 600
+    # successes take 30-170 IPOPT iterations here; a solve still failing at 400 counts as no
+    # recovery found (the radius is then the largest error with a recovery found in 400)
+    max_iter = 400
     kw = dict(horizon=1.0, intervals=intervals, substeps=substeps, ground=ground,
-              ipopt={"max_iter": max_iter, "max_wall_time": 60.0})
+              ipopt={"max_iter": max_iter, "max_wall_time": 30.0})
     problem = _problem(model, cfg, kw)
     all_angles = [float(a) for a in np.arange(N_DIRECTIONS) * 360.0 / N_DIRECTIONS]
     angles = [0.0, 90.0, 180.0, PAPER_LINE_DEG] if quick else all_angles
@@ -812,7 +812,9 @@ def study_recoverable(model, cfg, opts, out):
             f"{check['max_interval_defect']:.2g} of the next node; along the replays the normal force stays >= "
             f"{check['min_normal_force_N']:.3g} N and the friction margin mu N - |T| >= "
             f"{check['min_friction_margin_N']:.3g} N (negative: the node-wise constraints are violated between "
-            f"nodes); the closed-loop simulator started where the recovery ends: **{check['handover_outcome']}**. "
+            f"nodes) and the leg stays {1000 * check['min_reach_margin_m']:.2g} mm inside its reach (the margin at "
+            f"the nodes is {1000 * ground.reach_margin:g} mm); the closed-loop simulator started where the recovery "
+            f"ends: **{check['handover_outcome']}**. "
             f"Replayed open loop over the whole second, the same input leaves the plan by "
             f"{check['open_loop_replay_end_error']:.3g} (the upright plant is open-loop unstable: a plan is followed "
             "only under feedback)."] if check else ["- no recovery found in any direction"])

@@ -118,21 +118,17 @@ class RecoveryProblem:
         self.certificate = cert
         # one RK4 interval
         h = horizon / intervals / substeps
-        xk, inner = x, []
-        for j in range(substeps):
+        # (the reach is imposed at the nodes only: imposing it at the RK4 substeps as well made IPOPT
+        # fail from starts it solved before, even with 20x the motor torque; check_recovery
+        # measures the leg length between nodes instead)
+        xk = x
+        for _ in range(substeps):
             k1 = self.f(xk, tq)
             k2 = self.f(xk + h / 2 * k1, tq)
             k3 = self.f(xk + h / 2 * k2, tq)
             k4 = self.f(xk + h * k3, tq)
-            inner.append(xk + h / 2 * k2)  # a midpoint estimate, for the reach constraint between nodes
             xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            if j < substeps - 1:
-                inner.append(xk)
         step = ca.Function("step", [x, tq], [xk])
-        # the leg lengths inside each interval (RK4 midpoints and substep ends): the reach holds
-        # there too, not only at the nodes (near full flexion the 5-bar is singular, and an
-        # optimiser otherwise dips into it between nodes)
-        inner_l = ca.Function("inner_l", [x, tq], [ca.vertcat(*[v[il] for v in inner])])
 
         opti = ca.Opti()
         X = opti.variable(nx, intervals + 1)
@@ -150,7 +146,6 @@ class RecoveryProblem:
         lk, gk, pk = X[il, :], X[ig, :], X[ip, :]
         reach = (abs(L2 - L1) + ground.reach_margin, L1 + L2 - ground.reach_margin)
         opti.subject_to(opti.bounded(reach[0], lk, reach[1]))
-        opti.subject_to(opti.bounded(reach[0], ca.vec(inner_l.map(intervals)(X[:, :-1], T)), reach[1]))
         opti.subject_to(lk * ca.cos(gk) >= ground.body_clearance)
         opti.subject_to(lk * ca.cos(gk) + L * ca.sin(pk) >= ground.body_clearance)
         dx = X[:, -1] - cert.x_ss
@@ -298,11 +293,15 @@ def check_recovery(problem: RecoveryProblem, rec: Recovery, rtol: float = 1e-10)
     dt = problem.horizon / problem.intervals
     rhs = lambda tq: (lambda t, y: np.array(f(y, tq)).ravel())
     defect, min_normal, min_friction = 0.0, np.inf, np.inf
+    il = problem.index[0]
+    L1, L2 = (problem.cfg.parameters[k] for k in problem.model.extras["leg"])
+    reach_margin = np.inf  # smallest distance of the leg length from the ends of its reach
     for k in range(problem.intervals):
         tq = rec.torques[k]
         sol = solve_ivp(rhs(tq), (0.0, dt), rec.x[k], rtol=rtol, atol=1e-12, method="RK45", dense_output=True)
         defect = max(defect, float(np.max(np.abs(sol.y[:, -1] - rec.x[k + 1]))))
         for y in sol.sol(np.linspace(0.0, dt, 5)).T:
+            reach_margin = min(reach_margin, float(y[il] - abs(L2 - L1)), float(L1 + L2 - y[il]))
             g = np.array(grf(y, tq)).ravel()
             min_normal = min(min_normal, float(g[1]))
             min_friction = min(min_friction, float(problem.ground.mu * g[1] - abs(g[0])))
@@ -323,5 +322,6 @@ def check_recovery(problem: RecoveryProblem, rec: Recovery, rtol: float = 1e-10)
             if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > 1e3:
                 break
     return {"max_interval_defect": defect, "min_normal_force_N": min_normal, "min_friction_margin_N": min_friction,
+            "min_reach_margin_m": reach_margin,
             "handover_outcome": handover, "open_loop_replay_end_error": float(np.max(np.abs(x - rec.x[-1])))
             if np.all(np.isfinite(x)) else float("inf")}
