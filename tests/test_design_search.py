@@ -55,3 +55,17 @@ def test_search_refuses_non_diagonal_weights(minitaur):
     Q[0, 1] = Q[1, 0] = 1e-3
     with pytest.raises(InputError, match="diagonal Q and R"):
         candidates(dataclasses.replace(cfg, Q=Q), 4, 0)
+
+
+def test_robust_example_builds_with_its_estimator_reported(minitaur, tmp_path):
+    """examples/minitaur_robust.toml (the designs study's best, checked in): loads, builds, its
+    Kalman filter designed into the report (stable separation eigenvalues), flagged as not in C."""
+    from modelgen import ROOT
+    from modelgen.build import build_outputs
+    model, _ = minitaur
+    c = load(model, (ROOT / "examples" / "minitaur_robust.toml").read_text(), "examples/minitaur_robust.toml")
+    assert c.estimator.kind == "kalman"
+    files, report = build_outputs(model, c)
+    est = report["estimator"]
+    assert est["in_header"] is False and est["separation_spectral_radius"] < 1
+    assert 'kind = "kalman" is NOT in this header' in files["minitaur.h"]
