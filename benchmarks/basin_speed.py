@@ -10,6 +10,8 @@ early) and an all-converging +-1 deg map (every run lasts until it is decided). 
   the same 2 RK4 substeps, ideal sensors, runs dropped from the batch once they leave the fall
   limits or the leg's reach; 2 s for every run still in the batch (no convergence test: a
   generous baseline, it skips our per-step sensor, estimator and certificate work);
+- the same as a numba loop (@njit, one run after another, np.linalg.solve), if numba is
+  installed (optional: pip install numba);
 - the forward-dynamics bound: forward-dynamics calls per control step (8: 2 substeps x 4
   stages, the ground force sharing the first) x the measured ns per dependent call of the
   generated double forward dynamics, x the steps simulated; modelgen's per-core time over it.
@@ -74,6 +76,72 @@ def numpy_batched(model, cfg, X, settings):
         steps += len(x)
         keep = np.all(np.abs(x[:, :n] - x_eq[:n]) <= fall_q, axis=1) & (x[:, 0] > L2 - L1) & (x[:, 0] < L1 + L2)
         x = x[keep]
+    return time.perf_counter() - t, steps
+
+
+def numba_loop(model, cfg, X, settings):
+    """The same plant, law and stopping rule as numpy_batched, written as the loop a numba user
+    would write (one run after another, each step compiled by @njit; np.linalg.solve for M).
+    Returns (seconds, control steps simulated), or None if numba is not installed (pip install
+    numba: optional, for this benchmark only). Compilation is outside the timing."""
+    try:
+        import numba
+    except ImportError:
+        return None
+    eom = derive(model)
+    values = {model.symbol(k): v for k, v in cfg.parameters.items()}
+    args = list(model.states) + list(model.inputs)
+    floats = lambda es: tuple(sp.Float(e, 17) if e.is_Number else e for e in es)  # a homogeneous tuple
+    M = numba.njit(sp.lambdify(args, floats(eom.M.subs(values)), "math"))
+    rhs = numba.njit(sp.lambdify(args, floats((eom.Q - eom.h).subs(values)), "math"))
+    rep = build_outputs(model, cfg)[1]
+    K = np.array(rep["K_discrete"])
+    x_eq, u_eq = np.array(rep["equilibrium"]["x_eq"]), np.array(rep["equilibrium"]["u_eq"])
+    n = len(model.coordinates)
+    _, fall_q = settings.criteria(model, cfg)
+    fall_q = np.array(fall_q, float)
+    L1, L2 = cfg.parameters["L1"], cfg.parameters["L2"]
+    h = cfg.dt / settings.substeps
+    n_steps, substeps = int(round(settings.t_final / cfg.dt)), settings.substeps
+    u_min, u_max = np.asarray(cfg.u_min, float), np.asarray(cfg.u_max, float)
+
+    @numba.njit(cache=False)
+    def f(x, u):
+        m = M(x[0], x[1], x[2], x[3], x[4], x[5], u[0], u[1])
+        r = rhs(x[0], x[1], x[2], x[3], x[4], x[5], u[0], u[1])
+        Mm = np.empty((n, n))
+        for i in range(n * n):
+            Mm[i // n, i % n] = m[i]
+        rr = np.empty(n)
+        for i in range(n):
+            rr[i] = r[i]
+        qdd = np.linalg.solve(Mm, rr)
+        out = np.empty(2 * n)
+        out[:n] = x[n:]
+        out[n:] = qdd
+        return out
+
+    @numba.njit(cache=False)
+    def run_all(X):
+        steps = 0
+        for r in range(X.shape[0]):
+            x = X[r].copy()
+            for _ in range(n_steps):
+                u = np.minimum(np.maximum(u_eq - K @ (x - x_eq), u_min), u_max)
+                for _ in range(substeps):
+                    k1 = f(x, u)
+                    k2 = f(x + h / 2 * k1, u)
+                    k3 = f(x + h / 2 * k2, u)
+                    k4 = f(x + h * k3, u)
+                    x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                steps += 1
+                if np.any(np.abs(x[:n] - x_eq[:n]) > fall_q) or not (L2 - L1 < x[0] < L1 + L2):
+                    break
+        return steps
+
+    run_all(np.ascontiguousarray(X[:1], dtype=np.float64))  # compile
+    t = time.perf_counter()
+    steps = run_all(np.ascontiguousarray(X, dtype=np.float64))
     return time.perf_counter() - t, steps
 
 
@@ -144,6 +212,13 @@ if __name__ == "__main__":
         print(f"  batched numpy RK4, 1 core:   {t_np:6.2f} s for {steps_np} steps "
               f"({1e9 * t_np / steps_np:.0f} ns per step); per-step ratio numpy / modelgen "
               f"{(t_np / steps_np) / (min(one) / steps):.1f}x (target >= 20x)")
+        nb = numba_loop(model, cfg, X, settings)
+        if nb is None:
+            print("  numba loop:                  not measured (numba not installed; pip install numba)")
+        else:
+            t_nb, steps_nb = nb
+            print(f"  numba loop, 1 core:          {t_nb:6.2f} s for {steps_nb} steps ({1e9 * t_nb / steps_nb:.0f} ns per "
+                  f"step); per-step ratio numba / modelgen {(t_nb / steps_nb) / (min(one) / steps):.1f}x")
         print(f"  forward-dynamics bound:      {bound:6.2f} s ({CALLS_PER_STEP} calls x {ns_call:.1f} ns per step); "
               f"modelgen per core / bound {min(one) / bound:.2f}")
         if span == 1.0:
