@@ -69,3 +69,11 @@ def test_robust_example_builds_with_its_estimator_reported(minitaur, tmp_path):
     est = report["estimator"]
     assert est["in_header"] is False and est["separation_spectral_radius"] < 1
     assert 'kind = "kalman" is NOT in this header' in files["minitaur.h"]
+
+
+def test_estimator_refused_for_a_model_without_the_stance_sensors():
+    from modelgen import ROOT
+    model = models.get("acrobot")
+    text = (ROOT / "examples" / "acrobot.toml").read_text() + '\n[estimator]\nkind = "gyro"\n'
+    with pytest.raises(InputError, match="needs the stance model's IMU and gyro"):
+        load(model, text, "acrobot.toml")

@@ -79,6 +79,8 @@ def test_cli_simulate(tmp_path):
     (["study", "table1", "--t-final", "0.1"], "--t-final must exceed"),
     (["study", "table1", "--grid", "abc"], "invalid int value"),
     (["study", "table2", "examples/acrobot.toml"], "needs a model with a 5-bar leg"),
+    (["study", "table1", "examples/minitaur.toml", "examples/minitaur.toml"], "only the designs study compares"),
+    (["study", "designs", "examples/minitaur.toml", "examples/acrobot.toml"], "differs from the base config's minitaur"),
     (["simulate", "--t-final", "-1"], "--t-final must exceed"),
     (["simulate", "--plant", "mass=3"], "expected NAME=VALUE"),
     (["simulate", "--plant", "I_b=heavy"], "is not a number"),
