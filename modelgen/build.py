@@ -145,7 +145,8 @@ def estimator_report(model, config, d, gains) -> dict:
     if est.kind == "gyro":
         out["pitch_filter_tau"] = est.pitch_filter_tau
         return out
-    dd = dataclasses.replace(d, K_discrete=np.asarray(gains, float)) if config.gains == "discrete" else d
+    # the controller's eigenvalues with the gains the header holds, applied at the loop rate
+    dd = dataclasses.replace(d, K_discrete=np.asarray(gains, float))
     kf = kalman(model, config, dd, paper_sensors(9), est.gyro_noise_density, est.process_noise)
     out.update({"process_noise": list(est.process_noise), "measurements": list(MEASUREMENTS),
                 "state": [s.name for s in model.states] + ["gyro_bias"],
