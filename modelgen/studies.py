@@ -843,7 +843,8 @@ def study_recoverable(model, cfg, opts, out):
 
 
 SEARCH_SEED = 12         # the weight search's Sobol scramble (designs study): reproducible
-SEARCH_N = 32            # Sobol candidates, then 2 rounds of coordinate refinement
+SEARCH_N = 32            # Sobol candidates, then REFINE rounds of coordinate refinement
+REFINE = 4
 
 
 def _recoverable_min(model, cfg, opts, out) -> tuple[float, str]:
@@ -871,7 +872,7 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
     cond = Conditions()
     limit, limit_src = _recoverable_min(model, cfg, opts, out)
     quick = opts.grid < 11
-    n_search, refine = (4, 0) if quick else (SEARCH_N, 2)
+    n_search, refine = (4, 0) if quick else (SEARCH_N, REFINE)
     ones = {g: 1.0 for g in ("angles", "angle_rates", "leg", "hip_torque")}
     search = weight_search(model, cfg, opts, cond, n=n_search, seed=SEARCH_SEED, estimator="kalman", refine=refine)
     designs = [("default", cfg, "the config as given (rates by filtered differences)"),
