@@ -843,8 +843,8 @@ def study_recoverable(model, cfg, opts, out):
 
 
 SEARCH_SEED = 12         # the weight search's Sobol scramble (designs study): reproducible
-SEARCH_N = 32            # Sobol candidates, then REFINE rounds of coordinate refinement
-REFINE = 4
+SEARCH_N = 256           # Sobol candidates, then REFINE rounds of coordinate refinement
+REFINE = 2               # (4 rounds found nothing beyond 2 from the 32-candidate start)
 
 
 def _recoverable_min(model, cfg, opts, out) -> tuple[float, str]:
@@ -884,6 +884,7 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
                                        f"{n_search} candidates, {refine} refinement rounds)")]
     designs += [(c.source, c, "given") for c in extra_configs]
     rows, entries, radii_list = [], [], []
+    designs_by_label = [(label, c) for label, c, _ in designs]
     for label, c, what in designs:
         r = score(model, c, opts, cond)
         radii_list.append((label, r))
@@ -893,6 +894,12 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
         rows.append([label, c.estimator.kind, f"{r.radius_min:.1f}", f"{r.radius_paper_line:.1f}",
                      f"{r.radius_min / limit:.2f}" if limit > 0 else "-", what])
     best_label, best_r = max(radii_list, key=lambda lr: lr[1].radius_min)
+    # the best of many noisy scores is optimistic (one noise seed per run): the winner again under
+    # other seeds, and the claim judged on the spread
+    reseeded = [score(model, dict(designs_by_label)[best_label], dataclasses.replace(opts, seed=opts.seed + k),
+                      cond).radius_min for k in (1, 2, 3, 4)]
+    spread = [best_r.radius_min] + reseeded
+    entries[[e["name"] for e in entries].index(best_label)]["radius_min_deg_other_seeds"] = [round(v, 3) for v in reseeded]
     target = max(limit / 2, min(9.0, limit)) if limit >= 18 else limit / 2
     met = best_r.radius_min >= target
     # the best searched design as a config: the base TOML with its weights and estimator
@@ -912,16 +919,19 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
                "reproduced" if paper_ok else "contradicted", f"same criteria as the sensors study; {cond.text()}"),
         _claim("4: no local LQR-based design holds Minitaur upright with these sensors",
                "LQR abandoned for nonlinear control",
-               f"best generated design ({best_label}): {best_r.radius_min:.1f} deg worst direction, "
-               f"{best_r.radius_paper_line:.1f} deg on the paper's line",
-               "contradicted" if best_r.radius_min >= 3.0 else "reproduced",
-               "judged against the paper's 3 deg floor, worst direction, resolution 0.1 deg; an LQR with a Kalman "
-               "filter and a gyro is still a local linear design")]
+               f"best generated design ({best_label}): {best_r.radius_min:.2f} deg worst direction "
+               f"({min(spread):.2f}-{max(spread):.2f} over 5 noise seeds), {best_r.radius_paper_line:.1f} deg on the "
+               "paper's line",
+               "contradicted" if min(spread) >= 3.0 else "reproduced" if max(spread) < 3.0 else "not testable",
+               "judged against the paper's 3 deg floor, worst direction, resolution 0.1 deg, over 5 noise seeds "
+               "(contradicted only if every seed reaches 3 deg, reproduced only if none does; straddling it is not "
+               "decidable here); an LQR with a Kalman filter and a gyro is still a local linear design")]
     results = {"study": name, "conditions": cond.text(), "recoverable_radius_min_deg": round(limit, 4),
                "recoverable_source": limit_src, "designs": entries,
                "target": {"radius_min_deg": round(target, 4), "rule": "at least half the physical limit, and 9 deg "
                           "(3x the IMU floor) if the limit allows it", "best": best_label,
-                          "best_radius_min_deg": round(best_r.radius_min, 3), "met": bool(met)},
+                          "best_radius_min_deg": round(best_r.radius_min, 3), "met": bool(met),
+                          "best_radius_min_deg_over_seeds": [round(v, 3) for v in spread]},
                "search": {"seed": SEARCH_SEED, "candidates": [
                    {"label": lab, "factors": {k: round(v, 6) for k, v in f.items()}, "radius_min_deg": rm,
                     "radius_paper_line_deg": rl, "linearly_stable": st} for lab, f, rm, rl, st in search.rows]},
@@ -939,7 +949,8 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
           _markdown_table(header, rows), "", f"![{name}]({name}.png)", "",
           f"- physical limit (any controller, ideal knowledge of the state; {limit_src}): {limit:.2f} deg worst direction",
           f"- target: {target:.2f} deg (half the limit{'; 9 deg allowed' if limit >= 18 else '; the limit is below 18 deg, so 9 deg is out of reach'}): "
-          f"best design {best_label} {best_r.radius_min:.2f} deg: **{'met' if met else 'not met'}**"
+          f"best design {best_label} {best_r.radius_min:.2f} deg ({min(spread):.2f}-{max(spread):.2f} over 5 noise "
+          f"seeds): **{'met' if met else 'not met'}**"
           + ("" if met else f" (short by {target - best_r.radius_min:.2f} deg)"),
           "- the paper: under 3 deg (its Fig. 5 and section 3.1.3)",
           "- the best searched design is written as a config: designs_best.toml (its LQR weights and its Kalman filter)",
