@@ -98,10 +98,11 @@ def estimator_sensors(base: Sensors, est) -> Sensors:
 def kalman_for(model, cfg, report, sensors):
     """The steady-state Kalman filter (design.estimator) for the design in ``report`` and these
     sensors; without a gyro (noise density < 0) the measurements are (l, gamma - phi, phi)."""
-    from modelgen import lqr
+    from types import SimpleNamespace
+
     from modelgen.design.estimator import kalman
-    d = lqr.design(np.array(report["A"]), np.array(report["B"]), cfg.Q, cfg.R, cfg.dt)
-    d = dataclasses.replace(d, K_discrete=np.array(report["K_discrete"]))
+    # the build's sampled model and gains (report.json), not a second LQR design
+    d = SimpleNamespace(Ad=np.array(report["Ad"]), Bd=np.array(report["Bd"]), K_discrete=np.array(report["K_discrete"]))
     gyro = sensors.gyro_noise_density if sensors.gyro_noise_density >= 0 else None
     return kalman(model, cfg, d, sensors, gyro, sensors.kalman_process_noise)
 

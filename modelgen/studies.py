@@ -854,7 +854,10 @@ def _recoverable_min(model, cfg, opts, out) -> tuple[float, str]:
     f = out / "recoverable.json"
     if f.exists():
         data = json.loads(f.read_text())
-        if data.get("config_sha256") == cfg.digest and data.get("resolution_deg") == (4.0 if opts.grid < 11 else 0.5):
+        from modelgen.design.recoverable import GroundModel
+        same = (data.get("config_sha256") == cfg.digest and data.get("resolution_deg") == (4.0 if opts.grid < 11 else 0.5)
+                and data.get("ground_model") == GroundModel(mu=opts.settings.mu).text(cfg))
+        if same:
             return float(data["recoverable_radius_min_deg"]), "recoverable.json"
     study_recoverable(model, cfg, opts, out)
     return float(json.loads(f.read_text())["recoverable_radius_min_deg"]), "recoverable.json (computed here)"
@@ -867,13 +870,13 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
     the executor, and any configs given."""
     import json
 
-    from modelgen.design.search import Conditions, config_text, bryson_scales, design_from, score, weight_search
+    from modelgen.design.search import GROUPS, Conditions, bryson_scales, config_text, design_from, score, weight_search
     name, title = "designs", "Designs under the paper's conditions, against the physical limit"
     cond = Conditions()
     limit, limit_src = _recoverable_min(model, cfg, opts, out)
     quick = opts.grid < 11
     n_search, refine = (4, 0) if quick else (SEARCH_N, REFINE)
-    ones = {g: 1.0 for g in ("angles", "angle_rates", "leg", "hip_torque")}
+    ones = {g: 1.0 for g in GROUPS}
     search = weight_search(model, cfg, opts, cond, n=n_search, seed=SEARCH_SEED, estimator="kalman", refine=refine)
     designs = [("default", cfg, "the config as given (rates by filtered differences)"),
                ("gyro", design_from(cfg, ones, "gyro", "gyro"), "default weights, pitch rate from the gyro, "
@@ -884,19 +887,18 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
                                        f"{n_search} candidates, {refine} refinement rounds)")]
     designs += [(c.source, c, "given") for c in extra_configs]
     rows, entries, radii_list = [], [], []
-    designs_by_label = [(label, c) for label, c, _ in designs]
     for label, c, what in designs:
         r = score(model, c, opts, cond)
-        radii_list.append((label, r))
+        radii_list.append((label, r, c))
         entries.append({"name": label, "config": c.source, "estimator": c.estimator.kind, "description": what,
                         "weights": c.weights_rule, "radius_min_deg": round(r.radius_min, 3),
                         "radius_paper_line_deg": round(r.radius_paper_line, 3), **{"radii": r.as_dict()}})
         rows.append([label, c.estimator.kind, f"{r.radius_min:.1f}", f"{r.radius_paper_line:.1f}",
                      f"{r.radius_min / limit:.2f}" if limit > 0 else "-", what])
-    best_label, best_r = max(radii_list, key=lambda lr: lr[1].radius_min)
+    best_label, best_r, best_cfg = max(radii_list, key=lambda lr: lr[1].radius_min)
     # the best of many noisy scores is optimistic (one noise seed per run): the winner again under
     # other seeds, and the claim judged on the spread
-    reseeded = [score(model, dict(designs_by_label)[best_label], dataclasses.replace(opts, seed=opts.seed + k),
+    reseeded = [score(model, best_cfg, dataclasses.replace(opts, seed=opts.seed + k),
                       cond).radius_min for k in (1, 2, 3, 4)]
     spread = [best_r.radius_min] + reseeded
     entries[[e["name"] for e in entries].index(best_label)]["radius_min_deg_other_seeds"] = [round(v, 3) for v in reseeded]
@@ -942,7 +944,7 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
     _write_csv(out / f"{name}.csv", header, rows)
     dirs = radii_list[0][1].directions_deg
     plots.radius(dirs, radii_list[0][1].radius_deg, out / f"{name}.png", xlabel="direction in (gamma0, phi0 - 90) (deg)",
-                 extra=[(lab, list(r.radius_deg)) for lab, r in radii_list[1:]], marks=[("paper's line", PAPER_LINE_DEG)],
+                 extra=[(lab, list(r.radius_deg)) for lab, r, _ in radii_list[1:]], marks=[("paper's line", PAPER_LINE_DEG)],
                  label="default")
     md = [f"# {title}", "", f"Conditions: {cond.text()}. A run counts if it converges or holds (angles within "
           "tol_q of upright over the settle window); radii by bisection along 16 rays (issue 7's criteria).", "",
@@ -998,8 +1000,11 @@ def _check_study(name, cfg, model):
     if name in ("recoverable", "designs") and cfg.motor_torque_limit is None:
         raise InputError(f"{cfg.source}: the {name} study needs 'leg.motor_torque_limit'")
     if name == "designs":
-        from modelgen.design.search import bryson_scales
-        bryson_scales(cfg)  # diagonal, positive weights: the search scales them
+        from modelgen.config import load
+        from modelgen.design.search import bryson_scales, config_text
+        x, u = bryson_scales(cfg)  # diagonal, positive weights: the search scales them
+        # the best design is written by rewriting this config's text: refuse now, not after the search
+        load(model, config_text(cfg.text, x, u, "check", cfg.source), cfg.source)
     if name == "legmass" and model.name != "minitaur":
         raise InputError(f"study 'legmass' runs a design for the massless minitaur model on minitaur_legs "
                          f"(model {model.name} is not minitaur)")

@@ -77,3 +77,12 @@ def test_estimator_refused_for_a_model_without_the_stance_sensors():
     text = (ROOT / "examples" / "acrobot.toml").read_text() + '\n[estimator]\nkind = "gyro"\n'
     with pytest.raises(InputError, match="needs the stance model's IMU and gyro"):
         load(model, text, "acrobot.toml")
+
+
+def test_config_text_replaces_weights_written_over_several_lines(minitaur):
+    model, cfg = minitaur
+    base = cfg.text.replace("x_max = [0.01, 0.2, 0.2, 0.5, 2.0, 2.0]", "x_max = [0.01, 0.2, 0.2,  # angles\n    0.5, 2.0,\n    2.0]")
+    assert base != cfg.text
+    x, u = np.array([0.02, 0.3, 0.1, 1.0, 3.0, 0.7]), np.array([20.0, 4.0])
+    c = load(model, config_text(base, x, u, "multi-line"), "multi-line")
+    assert np.allclose(bryson_scales(c)[0], x, rtol=1e-5)

@@ -174,14 +174,17 @@ def _ab(model, cfg):
     return A, B
 
 
-def config_text(base_text: str, x_max, u_max, comment: str) -> str:
+def config_text(base_text: str, x_max, u_max, comment: str, where: str = "config") -> str:
     """The base config's TOML with its [lqr] weights replaced by Bryson x_max / u_max and its
     [estimator] table dropped (the rest, comments included, kept)."""
     import re
     lines = base_text.splitlines()
-    out, in_lqr, done, dropped = [], False, False, False
+    out, in_lqr, done, dropped, open_brackets = [], False, False, False, 0
     fmt = lambda v: "[" + ", ".join(f"{float(a):.6g}" for a in v) + "]"
     for line in lines:
+        if open_brackets > 0:  # a replaced weight's array continues over this line
+            open_brackets += line.split("#")[0].count("[") - line.split("#")[0].count("]")
+            continue
         head = re.match(r"\s*\[([^\]]+)\]", line)
         if head:
             in_lqr = head.group(1).strip() == "lqr"
@@ -189,6 +192,8 @@ def config_text(base_text: str, x_max, u_max, comment: str) -> str:
         if dropped:
             continue
         if in_lqr and re.match(r"\s*(x_max|u_max|Q|Q_diag|R|R_diag)\s*=", line):
+            value = line.split("=", 1)[1].split("#")[0]
+            open_brackets = value.count("[") - value.count("]")
             if not done:
                 out += [f"# {c}" for c in comment.splitlines()]
                 out += [f"x_max = {fmt(x_max)}", f"u_max = {fmt(u_max)}"]
@@ -196,5 +201,6 @@ def config_text(base_text: str, x_max, u_max, comment: str) -> str:
             continue
         out.append(line)
     if not done:
-        raise InputError("config_text: the base config has no [lqr] weights to replace")
+        raise InputError(f"{where}: no [lqr] weights (x_max/u_max, Q/R or Q_diag/R_diag) for the design search "
+                         "to replace")
     return "\n".join(out) + "\n"
