@@ -8,6 +8,7 @@
  *             R = diag(0.0011111111111111111, 0.01)
  *             weights Q: Bryson, R: Bryson; gains in this header: discrete
  * scalar:     float; loop rate 1000.0 Hz
+ * estimator:  rates by filtered differences (tau = 0.005 s)
  *
  * C99 and C++11, header-only: needs <math.h> and <stdint.h> only, no heap, no mutable state.
  * State x = (l, gamma, phi, l_dot, gamma_dot, phi_dot), input u = (F, tau), absolute values, SI units.
@@ -58,12 +59,14 @@ typedef float minitaur_real;
 #endif
 
 /* Compile-time contract: firmware checks these with #if (see the README). */
-#define MINITAUR_ABI_VERSION 3  /* function signatures, status bits, estimator layout */
+#define MINITAUR_ABI_VERSION 4  /* function signatures, status bits, estimator layout */
 #define MINITAUR_RATE_HZ 1000  /* the loop rate the gains and the estimator assume */
 #define MINITAUR_MODEL_HASH 0x19585f833dcddb70ULL
 #define MINITAUR_CONFIG_HASH 0x81a1b8cce3e11e32ULL
 #define MINITAUR_N_STATES 6
 #define MINITAUR_N_INPUTS 2
+/* 1 if minitaur_controller_step takes the rate gyro's pitch rate (the [estimator] reads a gyro). */
+#define MINITAUR_HAS_GYRO 0
 #define MINITAUR_LEGS 2
 
 /* Status bits returned by minitaur_controller_step (minitaur_lqr_control and minitaur_forward_dynamics
@@ -431,7 +434,7 @@ static inline int minitaur_safe_stop(minitaur_estimator *est, minitaur_real out[
  * in upright stance; valid while 0 < (theta2 - theta1)/2 < pi) and body pitch phi (rad, from
  * the horizontal, pi/2 upright), as minitaur_encoder_angle and the IMU give them. Pass NaN for
  * a sample the driver knows is bad: it is rejected like any other.
- * Pipeline: 5-bar (l, gamma) -> plausibility gate -> rate estimator -> LQR (F, tau) ->
+ * Pipeline: 5-bar (l, gamma) -> plausibility gate -> state estimator -> LQR (F, tau) ->
  * per-leg motor torques -> per-motor clamp to +-3.5 N m.
  * Output motor_tau = (tau1, tau2) per leg, N m, always finite.
  * Clamping: each motor is clamped on its own. With the virtual inputs F = legs k(l) (tau2 - tau1),
@@ -468,11 +471,7 @@ static inline int minitaur_controller_step(minitaur_estimator *est, minitaur_rea
     }
     if (!ok) {
         if (!est->started || est->held >= MINITAUR_HOLD_TICKS) return minitaur_safe_stop(est, motor_tau, status);
-        est->held += 1;
-        for (i = 0; i < 3; ++i) {
-            x[i] = est->q_prev[i];
-            x[3 + i] = est->v[i];
-        }
+        est->held += 1;  /* held: the last estimate */
     } else {
         minitaur_real rate;
         if (!est->started) {
@@ -490,13 +489,15 @@ static inline int minitaur_controller_step(minitaur_estimator *est, minitaur_rea
             est->v[i] += 0.16666667f * ((q[i] - est->q_prev[i]) * rate - est->v[i]);
             est->q_prev[i] = q[i];
             est->m_prev[i] = m[i];
-            x[i] = q[i];
-            x[3 + i] = est->v[i];
         }
         est->held = 0;
         if (!minitaur_all_finite(est->v, 3)) {
             return minitaur_safe_stop(est, motor_tau, status | MINITAUR_STATUS_NUMERIC_FAULT);
         }
+    }
+    for (i = 0; i < 3; ++i) {
+        x[i] = est->q_prev[i];
+        x[3 + i] = est->v[i];
     }
     status |= minitaur_lqr_control(x, u);
     if (status & MINITAUR_STATUS_NUMERIC_FAULT) return minitaur_safe_stop(est, motor_tau, status);
@@ -601,7 +602,7 @@ static inline int minitaur_self_test(void)
         int k;
         minitaur_estimator_reset(&est);
         for (k = 0; k < 9; ++k) {
-            if (minitaur_controller_step(&est, m[3 * k], m[3 * k + 1], m[3 * k + 2], got) != status[k]) return 8;
+            if (minitaur_controller_step(&est, m[3 * k + 0], m[3 * k + 1], m[3 * k + 2], got) != status[k]) return 8;
             if (!minitaur_self_test_close(got, &want[2 * k], 2, scale[k])) return 8;
         }
     }
@@ -615,7 +616,7 @@ static inline int minitaur_self_test(void)
         int k;
         minitaur_estimator_reset(&est);
         for (k = 0; k < 1; ++k) {
-            if (minitaur_controller_step(&est, m[3 * k], m[3 * k + 1], m[3 * k + 2], got) != status[k]) return 9;
+            if (minitaur_controller_step(&est, m[3 * k + 0], m[3 * k + 1], m[3 * k + 2], got) != status[k]) return 9;
             if (!minitaur_self_test_close(got, &want[2 * k], 2, scale[k])) return 9;
         }
     }

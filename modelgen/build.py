@@ -121,33 +121,29 @@ def build_outputs(model, config) -> tuple[dict, dict]:
         }
         if config.apply_cap:
             gains = Kd_cap if config.gains == "discrete" else Kc_cap
+    kf = None
+    if config.estimator.kind == "kalman":
+        from modelgen.design.estimator import header_filter
+        kf = header_filter(model, config, d.Ad, d.Bd, gains)
     if config.estimator.kind != "differences":
-        report["estimator"] = estimator_report(model, config, d, gains)
-    header, report["ops"] = c_header(model, config, gains, x_eq, u_eq)
+        report["estimator"] = estimator_report(model, config, kf)
+    header, report["ops"] = c_header(model, config, gains, x_eq, u_eq, kalman=kf)
     files = {f"{config.prefix}.h": header,
              "report.json": json.dumps(report, indent=2, sort_keys=False) + "\n"}
     return files, report
 
 
-def estimator_report(model, config, d, gains) -> dict:
-    """The [estimator] design for report.json: for a Kalman filter its gain and the separation
-    eigenvalues (controller and estimator), designed for the paper's encoder and IMU noise and
-    the config's gyro; detectability is checked (InputError). Not in the header yet."""
-    import dataclasses
-
-    from modelgen.design.estimator import MEASUREMENTS, kalman
-    from modelgen.simulation import paper_sensors
+def estimator_report(model, config, kf) -> dict:
+    """The [estimator] design for report.json: for a Kalman filter (``kf``, what the header
+    runs) its gain and the separation eigenvalues (controller with the header's gains, applied at
+    the loop rate, and estimator)."""
+    from modelgen.design.estimator import MEASUREMENTS
     est = config.estimator
-    out = {"kind": est.kind, "in_header": False,
-           "note": "simulation (modelgen simulate/study) and this report only: the header's controller step "
-                   "still estimates rates by filtered differences",
+    out = {"kind": est.kind, "in_header": True,
            "gyro_noise_density": est.gyro_noise_density, "gyro_bias": est.gyro_bias}
     if est.kind == "gyro":
         out["pitch_filter_tau"] = est.pitch_filter_tau
         return out
-    # the controller's eigenvalues with the gains the header holds, applied at the loop rate
-    dd = dataclasses.replace(d, K_discrete=np.asarray(gains, float))
-    kf = kalman(model, config, dd, paper_sensors(9), est.gyro_noise_density, est.process_noise)
     out.update({"process_noise": list(est.process_noise), "measurements": list(MEASUREMENTS),
                 "state": [s.name for s in model.states] + ["gyro_bias"],
                 "noise_model": "paper's sensors: 9 useful encoder bits, IMU pitch 0.0723 rad RMS; the gyro above",
@@ -251,8 +247,10 @@ def summary(report: dict, files: dict, out: Path) -> str:
     if est:
         extra = (f", separation spectral radius {est['separation_spectral_radius']:.6f}"
                  if "separation_spectral_radius" in est else "")
-        lines.append(f"  estimator: {est['kind']}{extra} (report.json and the simulator only; NOT in the header: "
-                     "its controller step still differentiates)")
+        what = {"gyro": "pitch rate from the gyro, pitch by a complementary filter",
+                "kalman": "steady-state Kalman filter of encoders, IMU pitch and gyro"}[est["kind"]]
+        lines.append(f"  estimator: {est['kind']} ({what}; in the header's controller step, which takes the gyro "
+                     f"rate){extra}")
     return "\n".join(lines)
 
 

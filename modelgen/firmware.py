@@ -35,7 +35,7 @@ def toolchain_missing() -> str | None:
     return None
 
 
-def emu_source(prefix: str, leg: bool) -> str:
+def emu_source(prefix: str, leg: bool, gyro: bool = False) -> str:
     """Wrappers with a pointer-only ABI, so the emulator passes everything in r0-r3."""
     r = f"{prefix}_real"
     lines = [f'#include "{prefix}.h"',
@@ -48,7 +48,7 @@ def emu_source(prefix: str, leg: bool) -> str:
     if leg:
         lines += [f"int emu_controller_step({prefix}_estimator *est, const {r} *in, {r} *tau);",
                   f"int emu_controller_step({prefix}_estimator *est, const {r} *in, {r} *tau) "
-                  f"{{ return {prefix}_controller_step(est, in[0], in[1], in[2], tau); }}"]
+                  f"{{ return {prefix}_controller_step(est, in[0], in[1], in[2], {'in[3], ' if gyro else ''}tau); }}"]
     return "\n".join(lines) + "\n"
 
 
@@ -61,13 +61,13 @@ class CrossBuild:
     symbols: dict           # name -> (address, size)
 
 
-def cross_build(header: Path, prefix: str, leg: bool, workdir: Path) -> CrossBuild:
+def cross_build(header: Path, prefix: str, leg: bool, workdir: Path, gyro: bool = False) -> CrossBuild:
     missing = toolchain_missing()
     if missing:
         raise InputError(missing)
     workdir.mkdir(parents=True, exist_ok=True)
     src = workdir / "emu.c"
-    src.write_text(emu_source(prefix, leg))
+    src.write_text(emu_source(prefix, leg, gyro))
     obj = workdir / "emu.o"
     elf = workdir / "emu.elf"
     run = lambda cmd: subprocess.run(cmd, capture_output=True, text=True, check=False)
@@ -221,7 +221,8 @@ def resource_report(model, config, header_text: str) -> dict:
         tmp = Path(tmp)
         header = tmp / f"{config.prefix}.h"
         header.write_text(header_text)
-        cb = cross_build(header, config.prefix, leg, tmp)
+        gyro = config.estimator.kind != "differences"
+        cb = cross_build(header, config.prefix, leg, tmp, gyro)
         cpu = CortexM4(cb.elf)
         nx = len(model.states)
         from modelgen.linearization import equilibrium_values
@@ -237,7 +238,7 @@ def resource_report(model, config, header_text: str) -> dict:
             from modelgen.kinematics import FiveBarLeg
             th = FiveBarLeg(config.parameters["L1"], config.parameters["L2"]).inverse_numeric(x[0], x[1], x[2])
             est = cpu.zero(768, 64)
-            pin = cpu.write_floats(1024, [float(th[0]), float(th[1]), x[2]])
+            pin = cpu.write_floats(1024, [float(th[0]), float(th[1]), x[2], *([x[5]] if gyro else [])])
             cpu.call("emu_controller_step", est, pin, pout)  # first tick initialises the estimator
             calls["controller_step"] = instructions_per_call(cpu, "emu_controller_step", est, pin, pout)
             cycles["controller_step"] = cpu.cycles
@@ -467,12 +468,15 @@ class Firmware:
             uc.reg_write(r, v)
         return self.count, self.cycles, returned
 
-    def tick(self, counts, pitch: float) -> dict:
-        """One SysTick with the given encoder counts [leg][motor] and IMU pitch."""
+    def tick(self, counts, pitch: float, pitch_rate: float = 0.0) -> dict:
+        """One SysTick with the given encoder counts [leg][motor], IMU pitch and gyro rate (read
+        only by a header whose estimator uses the gyro)."""
         import struct
         uc = self.uc
         uc.mem_write(self.symbols["mailbox_encoder"], struct.pack("<4H", *np.ravel(counts).astype(int)))
         uc.mem_write(self.symbols["mailbox_pitch"], struct.pack("<f", pitch))
+        if "mailbox_pitch_rate" in self.symbols:  # linked only when the header reads the gyro
+            uc.mem_write(self.symbols["mailbox_pitch_rate"], struct.pack("<f", pitch_rate))
         kicks_before = sum(1 for a, v in self.writes if a == _IWDG_KR and v == 0xAAAA)
         n, cycles, returned = self.exception(15)
         torque = np.frombuffer(bytes(uc.mem_read(self.symbols["mailbox_torque"], 16)), "<f4").astype(float)

@@ -95,16 +95,32 @@ def estimator_sensors(base: Sensors, est) -> Sensors:
                                kalman_process_noise=tuple(est.process_noise))
 
 
-def kalman_for(model, cfg, report, sensors):
-    """The steady-state Kalman filter (design.estimator) for the design in ``report`` and these
-    sensors; without a gyro (noise density < 0) the measurements are (l, gamma - phi, phi)."""
-    from types import SimpleNamespace
+def kalman_for(model, cfg, report):
+    """The steady-state Kalman filter the header of ``cfg`` (kind = "kalman") runs, from the
+    build's sampled model and gains (report.json), not a second LQR design."""
+    from modelgen.design.estimator import header_filter
+    gains = report["K_discrete"] if cfg.gains == "discrete" else report["K"]
+    if cfg.apply_cap:
+        gains = report["reduced_gains"]["K_discrete" if cfg.gains == "discrete" else "K"]
+    return header_filter(model, cfg, np.array(report["Ad"]), np.array(report["Bd"]), np.array(gains))
 
-    from modelgen.design.estimator import kalman
-    # the build's sampled model and gains (report.json), not a second LQR design
-    d = SimpleNamespace(Ad=np.array(report["Ad"]), Bd=np.array(report["Bd"]), K_discrete=np.array(report["K_discrete"]))
-    gyro = sensors.gyro_noise_density if sensors.gyro_noise_density >= 0 else None
-    return kalman(model, cfg, d, sensors, gyro, sensors.kalman_process_noise)
+
+def controller_config(cfg, sensors: Sensors):
+    """``cfg`` with the [estimator] these sensors are read through, so that the simulated
+    firmware runs it from the header: the Kalman filter (kalman_process_noise) or the
+    complementary pitch filter (pitch_filter_tau > 0) with the sensors' gyro."""
+    from modelgen.config import Estimator
+    if sensors.kalman_process_noise is not None:
+        if sensors.gyro_noise_density < 0:
+            raise InputError("sensors: the header's Kalman filter reads the gyro: it needs gyro_noise_density >= 0")
+        est = Estimator("kalman", tuple(float(v) for v in sensors.kalman_process_noise), 0.0,
+                        float(sensors.gyro_noise_density), float(sensors.gyro_bias))
+    elif sensors.pitch_filter_tau > 0:
+        est = Estimator("gyro", None, float(sensors.pitch_filter_tau), float(sensors.gyro_noise_density),
+                        float(sensors.gyro_bias))
+    else:
+        return cfg
+    return cfg if cfg.estimator == est else dataclasses.replace(cfg, estimator=est)
 
 
 def paper_sensors(useful_bits: int = 9) -> Sensors:
@@ -163,14 +179,13 @@ class SimSettings:
 def _settings_layout(nq: int, nu: int):
     names = ["dt", "steps", "substeps", "settle_steps", "encoder_lsb", "encoder_noise_counts", "imu_noise",
              "imu_bias", "imu_drift", "velocity_filter_tau", "motor_limit", "mu", "strict_contact", "open_loop",
-             "v_c", "imu_tau", "gyro_noise", "gyro_bias", "pitch_filter_tau", "kf", "kf_ny", "kf_n"]
+             "v_c", "imu_tau", "gyro_noise", "gyro_bias", "pitch_filter_tau", "kf"]
     layout = [(n, i) for i, n in enumerate(names)]
     nx = 2 * nq
     k = len(names)
     # arrays: name, length
     na = nx + 1  # the Kalman filter's state: x, and the gyro's bias
-    for name, size in (("tol_q", nq), ("fall_q", nq), ("x_ss", nx), ("v_p", nx * nx), ("kf_ad", na * na),
-                       ("kf_bd", na * nu), ("kf_c", 4 * na), ("kf_l", na * 4), ("kf_p0", na * na)):
+    for name, size in (("tol_q", nq), ("fall_q", nq), ("x_ss", nx), ("v_p", nx * nx), ("kf_p0", na * na)):
         layout.append((name, k))
         k += size
     return layout, k
@@ -293,7 +308,11 @@ LANES = 8
 # -O3 and the host's vector width for the batched kernel (1.5x on the all-converging map);
 # ISO C99 with contraction off keeps every result bit for bit what -O2 without them gives.
 COMPILE_FLAGS = ("-std=c99", "-O3", "-ffp-contract=off", "-fPIC", "-shared", "-Wall", "-Wextra", "-Werror")
-NATIVE_FLAGS = ("-march=native",)
+# -mtune=generic: with -march=native alone, gcc 12 on an AMD EPYC (znver1 tuning) made the batched
+# kernel differ from the scalar loop in the last bit of the ground force (every operation is
+# IEEE, contraction is off; the cause was not found). Generic tuning keeps the instruction set
+# and restores bit-for-bit equality (tests/test_simulation.py checks it on every host).
+NATIVE_FLAGS = ("-march=native", "-mtune=generic")
 
 
 @functools.lru_cache(maxsize=None)
@@ -444,7 +463,7 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
     from modelgen.build import build_outputs
 
     settings.sensors.check()
-    cfg = ctrl_config
+    cfg = controller_config(ctrl_config, settings.sensors)
     if controller_gains == "reduced":
         if cfg.derivative_gain_cap is None:
             raise InputError(f"{cfg.source}: reduced gains need 'lqr.derivative_gain_cap'")
@@ -456,7 +475,9 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
                                or [u.name for u in plant.inputs] != [u.name for u in model.inputs]):
         raise InputError(f"plant model {plant.name} and controller model {model.name} differ in states or inputs")
     true = plant_values(model, plant, cfg.parameters, plant_parameters)
+    from modelgen.config import Estimator
     plant_cfg = dataclasses.replace(cfg, scalar="double", prefix=PLANT_PREFIX, parameters=true, apply_cap=False,
+                                    estimator=Estimator(),
                                     u_min=np.full(len(model.inputs), -1e300), u_max=np.full(len(model.inputs), 1e300))
     from modelgen.codegen import c_header
     # The plant header needs no gains; its equilibrium is the nominal one (what "converged" means).
@@ -476,7 +497,7 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
     sim_c = env.get_template("sim.c.j2").render(
         version=__version__, plant=PLANT_PREFIX, ctrl=cfg.prefix, ctrl_scalar=cfg.scalar, nx=nx, nq=nq, nu=nu,
         settings=s_layout, metrics=m_layout, n_metrics=n_metrics, n_trace=len(trace_names), leg=leg, grf=grf,
-        lanes=LANES)
+        lanes=LANES, kalman=cfg.estimator.kind == "kalman", pitch_filter=cfg.estimator.kind == "gyro")
     tol_q, fall_q = settings.criteria(model, cfg)
     dt = cfg.dt
     steps = int(round(settings.t_final / dt))
@@ -495,15 +516,13 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
     cert = certificate(plant, cfg, report, true)
     values["v_c"] = -1.0 if settings.open_loop else cert.level
     arrays = {"tol_q": tol_q, "fall_q": fall_q, "x_ss": cert.x_ss, "v_p": cert.P.ravel()}
-    values["kf"] = values["kf_ny"] = values["kf_n"] = 0.0
+    values["kf"] = 0.0
     if sen.kalman_process_noise is not None:
-        kf = kalman_for(model, cfg, report, sen)
-        ny, na = kf.C.shape
-        values["kf"], values["kf_ny"], values["kf_n"] = 1.0, float(ny), float(na)
-        pad = lambda a, shape: np.pad(a, [(0, shape[0] - a.shape[0]), (0, shape[1] - a.shape[1])])
-        arrays.update(kf_ad=pad(kf.Ad, (nx + 1, nx + 1)), kf_bd=pad(kf.Bd, (nx + 1, nu)), kf_c=pad(kf.C, (4, nx + 1)),
-                      kf_l=pad(kf.L, (nx + 1, 4)),
-                      kf_p0=pad(np.linalg.cholesky(kf.P_post + 1e-18 * np.eye(na)), (nx + 1, nx + 1)))
+        # the header runs the filter; the simulator draws its start from the filter's stationary error
+        kf = kalman_for(model, cfg, report)
+        na = kf.Ad.shape[0]
+        values["kf"] = 1.0
+        arrays["kf_p0"] = np.linalg.cholesky(kf.P_post + 1e-18 * np.eye(na))
     vec = np.zeros(n_settings)
     for name, idx in s_layout:
         if name in arrays:

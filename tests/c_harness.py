@@ -35,6 +35,9 @@ def wrapper_source(header: Path, prefix: str, functions: list[str]) -> str:
         "estimator_reset": ("void w_estimator_reset(void *est)", f"{prefix}_estimator_reset(({prefix}_estimator *)est);"),
         "controller_step_leg": (f"int w_controller_step(void *est, const {r} *m, {r} *out)",
                                 f"return {prefix}_controller_step(({prefix}_estimator *)est, m[0], m[1], m[2], out);"),
+        "controller_step_gyro": (f"int w_controller_step(void *est, const {r} *m, {r} *out)",
+                                 f"return {prefix}_controller_step(({prefix}_estimator *)est, m[0], m[1], m[2], m[3], "
+                                 "out);"),
         "controller_step": (f"int w_controller_step(void *est, const {r} *m, {r} *out)",
                             f"return {prefix}_controller_step(({prefix}_estimator *)est, m, out);"),
         "encoder_angle": (f"int w_encoder_angle(unsigned int count, int k, {r} *angle)",

@@ -135,10 +135,10 @@ def test_reduced_gains_report(tmp_path):
     assert rg["stable"] == bool(np.all(eig.real < 0))
 
 
-def test_estimator_in_report_and_flagged_as_not_in_the_header(tmp_path):
+def test_kalman_filter_in_report_and_header(tmp_path):
     """A config with a Kalman filter: report.json carries its gain and separation eigenvalues
-    (the estimator's and the controller's, both inside the unit circle), and the header and the
-    build's summary say the filter is not in the C."""
+    (the estimator's and the controller's, both inside the unit circle); the header's controller
+    step runs that filter and takes the gyro's rate."""
     import json
     import subprocess
     import sys
@@ -152,9 +152,9 @@ def test_estimator_in_report_and_flagged_as_not_in_the_header(tmp_path):
     r = subprocess.run([sys.executable, "-m", "modelgen.cli", "build", str(cfg), "--out", str(tmp_path / "o")],
                        capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stderr
-    assert "estimator: kalman" in r.stdout and "NOT in the header" in r.stdout
+    assert "estimator: kalman" in r.stdout and "in the header's controller step" in r.stdout
     est = json.loads((tmp_path / "o" / "report.json").read_text())["estimator"]
-    assert est["in_header"] is False and est["process_noise"] == [1.0, 2.0, 3.0]
+    assert est["in_header"] is True and est["process_noise"] == [1.0, 2.0, 3.0]
     L = np.array(est["L"])
     assert L.shape == (7, 4)  # 6 states and the gyro's bias; l, gamma - phi, phi, phi' + bias
     for key in ("eig_estimator", "eig_controller"):
@@ -163,4 +163,15 @@ def test_estimator_in_report_and_flagged_as_not_in_the_header(tmp_path):
     assert est["separation_spectral_radius"] == pytest.approx(
         max(np.hypot(*e) for e in est["eig_estimator"] + est["eig_controller"]), rel=1e-9)
     header = (tmp_path / "o" / "minitaur.h").read_text()
-    assert 'kind = "kalman" is NOT in this header' in header
+    assert "#define MINITAUR_HAS_GYRO 1" in header and "minitaur_real gyro, minitaur_real motor_tau[2])" in header
+
+    def matrix(name):
+        import re
+        block = re.search(rf"minitaur_kf_{name}\[\d+\]\[\d+\] = \{{(.*?)\n\}};", header, re.S).group(1)
+        return np.array([[float(v.rstrip("f")) for v in row.split(",")] for row in re.findall(r"\{ (.*?) \}", block)])
+    # the header's filter is report.json's, and its error dynamics (I - L C) Ad have the reported
+    # eigenvalues (recomputed from the header's own numbers)
+    Lh, C, Ad = matrix("L"), matrix("C"), matrix("Ad")
+    assert np.allclose(Lh, L, rtol=1e-6, atol=0)
+    eig = np.linalg.eigvals((np.eye(7) - Lh @ C) @ Ad)
+    assert np.allclose(sorted(np.abs(eig)), sorted(np.hypot(*e) for e in est["eig_estimator"]), rtol=0, atol=1e-6)

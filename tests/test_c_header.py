@@ -23,6 +23,15 @@ CASES = {
     "acrobot": (None, ROOT / "examples" / "acrobot.toml"),
     "cartpole": (ROOT / "examples" / "cartpole.py", ROOT / "examples" / "cartpole.toml"),
 }
+# The same model with the other [estimator] kinds: their controller step reads the gyro. Their
+# dynamics functions are minitaur's (measured under CASES); the step, the compile flags and the
+# self-test are checked for them too (STEP_CASES).
+GYRO_TABLE = '\n[estimator]\nkind = "gyro"\npitch_filter_tau = 1.0\n'
+ESTIMATOR_CASES = {
+    "minitaur_gyro": (None, ROOT / "examples" / "minitaur.toml", GYRO_TABLE),
+    "minitaur_robust": (None, ROOT / "examples" / "minitaur_robust.toml"),
+}
+STEP_CASES = {**CASES, **ESTIMATOR_CASES}
 N_SAMPLES = 1000
 # Agreement bounds, relative to the size of the summed terms (see _close). Each float bound is
 # at most 10x the largest error measured over 10^4 states and the three models
@@ -31,16 +40,17 @@ TOL = {"double": SELF_TEST_BOUND["double"], "float": SELF_TEST_BOUND["float"]}
 
 
 def load_case(name, scalar):
-    model_file, cfg = CASES[name]
-    model = models.load_file(model_file) if model_file else models.get(name)
-    config = load(model, read_text(cfg), str(cfg)).with_scalar(scalar)
+    model_file, cfg, *extra = STEP_CASES[name]
+    text = read_text(cfg) + "".join(extra)
+    model = models.load_file(model_file) if model_file else models.get(name.split("_")[0])
+    config = load(model, text, str(cfg)).with_scalar(scalar)
     return model, config
 
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
     out = {}
-    for name in CASES:
+    for name in STEP_CASES:
         for scalar in ("float", "double"):
             model, config = load_case(name, scalar)
             files, report = build_outputs(model, config)
@@ -53,7 +63,8 @@ def built(tmp_path_factory):
 
 def functions_of(model, config=None):
     f = ["forward_dynamics", "lqr_control", "energy", "self_test", "estimator", "estimator_reset"]
-    f.append("controller_step_leg" if model.extras.get("leg") else "controller_step")
+    gyro = config is not None and config.estimator.kind != "differences"
+    f.append(("controller_step_gyro" if gyro else "controller_step_leg") if model.extras.get("leg") else "controller_step")
     if model.com is not None:
         f.append("ground_reaction_force")
     if model.extras.get("leg"):
@@ -70,7 +81,7 @@ FLAG_SETS = [["-std=c99"], ["-std=gnu99"], ["-std=c99", "-ffp-contract=fast", "-
 
 @pytest.mark.parametrize("compiler", ["gcc", "clang"])
 @pytest.mark.parametrize("scalar", ["float", "double"])
-@pytest.mark.parametrize("name", list(CASES))
+@pytest.mark.parametrize("name", list(STEP_CASES))
 def test_compiles_warning_free_and_self_test_passes(built, name, scalar, compiler, tmp_path):
     """Strict warnings under every stated flag set, and the self-test passes in each build
     (with FMA contraction on, too: -march=native has FMA here)."""
@@ -92,7 +103,7 @@ def test_compiles_warning_free_and_self_test_passes(built, name, scalar, compile
 
 
 @pytest.mark.parametrize("scalar", ["float", "double"])
-@pytest.mark.parametrize("name", list(CASES))
+@pytest.mark.parametrize("name", list(STEP_CASES))
 def test_compiles_as_cplusplus(built, name, scalar, tmp_path):
     """g++ and clang++, C++11 and C++17, -Wall -Wextra -Werror. (The functions are static
     inline, so C++ gives them internal linkage; the extern "C" block keeps the typedefs and any
@@ -126,7 +137,7 @@ def test_fast_math_is_refused(built, tmp_path):
 
 
 @pytest.mark.parametrize("scalar", ["float", "double"])
-@pytest.mark.parametrize("name", list(CASES))
+@pytest.mark.parametrize("name", list(STEP_CASES))
 def test_header_is_self_contained_c99(built, name, scalar):
     text = built[name, scalar][2].read_text()
     assert set(re.findall(r"#include\s*<([^>]+)>", text)) <= {"math.h", "stdint.h"}
@@ -187,9 +198,17 @@ N_MEASURE = 10_000
 BOUNDS = {
     # measured: 2.8e-6, 2.9e-7, 1.1e-5 (minitaur), 1.6e-7 (cartpole)
     "float": {"forward_dynamics": 1e-5, "energy": 1e-6, "ground_reaction_force": 5e-5, "lqr_control": 5e-7},
-    # measured: 6.7e-15, 6.7e-16, 2.0e-14, 3.4e-16
-    "double": {"forward_dynamics": 5e-14, "energy": 5e-15, "ground_reaction_force": 1e-13, "lqr_control": 2e-15},
+    # measured: 6.7e-15, 6.7e-16, 2.0e-14; lqr_control: see A_PRIORI
+    "double": {"forward_dynamics": 5e-14, "energy": 5e-15, "ground_reaction_force": 1e-13,
+               "lqr_control": 2 * 7 * 2.0**-53 / (1 - 7 * 2.0**-53)},
 }
+# Bounds from rounding analysis, not from a measurement: the double LQR law is one dot product
+# of at most 7 terms (minitaur), and the reference's numpy/BLAS dot rounds differently per host
+# and version (measured 3.4e-16 in an earlier environment, 6.1e-18 with numpy 2.4.6 and
+# scipy-openblas 0.3.31, on the same law and the same C). The
+# bound is both sums' a-priori error, 2 gamma_7 = 2 * 7u / (1 - 7u), u = 2^-53, relative to the
+# sum of |terms|; the measured error must stay below it.
+A_PRIORI = {("double", "lqr_control")}
 
 
 def measure_errors(model, config, report, header, tmp_path, n_samples=N_MEASURE, seed=7):
@@ -236,6 +255,8 @@ def measure_errors(model, config, report, header, tmp_path, n_samples=N_MEASURE,
 def measured(built, tmp_path_factory):
     out = {}
     for key, (model, config, header, report) in built.items():
+        if key[0] not in CASES:
+            continue
         out[key] = measure_errors(model, config, report, header, tmp_path_factory.mktemp("m"))
     return out
 
@@ -256,7 +277,10 @@ def test_error_bounds_are_measured(measured, scalar):
     for func, bound in BOUNDS[scalar].items():
         worst = max(errs[func] for (name, sc), (errs, _) in measured.items() if sc == scalar and func in errs)
         print(f"{scalar} {func}: max error {worst:.3g} over {N_MEASURE} states x models, bound {bound:g}")
-        assert worst <= bound <= 10 * worst, (func, worst, bound)
+        if (scalar, func) in A_PRIORI:
+            assert worst <= bound, (func, worst, bound)
+        else:
+            assert worst <= bound <= 10 * worst, (func, worst, bound)
     assert SELF_TEST_BOUND[scalar] == BOUNDS[scalar]["forward_dynamics"]
 
 

@@ -59,7 +59,8 @@ def test_search_refuses_non_diagonal_weights(minitaur):
 
 def test_robust_example_builds_with_its_estimator_reported(minitaur, tmp_path):
     """examples/minitaur_robust.toml (the designs study's best, checked in): loads, builds, its
-    Kalman filter designed into the report (stable separation eigenvalues), flagged as not in C."""
+    Kalman filter designed into the report (stable separation eigenvalues) and into the header's
+    controller step, which reads the gyro."""
     from modelgen import ROOT
     from modelgen.build import build_outputs
     model, _ = minitaur
@@ -67,8 +68,8 @@ def test_robust_example_builds_with_its_estimator_reported(minitaur, tmp_path):
     assert c.estimator.kind == "kalman"
     files, report = build_outputs(model, c)
     est = report["estimator"]
-    assert est["in_header"] is False and est["separation_spectral_radius"] < 1
-    assert 'kind = "kalman" is NOT in this header' in files["minitaur.h"]
+    assert est["in_header"] is True and est["separation_spectral_radius"] < 1
+    assert "#define MINITAUR_HAS_GYRO 1" in files["minitaur.h"] and "minitaur_kalman_correct(est->xhat, y);" in files["minitaur.h"]
 
 
 def test_estimator_refused_for_a_model_without_the_stance_sensors():

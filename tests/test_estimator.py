@@ -83,7 +83,10 @@ def test_lqg_estimate_error_matches_its_predicted_covariance(minitaur):
     base = dataclasses.replace(Sensors(), imu_noise_rms=0.0723)
     sen = dataclasses.replace(gyro_sensors(base, 0.0), kalman_process_noise=(3.0, 3.0, 3.0))
     prog = program(model, cfg, settings=SimSettings(t_final=1.05, sensors=sen))
-    kf = kalman(model, cfg, d, sen, sen.gyro_noise_density, sen.kalman_process_noise)
+    # the filter the header runs (designed for the paper's sensors, here run on these)
+    from modelgen.design.estimator import header_filter
+    from modelgen.simulation import controller_config
+    kf = header_filter(model, controller_config(cfg, sen), d.Ad, d.Bd, d.K_discrete)
     F = (np.eye(len(kf.Ad)) - kf.L @ kf.C) @ kf.Ad
     V = np.diag([0.0, 0.0, sen.imu_noise_rms ** 2, sen.gyro_noise_density ** 2 / cfg.dt])
     S = kf.P_post.copy()

@@ -10,13 +10,13 @@ import pytest
 from modelgen.build import build_outputs
 from modelgen.codegen.reference import S, ControllerStep, StepDesign, motor_map
 from c_harness import CLib, compile_library
-from test_c_header import CASES, functions_of, load_case
+from test_c_header import STEP_CASES, functions_of, load_case
 
-# Controller-step agreement with the double reference, relative to output_scale plus the
-# difference quotient's condition |K_v| rate |q| (the rate estimate differences float angles).
-# At most 10x the largest error measured over >= 10^4 ticks (test_step_bound_is_measured).
-# measured (max over models): float 1.04e-8 (minitaur), double 5.6e-18 (cartpole)
-STEP_BOUND = {"float": 5e-8, "double": 1e-17}
+# Controller-step agreement with the double reference, relative to step_scale (output_scale plus
+# the estimator's condition). At most 10x the largest error measured over >= 10^4 ticks
+# (test_step_bound_is_measured). Measured (max over models): float 5.3e-8 (minitaur_robust, the
+# Kalman filter's recursion; rates by differences 2.2e-8), double 7.9e-17 (minitaur_robust).
+STEP_BOUND = {"float": 1e-7, "double": 1e-16}
 N_SEQUENCES, N_TICKS = 500, 20
 
 
@@ -34,17 +34,19 @@ def _build(name, scalar, tmp_path, edit=None):
     return model, config, report, lib, design
 
 
-@pytest.fixture(scope="module", params=[(n, s) for n in CASES for s in ("float", "double")],
+@pytest.fixture(scope="module", params=[(n, s) for n in STEP_CASES for s in ("float", "double")],
                 ids=lambda p: f"{p[0]}-{p[1]}")
 def case(request, tmp_path_factory):
     return _build(*request.param, tmp_path_factory.mktemp("fault"))
 
 
 def measurement(design, x, scalar):
+    """The step's measured inputs at state x: motor angles and pitch (and the gyro's rate, phi'),
+    or the coordinates."""
     n = design.n
     if design.leg is not None:
         th = np.ravel(design.leg.inverse_numeric(x[0], x[1], x[2]))
-        m = np.array([th[0], th[1], *x[2:n]])
+        m = np.array([th[0], th[1], *x[2:n], *([x[n + 2]] if design.gyro else [])])
     else:
         m = np.array(x[:n], float)
     return m.astype(np.float32).astype(float) if scalar == "float" else m
@@ -52,13 +54,21 @@ def measurement(design, x, scalar):
 
 def step_scale(design, ref):
     """Size of the summed terms behind the command (output_scale) plus the condition of the
-    rate estimate, |K_v| rate |q|: each difference of two rounded angles is amplified by rate."""
+    estimator: for rates by differences |K_v| rate |q| (each difference of two rounded angles
+    is amplified by rate); for the Kalman filter |K| |L| |y|, y the absolute terms whose
+    differences from upright the corrector weighs."""
     x = ref.last_x
     if x is None:
         return 0.0
     n = design.n
     s_u = np.abs(design.u_eq) + np.abs(design.K) @ (np.abs(x) + np.abs(design.x_eq))
-    s_u = s_u + np.abs(design.K[:, n:]) @ (design.rate * np.abs(x[:n]))
+    if design.kf is None:
+        s_u = s_u + np.abs(design.K[:, n:]) @ (design.rate * np.abs(x[:n]))
+    else:
+        e = np.abs(design.x_eq)
+        y = np.array([abs(x[0]) + e[0], abs(x[1]) + abs(x[2]) + abs(design.x_eq[1] - design.x_eq[2]), abs(x[2]) + e[2],
+                      abs(x[n + 2])])
+        s_u = s_u + np.abs(design.K) @ (np.abs(design.kf.L[: 2 * n]) @ y)
     if design.leg is not None:
         s_u = np.abs(motor_map(design, x[0])) @ s_u
     return float(np.max(s_u))
@@ -123,7 +133,7 @@ def test_step_agrees_with_reference_unclamped_and_saturated(case):
             ref, est = ControllerStep(d), lib.new_estimator()
             for k in range(N_TICKS):
                 q = x0[: d.n] + v0 * k / config.rate_hz
-                m = measurement(d, np.r_[q, np.zeros(d.n)], scalar)
+                m = measurement(d, np.r_[q, v0], scalar)
                 want, st_ref = ref.step(m)
                 got, st = lib.controller_step(est, m, len(d.safe_output))
                 assert np.all(np.isfinite(got))
@@ -143,7 +153,7 @@ def test_step_bound_is_measured(tmp_path):
     error measured."""
     for scalar in ("float", "double"):
         worst = 0.0
-        for name in CASES:
+        for name in STEP_CASES:
             (tmp_path / f"{name}_{scalar}").mkdir()
             _, config, report, lib, d = _build(name, scalar, tmp_path / f"{name}_{scalar}")
             rng = np.random.default_rng(9)
@@ -152,7 +162,7 @@ def test_step_bound_is_measured(tmp_path):
                 v0 = x0[d.n:] - d.x_eq[d.n:]
                 ref, est = ControllerStep(d), lib.new_estimator()
                 for k in range(N_TICKS):
-                    m = measurement(d, np.r_[x0[: d.n] + v0 * k / config.rate_hz, np.zeros(d.n)], scalar)
+                    m = measurement(d, np.r_[x0[: d.n] + v0 * k / config.rate_hz, v0], scalar)
                     want, _ = ref.step(m)
                     got, _ = lib.controller_step(est, m, len(d.safe_output))
                     w = max(w, rel_err(got, want, d, ref))
@@ -166,16 +176,22 @@ def test_nonfinite_held_then_safe_then_reseeded(case, bad):
     model, config, report, lib, d = case
     scalar = config.scalar
     good = nominal(d, scalar)
-    for i in range(d.n):
+    for i in range(len(good[0])):  # each measured input, the gyro's too
         est = lib.new_estimator()
         (ok_out, ok_st), = run(lib, d, good[:1], est)[0]
         assert ok_st == S.ESTIMATOR_RESET
         m = good[0].copy()
         m[i] = float(bad)
         outs, _ = run(lib, d, [m] * (d.hold_ticks + 2), est)
+        ref = ControllerStep(d)
+        ref.step(good[0])
         for k, (out, st) in enumerate(outs):
             assert np.all(np.isfinite(out))
-            if k < d.hold_ticks:  # held: the command of the last good state
+            want, st_ref = ref.step(m)
+            if k < d.hold_ticks and d.kf is not None:  # held: the filter's prediction
+                assert st == st_ref == S.INPUT_NONFINITE and rel_err(out, want, d, ref) <= STEP_BOUND[scalar], (k, st)
+                assert not np.array_equal(out, ok_out)  # the prediction moves on
+            elif k < d.hold_ticks:  # held: the command of the last good state
                 assert st == S.INPUT_NONFINITE and np.array_equal(out, ok_out), (k, st, out, ok_out)
             else:
                 assert st == S.INPUT_NONFINITE | S.SAFE_OUTPUT and np.array_equal(out, d.safe_output), (k, st)
@@ -190,14 +206,15 @@ def test_extreme_finite_values(case, which):
     scalar = config.scalar
     good = nominal(d, scalar)
     value = {"max": big(scalar), "-max": -big(scalar), "subnormal": tiny(scalar)}[which]
-    for i in range(d.n):
+    for i in range(len(good[0])):
         m = good[0].copy()
         m[i] = value
         outs, _ = run(lib, d, good[:3] + [m] + good[:3])
         for out, st in outs:
             assert np.all(np.isfinite(out)) and np.all(np.abs(out) <= np.max(np.abs(np.r_[d.u_min, d.u_max])) + 1e-9)
         st = outs[3][1]
-        if abs(value - good[0][i]) > d.max_step[i]:
+        glitch = abs(value - good[0][i]) > d.max_step[i] if i < d.n else abs(value) > d.gyro_max
+        if glitch:
             assert st & (S.GLITCH_REJECTED | S.OUT_OF_REACH) and not st & S.SAFE_OUTPUT, st
             assert outs[4][1] & S.SAFE_OUTPUT == 0 and outs[4][1] & S.GLITCH_REJECTED == 0  # recovered next tick
         else:
@@ -332,6 +349,22 @@ def test_large_glitch_rejected_and_next_tick_clean(case):
     glitched[8][0] += 3 * d.max_step[0]  # large, but inside the reach (a leg checks that first)
     clean, _ = run(lib, d, good)
     dirty, _ = run(lib, d, glitched)
+    if d.kf is not None:
+        # the Kalman filter predicts through the rejected tick and misses one correction: a trace
+        # that decays (measured: at most 5.3e-4 N m, 8.2e-7 N m 190 ticks later)
+        good = nominal(d, config.scalar, ticks=200)
+        glitched = [m.copy() for m in good]
+        glitched[8][0] += 3 * d.max_step[0]
+        clean, _ = run(lib, d, good)
+        dirty, _ = run(lib, d, glitched)
+        ref = ControllerStep(d)
+        for k, m in enumerate(glitched[:9]):
+            want, st_ref = ref.step(m)
+        assert dirty[8][1] == st_ref == S.GLITCH_REJECTED and rel_err(dirty[8][0], want, d, ref) <= STEP_BOUND[config.scalar]
+        dev = [np.max(np.abs(a[0] - b[0])) for a, b in zip(clean, dirty)]
+        assert [b[1] for b in dirty[9:]] == [a[1] for a in clean[9:]]
+        assert 0 < max(dev[9:]) <= 1e-3 * d.motor_limit and dev[-1] <= 1e-5, (max(dev[9:]), dev[-1])
+        return
     assert dirty[8][1] == S.GLITCH_REJECTED and np.array_equal(dirty[8][0], clean[7][0])
     for a, b in zip(clean[9:], dirty[9:]):  # the held tick leaves no trace: same state, same rates
         assert b[1] == a[1] and np.allclose(a[0], b[0], rtol=0, atol=1e-6 * np.max(np.abs(a[0]) + 1))
@@ -409,7 +442,7 @@ def test_step_comparison_has_power(tmp_path, mutation):
         v0 = x0[d.n:] - d.x_eq[d.n:]
         ref, est = ControllerStep(d), lib.new_estimator()
         for k in range(N_TICKS):
-            m = measurement(d, np.r_[x0[: d.n] + v0 * k / config.rate_hz, np.zeros(d.n)], "float")
+            m = measurement(d, np.r_[x0[: d.n] + v0 * k / config.rate_hz, v0], "float")
             want, _ = ref.step(m)
             got, _ = lib.controller_step(est, m, 2)
             worst = max(worst, rel_err(got, want, d, ref))

@@ -7,7 +7,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from modelgen import models
+from modelgen import EXAMPLES, models
 from modelgen.build import build_outputs
 from modelgen.codegen.reference import S, ControllerStep, StepDesign
 from modelgen.config import builtin, load
@@ -23,10 +23,14 @@ EXPECTED = {200: S.INPUT_NONFINITE, 202: S.INPUT_NONFINITE, 203: 0, 300: S.GLITC
             407: S.INPUT_NONFINITE | S.SAFE_OUTPUT, 408: S.ESTIMATOR_RESET, 409: 0, 500: S.INPUT_NONFINITE,
             600: S.INPUT_NONFINITE, 900: S.GLITCH_REJECTED, 950: S.GLITCH_REJECTED, 1025: 0,
             1100: S.OUT_OF_REACH, 1101: S.OUT_OF_REACH, 1102: 0}
+# and for a header that reads the gyro: its faults (phi's max_rate, 34.9 rad/s, bounds the rate)
+EXPECTED_GYRO = {800: S.INPUT_NONFINITE, 801: 0, 850: S.GLITCH_REJECTED, 851: 0}
 
 
-def _header(tmp_path, edit=None):
+def _header(tmp_path, edit=None, config_file=None):
     model, cfg = models.get("minitaur"), builtin("minitaur")
+    if config_file is not None:
+        cfg = load(model, config_file.read_text(), str(config_file))
     if edit is not None:
         cfg = load(model, edit(cfg.text), cfg.source)
     files, report = build_outputs(model, cfg)
@@ -36,13 +40,15 @@ def _header(tmp_path, edit=None):
     return model, cfg, report, gen
 
 
-@pytest.fixture(scope="module")
-def firmware(tmp_path_factory):
+@pytest.fixture(scope="module", params=[None, "minitaur_robust.toml"], ids=["default", "robust"])
+def firmware(request, tmp_path_factory):
+    """The example firmware on the built-in design, and on examples/minitaur_robust.toml (the
+    Kalman filter reading the gyro)."""
     missing = toolchain_missing()
     if missing:
         pytest.fail(missing + " (tools/apt-packages.txt lists them)")
     tmp = tmp_path_factory.mktemp("image")
-    model, cfg, report, gen = _header(tmp)
+    model, cfg, report, gen = _header(tmp, config_file=None if request.param is None else EXAMPLES / request.param)
     elf = build_example_firmware(gen, tmp / "build")
     return model, cfg, report, elf
 
@@ -78,7 +84,8 @@ def stream(cfg, report):
     200-202 IMU NaN (held), 300 a 1000-count glitch on one encoder (rejected), 400-407 IMU NaN
     (beyond the 5-tick hold: safe output, then re-seed), 500 an invalid count (> 4095), 600 IMU
     +inf, 700 a one-count glitch, 900 IMU FLT_MAX, 950 IMU subnormal, 1000-1049 the IMU stuck
-    at one value, 1100-1101 motor 1 reading motor 2's counts (out of reach)."""
+    at one value, 1100-1101 motor 1 reading motor 2's counts (out of reach). The gyro reads phi'
+    (float), NaN at 800 and 40 rad/s (beyond its range) at 850."""
     from modelgen.kinematics import FiveBarLeg
     leg = FiveBarLeg(cfg.parameters["L1"], cfg.parameters["L2"])
     x_eq = np.array(report["equilibrium"]["x_eq"])
@@ -88,6 +95,8 @@ def stream(cfg, report):
         l = x_eq[0] + 2e-4 * np.sin(2 * np.pi * 1.0 * t)
         gamma = 3e-4 * np.sin(2 * np.pi * 2.0 * t)
         phi = x_eq[2] + 2e-4 * np.sin(2 * np.pi * 3.0 * t)
+        rate = float(F32(2e-4 * 2 * np.pi * 3.0 * np.cos(2 * np.pi * 3.0 * t)))
+        rate = float("nan") if k == 800 else 40.0 if k == 850 else rate
         th = np.ravel(leg.inverse_numeric(l, gamma, phi))
         c = [counts_for(cfg, th[0], 0), counts_for(cfg, th[1], 1)]   # [motor][leg]
         pitch = float(F32(phi))
@@ -109,7 +118,7 @@ def stream(cfg, report):
             pitch = ticks[999][1]
         elif k in (1100, 1101):
             c[0] = list(c[1])
-        ticks.append((c, pitch))
+        ticks.append((c, pitch, rate))
     return ticks
 
 
@@ -142,11 +151,12 @@ def test_1200_ticks_with_faults_match_the_host_reference(firmware):
                                report["equilibrium"]["u_eq"])
     ref = ControllerStep(d)
     seen, cycles, unclamped = 0, [], 0
-    for k, (c, pitch) in enumerate(stream(cfg, report)):
+    expected = {**EXPECTED, **(EXPECTED_GYRO if d.gyro else {})}
+    for k, (c, pitch, rate) in enumerate(stream(cfg, report)):
         counts = [[c[0][leg], c[1][leg]] for leg in range(cfg.legs)]
-        r = fw.tick(counts, pitch)
+        r = fw.tick(counts, pitch, rate)
         assert r["returned"] and r["kicked"] and r["ticks"] == k + 1
-        m = [firmware_angle(cfg, c[0], 0), firmware_angle(cfg, c[1], 1), float(F32(pitch))]
+        m = [firmware_angle(cfg, c[0], 0), firmware_angle(cfg, c[1], 1), float(F32(pitch)), *([rate] if d.gyro else [])]
         want, st_ref = ref.step(m)
         got = r["torque"]
         assert np.all(np.isfinite(got)) and np.array_equal(got[0], got[1])  # both legs the same command
@@ -154,8 +164,8 @@ def test_1200_ticks_with_faults_match_the_host_reference(firmware):
         assert rel_err(got[0], want, d, ref) <= STEP_BOUND["float"], (k, got[0], want)
         seen |= st_ref
         unclamped += not st_ref & S.SATURATED
-        if k in EXPECTED:
-            assert r["status"] & ~S.SATURATED == EXPECTED[k], (k, r["status"])
+        if k in expected:
+            assert r["status"] & ~S.SATURATED == expected[k], (k, r["status"])
         if st_ref & S.SAFE_OUTPUT:
             assert np.all(got == 0)
         cycles.append(r["cycles"])
@@ -170,7 +180,7 @@ def test_fault_handler_turns_the_motors_off_and_starves_the_watchdog(firmware):
     model, cfg, report, elf = firmware
     fw = Firmware(elf)
     fw.boot()
-    c, pitch = stream(cfg, report)[0]
+    c, pitch, _ = stream(cfg, report)[0]
     for _ in range(3):
         r = fw.tick([[c[0][leg], c[1][leg]] for leg in range(cfg.legs)], pitch + 0.01)
     assert np.any(r["torque"] != 0)

@@ -10,6 +10,9 @@
 
 uint16_t board_encoder_count(int leg, int motor);   /* raw count, AS5145B: 12 bits */
 float board_imu_pitch(void);                        /* body pitch phi (rad); NaN if the IMU has no fresh sample */
+float board_imu_pitch_rate(void);                   /* the gyro's pitch rate phi' (rad/s), bias calibrated at
+                                                       standstill; NaN if no fresh sample (read when the
+                                                       header's estimator uses the gyro: MINITAUR_HAS_GYRO) */
 void board_set_motor_torque(int leg, int motor, float tau);
 void board_motors_off(void);                        /* zero torque on every motor, safe from a fault handler */
 

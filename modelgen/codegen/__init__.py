@@ -24,8 +24,9 @@ from modelgen.model import Model, ddot, time_derivative
 # The header's compile-time ABI: signatures, status bits and estimator layout. 2: the fault
 # contract (status bits, estimator with gate and hold, int-returning lqr_control/forward_dynamics).
 # 3: forward_dynamics and the ground-force functions take restrict-qualified pointers (outputs
-# must not overlap inputs).
-ABI_VERSION = 3
+# must not overlap inputs). 4: the estimator may read the rate gyro (<PREFIX>_HAS_GYRO: the leg
+# controller step takes its rate after phi) and run a Kalman filter (its state in the estimator).
+ABI_VERSION = 4
 
 
 def model_hash(model: Model) -> str:
@@ -223,12 +224,16 @@ def function_name(f: CFunction) -> str:
     return f.signature.split("(")[0].split(" ")[-1]
 
 
-def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq, lanes: int = 0) -> tuple[str, dict]:
+def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq, lanes: int = 0, kalman=None) -> tuple[str, dict]:
     """The dependency-free C99 header for ``model`` with the chosen gains, and the
     operation counts of each generated function {name: {op: count}}. ``lanes`` > 0 (a double
     header for the simulator) adds ``<prefix>_forward_dynamics_lanes``: the same forward
     dynamics over a batch of that many states in structure-of-arrays layout, branch-free so
-    that the compiler vectorises across the batch, bit for bit equal to the scalar function."""
+    that the compiler vectorises across the batch, bit for bit equal to the scalar function.
+    ``kalman``: the filter of a config with [estimator] kind = "kalman" (design.estimator.header_filter)."""
+    est = config.estimator
+    if (est.kind == "kalman") != (kalman is not None):
+        raise ValueError("c_header: a Kalman filter goes with [estimator] kind = 'kalman' and only with it")
     values = {model.symbol(k): v for k, v in config.parameters.items()}
     real = f"{config.prefix}_real"
     n, nu = len(model.coordinates), len(model.inputs)
@@ -332,8 +337,24 @@ def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq, lanes: int = 0
         hold_ticks=safety.hold_ticks, safe_out=[lit(v) for v in safety.safe_output],
         slew_step=[lit(v * config.dt) for v in safety.slew_rate] if safety.slew_rate is not None else None,
         slew_text=fmt(safety.slew_rate) if safety.slew_rate is not None else "",
-        self_test=self_test_source(model, config, gains, x_eq, u_eq), **leg_doc)
+        self_test=self_test_source(model, config, gains, x_eq, u_eq, kalman), **leg_doc, **_estimator_context(config, kalman, lit, safety))
     return text, {function_name(f): {k: v for k, v in sorted(f.ops.items()) if v} for f in funcs + leg}
+
+
+def _estimator_context(config, kalman, lit, safety) -> dict:
+    est = config.estimator
+    gyro = est.kind != "differences"
+    out = dict(gyro=gyro, kalman=kalman is not None,  # the gyro reads phi': phi's max_rate bounds it
+               gyro_max=lit(safety.max_rate[2]) if gyro and safety.max_rate is not None else "")
+    if est.kind == "gyro":
+        b = est.pitch_filter_tau / (est.pitch_filter_tau + config.dt)
+        out.update(pitch_b=lit(b), pitch_1mb=lit(1 - b))
+    if kalman is not None:
+        rows = lambda a: [[lit(v) for v in row] for row in np.asarray(a, float)]
+        out.update(kf_n=kalman.Ad.shape[0], kf_ny=kalman.C.shape[0], kf_Ad=rows(kalman.Ad), kf_Bd=rows(kalman.Bd),
+                   kf_C=rows(kalman.C), kf_L=rows(kalman.L),
+                   kalman_text=", ".join(f"{v:g}" for v in est.process_noise) + " m/s^2 or rad/s^2")
+    return out
 
 
 def _matrix_text(M: np.ndarray) -> str:

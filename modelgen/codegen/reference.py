@@ -1,8 +1,10 @@
 """The controller step of the generated header, in numpy double precision.
 
 The same contract as ``<prefix>_controller_step`` (templates/c_header.h.j2): plausibility
-gate, hold, safe output, rate estimator, LQR, motor map, clamps, slew limit. It supplies the
-header's self-test vectors at build time and the host reference of the firmware tests.
+gate, hold, safe output, state estimator ([estimator] kind: rates by filtered differences, the
+pitch rate from the gyro with a complementary pitch filter, or the steady-state Kalman filter),
+LQR, motor map, clamps, slew limit. It supplies the header's self-test vectors at build time and
+the host reference of the firmware tests.
 """
 from __future__ import annotations
 
@@ -33,13 +35,24 @@ class StepDesign:
     hold_ticks: int
     safe_output: np.ndarray
     slew_step: np.ndarray | None
+    estimator: str = "differences"   # config.Estimator.kind
+    pitch_b: float = 0.0             # gyro: complementary filter weight tau / (tau + dt)
+    gyro_max: float | None = None    # gyro, kalman: |gyro| beyond this (phi's max_rate) is rejected
+    kf: object = None                # kalman: design.estimator.KalmanDesign (rounded as in the header)
 
     @property
     def n(self) -> int:
         return len(self.x_eq) // 2
 
+    @property
+    def gyro(self) -> bool:
+        """The step takes the gyro's pitch rate as a last measurement."""
+        return self.estimator != "differences"
+
     @classmethod
-    def from_config(cls, model, config, gains, x_eq, u_eq) -> "StepDesign":
+    def from_config(cls, model, config, gains, x_eq, u_eq, kalman=None) -> "StepDesign":
+        """``kalman``: the header's filter (design.estimator.header_filter); designed here from
+        the config when it asks for one and none is given."""
         from modelgen.config import Safety
         from modelgen.kinematics import FiveBarLeg
 
@@ -48,6 +61,16 @@ class StepDesign:
         safety = config.safety or Safety(None, 0, np.zeros(2 if is_leg else nu), None)
         leg = FiveBarLeg(*(config.parameters[k] for k in model.extras["leg"])) if is_leg else None
         dt = config.dt
+        est = config.estimator
+        if est.kind == "kalman" and kalman is None:
+            from modelgen.build import design_for
+            from modelgen.design.estimator import header_filter
+            d, _, _ = design_for(model, config)
+            kalman = header_filter(model, config, d.Ad, d.Bd, gains)
+        extra = dict(estimator=est.kind, kf=kalman if est.kind == "kalman" else None,
+                     pitch_b=est.pitch_filter_tau / (est.pitch_filter_tau + dt) if est.kind == "gyro" else 0.0,
+                     gyro_max=None if safety.max_rate is None or est.kind == "differences"
+                     else float(safety.max_rate[2]))
         return cls(np.asarray(gains, float), np.asarray(x_eq, float), np.asarray(u_eq, float),
                    np.asarray(config.u_min, float), np.asarray(config.u_max, float),
                    np.zeros(nu) if is_leg else np.asarray(safety.safe_output, float),
@@ -55,7 +78,7 @@ class StepDesign:
                    config.motor_torque_limit or np.inf,
                    None if safety.max_rate is None else np.asarray(safety.max_rate) * dt, safety.hold_ticks,
                    np.asarray(safety.safe_output, float),
-                   None if safety.slew_rate is None else np.asarray(safety.slew_rate) * dt)
+                   None if safety.slew_rate is None else np.asarray(safety.slew_rate) * dt, **extra)
 
 
 def lqr_control(d: StepDesign, x) -> tuple[np.ndarray, int]:
@@ -77,7 +100,9 @@ def motor_map(d: StepDesign, l: float) -> np.ndarray:
 
 
 class ControllerStep:
-    """One instance per estimator: ``step(measurement) -> (command, status)``."""
+    """One instance per estimator: ``step(measurement) -> (command, status)``. A measurement is
+    the header's measured inputs (motor angles, pitch ...), then the gyro's pitch rate when the
+    design reads one."""
 
     def __init__(self, design: StepDesign):
         self.d = design
@@ -86,6 +111,7 @@ class ControllerStep:
     def reset(self):
         n, n_out = self.d.n, len(self.d.safe_output)
         self.m_prev, self.q_prev, self.v = np.zeros(n), np.zeros(n), np.zeros(n)
+        self.xhat = np.zeros(0 if self.d.kf is None else self.d.kf.Ad.shape[0])
         self.out_prev = np.zeros(n_out)
         self.started, self.held = False, 0
 
@@ -102,7 +128,56 @@ class ControllerStep:
         if not 0 < half < np.pi:
             return None
         l, g = (float(v) for v in self.d.leg.forward_numeric(m[0], m[1], m[2]))
-        return np.array([l, g, *m[2:]])
+        return np.array([l, g, *m[2:self.d.n]])
+
+    def _state(self) -> np.ndarray:
+        """The state the LQR sees, from the estimator's memory."""
+        d, n = self.d, self.d.n
+        if d.estimator == "kalman":
+            return d.x_eq + self.xhat[: 2 * n]
+        if d.estimator == "gyro":  # q_prev = (l, beta, phi_est), v = (l', beta', gyro)
+            l, beta, phi = self.q_prev
+            return np.array([l, beta + phi, phi, self.v[0], self.v[1] + self.v[2], self.v[2]])
+        return np.concatenate([self.q_prev, self.v])
+
+    def _accept(self, m, q):
+        """Update the estimator with an accepted sample; returns the status bits it adds."""
+        d, n = self.d, self.d.n
+        status = S.OK
+        k = self.held + 1
+        seed = not self.started
+        if seed:
+            self.out_prev = d.safe_output.copy()
+            self.started, status = True, S.ESTIMATOR_RESET
+        with np.errstate(over="ignore", invalid="ignore"):
+            if d.estimator == "kalman":
+                kf = d.kf
+                if seed:  # measured positions, zero rates, zero bias
+                    self.xhat = np.zeros(kf.Ad.shape[0])
+                    self.xhat[:n] = q - d.x_eq[:n]
+                else:
+                    y = np.array([q[0] - d.x_eq[0], (q[1] - m[2]) - (d.x_eq[1] - d.x_eq[2]), m[2] - d.x_eq[2],
+                                  m[3] - d.x_eq[n + 2]])
+                    self.xhat = self.xhat + kf.L @ (y - kf.C @ self.xhat)
+                ok = np.all(np.isfinite(self.xhat))
+            elif d.estimator == "gyro":
+                beta, gyro = q[1] - m[2], m[3]
+                phi = m[2] if seed else d.pitch_b * (self.q_prev[2] + gyro * k / d.rate) + (1 - d.pitch_b) * m[2]
+                diff = np.array([q[0], beta])
+                if seed:
+                    v = np.zeros(2)
+                else:
+                    v = self.v[:2] + d.alpha * ((diff - self.q_prev[:2]) * (d.rate / k) - self.v[:2])
+                self.q_prev, self.v = np.array([q[0], beta, phi]), np.array([v[0], v[1], gyro])
+                ok = np.all(np.isfinite(self.v)) and np.isfinite(phi)
+            else:
+                if seed:
+                    self.q_prev, self.v = q.copy(), np.zeros(n)
+                self.v = self.v + d.alpha * ((q - self.q_prev) * (d.rate / k) - self.v)
+                self.q_prev = q.copy()
+                ok = np.all(np.isfinite(self.v))
+        self.m_prev, self.held = m[:n].copy(), 0
+        return status if ok else status | S.NUMERIC_FAULT
 
     def step(self, measurement) -> tuple[np.ndarray, int]:
         d, m = self.d, np.asarray(measurement, float)
@@ -116,33 +191,27 @@ class ControllerStep:
             if q is None:
                 ok, status = False, status | S.OUT_OF_REACH
         if ok and self.started and d.max_step is not None:
-            if np.any(~(np.abs(m - self.m_prev) <= d.max_step * (self.held + 1))):
+            if np.any(~(np.abs(m[:n] - self.m_prev) <= d.max_step * (self.held + 1))):
                 ok, status = False, status | S.GLITCH_REJECTED
+        if ok and d.gyro and d.gyro_max is not None and not abs(m[n]) <= d.gyro_max:
+            ok, status = False, status | S.GLITCH_REJECTED
         if not ok:
             if not self.started or self.held >= d.hold_ticks:
                 return self._safe(status)
             self.held += 1
-            x = np.concatenate([self.q_prev, self.v])
         else:
-            if not self.started:
-                self.q_prev, self.v = q.copy(), np.zeros(n)
-                self.out_prev = d.safe_output.copy()
-                self.started, self.held = True, 0
-                status |= S.ESTIMATOR_RESET
-            rate = d.rate / (self.held + 1)
-            with np.errstate(over="ignore", invalid="ignore"):
-                self.v = self.v + d.alpha * ((q - self.q_prev) * rate - self.v)
-            self.q_prev, self.m_prev, self.held = q.copy(), m.copy(), 0
-            x = np.concatenate([q, self.v])
-            if not np.all(np.isfinite(self.v)):
-                return self._safe(status | S.NUMERIC_FAULT)
+            status |= self._accept(m, q)
+            if status & S.NUMERIC_FAULT:
+                return self._safe(status)
+        x = self._state()
         self.last_x = x
         u, st = lqr_control(d, x)
         status |= st
         if status & S.NUMERIC_FAULT:
             return self._safe(status)
         if d.leg is not None:
-            out = motor_map(d, x[0]) @ u
+            M = motor_map(d, x[0])
+            out = M @ u
             clipped = np.clip(out, -d.motor_limit, d.motor_limit)
             if np.any(clipped != out):
                 status |= S.SATURATED
@@ -156,6 +225,12 @@ class ControllerStep:
             out = limited
         if not np.all(np.isfinite(out)):
             return self._safe(status | S.NUMERIC_FAULT)
+        if d.kf is not None:  # predict with the input the motors deliver (as the header computes it)
+            with np.errstate(over="ignore", invalid="ignore"):
+                delivered = np.linalg.solve(M, out)
+                self.xhat = d.kf.Ad @ self.xhat + d.kf.Bd @ (delivered - d.u_eq)
+            if not np.all(np.isfinite(self.xhat)):
+                return self._safe(status | S.NUMERIC_FAULT)
         self.out_prev = out.copy()
         return out, status
 

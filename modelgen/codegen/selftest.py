@@ -59,13 +59,13 @@ def _rounded(v, scalar):
     return v.astype(np.float32).astype(float) if scalar == "float" else v
 
 
-def self_test_source(model, config, gains, x_eq, u_eq) -> str:
+def self_test_source(model, config, gains, x_eq, u_eq, kalman=None) -> str:
     P, scalar = config.prefix, config.scalar
     real, PU = f"{P}_real", P.upper()
     n = len(model.coordinates)
     nx = 2 * n
     is_leg = bool(model.extras.get("leg"))
-    d = StepDesign.from_config(model, config, gains, x_eq, u_eq)
+    d = StepDesign.from_config(model, config, gains, x_eq, u_eq, kalman)
     rnd = lambda v: _rounded(v, scalar)
     e = _Emitter(P, real, scalar)
     rng = np.random.default_rng(20160417)  # fixed: the vectors are part of the generated file
@@ -151,17 +151,19 @@ def self_test_source(model, config, gains, x_eq, u_eq) -> str:
 
     # Controller step: seed, a small move, non-finite samples held then the safe output, re-seed;
     # then a saturated tick on a fresh estimator.
+    nm = n + d.gyro  # measured inputs, the gyro's rate last
+
     def measurement(x):
         if is_leg:
             th = np.ravel(d.leg.inverse_numeric(x[0], x[1], x[2]))
-            return rnd([th[0], th[1], *x[2:n]])
+            return rnd([th[0], th[1], *x[2:n], *([x[n + 2]] if d.gyro else [])])
         return rnd(x[:n])
 
     def sequence(label, xs_or_nan):
         ref = ControllerStep(d)
         rows = []
         for item in xs_or_nan:
-            m = np.full(n, np.nan) if item is None else measurement(item)
+            m = np.full(nm, np.nan) if item is None else measurement(item)
             if item is None and is_leg:
                 m = np.array([np.nan, *rows[0][0][1:]])  # theta1 lost, the rest as before
             out, st = ref.step(m)
@@ -173,8 +175,8 @@ def self_test_source(model, config, gains, x_eq, u_eq) -> str:
                 f"static const int status[{steps}] = {{ {', '.join(e.status(r[2]) for r in rows)} }};",
                 f"{P}_estimator est;", f"{real} got[{len(d.safe_output)}];", "int k;",
                 f"{P}_estimator_reset(&est);", f"for (k = 0; k < {steps}; ++k) {{"]
-        call = (f"{P}_controller_step(&est, m[{n} * k], m[{n} * k + 1], m[{n} * k + 2], got)" if is_leg
-                else f"{P}_controller_step(&est, &m[{n} * k], got)")
+        args = ", ".join(f"m[{nm} * k + {i}]" for i in range(nm))
+        call = f"{P}_controller_step(&est, {args}, got)" if is_leg else f"{P}_controller_step(&est, &m[{n} * k], got)"
         no = len(d.safe_output)
         body += [f"    if ({call} != status[k]) return {e.check};",
                  f"    if (!{P}_self_test_close(got, &want[{no} * k], {no}, scale[k])) return {e.check};", "}"]
@@ -189,6 +191,8 @@ def self_test_source(model, config, gains, x_eq, u_eq) -> str:
             break
         base[:n] = x_eq[:n] + (base[:n] - x_eq[:n]) / 2
         moved = base + np.r_[np.full(n, 2e-5), np.zeros(n)]
+    if d.gyro:  # the gyro reads a rate
+        moved[n + 2] = 0.01
     sequence(f"controller_step: seed, move, {d.hold_ticks} held + 1 safe tick, re-seed",
              [base, moved] + [None] * (d.hold_ticks + 1) + [base])
     sat = x_eq.copy()

@@ -21,6 +21,7 @@ pitch makes observable; an unestimated bias walks the stance along the LQR's wea
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -156,3 +157,18 @@ def _check_detectable(Ad, C, cfg):
             if np.linalg.matrix_rank(M, tol=1e-9 * max(1.0, np.abs(M).max())) < nx:
                 raise InputError(f"{cfg.source}: the measurements ({', '.join(MEASUREMENTS[:C.shape[0]])}) do not observe the "
                                  f"mode at z = {z:.6g} of the sampled model: no stable estimator")
+
+
+def header_filter(model, cfg, Ad, Bd, gains) -> KalmanDesign:
+    """The filter the header runs for ``cfg``'s [estimator] kind = "kalman": designed from the
+    sampled model (Ad, Bd as report.json rounds them) for the paper's encoder and IMU noise and
+    the config's gyro, its matrices rounded like the gains (so the header's bytes do not depend
+    on LAPACK's last bits); C is exact."""
+    from types import SimpleNamespace
+
+    from modelgen.build import _round
+    from modelgen.simulation import paper_sensors
+    est = cfg.estimator
+    d = SimpleNamespace(Ad=_round(Ad), Bd=_round(Bd), K_discrete=np.asarray(gains, float))
+    kf = kalman(model, cfg, d, paper_sensors(9), est.gyro_noise_density, est.process_noise)
+    return dataclasses.replace(kf, Ad=_round(kf.Ad), Bd=_round(kf.Bd), L=_round(kf.L))
