@@ -236,12 +236,10 @@ static inline void minitaur_ground_reaction_force(const minitaur_real *MINITAUR_
     minitaur_ground_reaction_force_from(x, xdot, grf);
 }
 
-/* LQR state feedback u = u_eq - K (x - x_eq), each input saturated to [u_min, u_max].
- * x: absolute state (l, gamma, phi, l_dot, gamma_dot, phi_dot), SI units, any finite values.
- * Returns MINITAUR_STATUS_OK, or SATURATED if a limit clipped an input. A non-finite x gives
- * u = minitaur_u_safe and INPUT_NONFINITE; a finite x so large that the sum overflows to NaN
- * gives u = minitaur_u_safe and NUMERIC_FAULT. u is always finite. */
-static inline int minitaur_lqr_control(const minitaur_real x[6], minitaur_real u[2])
+/* LQR state feedback u = u_eq - K (x - x_eq) with the given gains and operating point, each
+ * input saturated to [u_min, u_max]: minitaur_lqr_control's law. */
+static inline int minitaur_lqr_law(const minitaur_real K[2][6], const minitaur_real x_eq[6], const minitaur_real u_eq[2],
+                               const minitaur_real x[6], minitaur_real u[2])
 {
     int i, j, status = MINITAUR_STATUS_OK;
     if (!minitaur_all_finite(x, 6)) {
@@ -249,9 +247,9 @@ static inline int minitaur_lqr_control(const minitaur_real x[6], minitaur_real u
         return MINITAUR_STATUS_INPUT_NONFINITE;
     }
     for (i = 0; i < 2; ++i) {
-        minitaur_real acc = minitaur_u_eq[i];
+        minitaur_real acc = u_eq[i];
         for (j = 0; j < 6; ++j) {
-            acc -= minitaur_K[i][j] * (x[j] - minitaur_x_eq[j]);
+            acc -= K[i][j] * (x[j] - x_eq[j]);
         }
         if (isnan(acc)) {
             for (j = 0; j < 2; ++j) u[j] = minitaur_u_safe[j];
@@ -267,6 +265,16 @@ static inline int minitaur_lqr_control(const minitaur_real x[6], minitaur_real u
         u[i] = acc;
     }
     return status;
+}
+
+/* LQR state feedback u = u_eq - K (x - x_eq), each input saturated to [u_min, u_max].
+ * x: absolute state (l, gamma, phi, l_dot, gamma_dot, phi_dot), SI units, any finite values.
+ * Returns MINITAUR_STATUS_OK, or SATURATED if a limit clipped an input. A non-finite x gives
+ * u = minitaur_u_safe and INPUT_NONFINITE; a finite x so large that the sum overflows to NaN
+ * gives u = minitaur_u_safe and NUMERIC_FAULT. u is always finite. */
+static inline int minitaur_lqr_control(const minitaur_real x[6], minitaur_real u[2])
+{
+    return minitaur_lqr_law(minitaur_K, minitaur_x_eq, minitaur_u_eq, x, u);
 }
 
 /* Leg length l (m) and angle gamma (rad, from the vertical through the hip) from motor

@@ -103,7 +103,6 @@ def build_outputs(model, config) -> tuple[dict, dict]:
         "gains_in_header": config.gains,
         "u_min": config.u_min.tolist(), "u_max": config.u_max.tolist(),
     }
-    gains = K_d if config.gains == "discrete" else K_c
     if config.derivative_gain_cap is not None:
         cap = config.derivative_gain_cap
         Kc_cap = lqr.cap_derivative_gains(K_c, n, cap, config.derivative_cap_coordinates)
@@ -119,18 +118,44 @@ def build_outputs(model, config) -> tuple[dict, dict]:
             "stable_discrete": bool(np.all(np.abs(eig_d) < 1)),
             "used_in_header": config.apply_cap,
         }
-        if config.apply_cap:
-            gains = Kd_cap if config.gains == "discrete" else Kc_cap
+    gains = header_gains(model, config, d)
     kf = None
     if config.estimator.kind == "kalman":
         from modelgen.design.estimator import header_filter
         kf = header_filter(model, config, d.Ad, d.Bd, gains)
     if config.estimator.kind != "differences":
         report["estimator"] = estimator_report(model, config, kf)
-    header, report["ops"] = c_header(model, config, gains, x_eq, u_eq, kalman=kf)
+    schedule = None
+    if config.schedule is not None:
+        from modelgen.design.schedule import design_schedule
+        schedule = design_schedule(model, config)
+        report["schedule"] = schedule_report(model, schedule)
+    header, report["ops"] = c_header(model, config, gains, x_eq, u_eq, kalman=kf, schedule=schedule)
     files = {f"{config.prefix}.h": header,
              "report.json": json.dumps(report, indent=2, sort_keys=False) + "\n"}
     return files, report
+
+
+def header_gains(model, config, d) -> np.ndarray:
+    """The gains the header uses for design ``d``: discrete or continuous (config.gains),
+    rounded, derivative gains capped if config.apply_cap."""
+    from modelgen import lqr
+    K = _round(d.K_discrete if config.gains == "discrete" else d.K)
+    if config.apply_cap:
+        K = lqr.cap_derivative_gains(K, len(model.coordinates), config.derivative_gain_cap,
+                                     config.derivative_cap_coordinates)
+    return K
+
+
+def schedule_report(model, sch) -> dict:
+    v, rho, grid = sch.worst
+    return {"parameter": sch.parameter, "values": [float(x) for x in sch.values],
+            "K": [_rows(K) for K in sch.K], "x_eq": [[float(v) for v in x] for x in sch.x_eq],
+            "u_eq": [[float(v) for v in u] for u in sch.u_eq],
+            "checks": [{"value": float(_round([c[0]])[0]), "spectral_radius": float(_round([c[1]])[0]), "grid": c[2]}
+                       for c in sch.checks],
+            "worst": {"value": float(_round([v])[0]), "spectral_radius": float(_round([rho])[0])},
+            "criterion": "sampled closed loop Ad - Bd K at the loop rate, true linearization, interpolated gains"}
 
 
 def estimator_report(model, config, kf) -> dict:
@@ -243,6 +268,12 @@ def summary(report: dict, files: dict, out: Path) -> str:
                      f"{'stable' if rg['stable'] else 'UNSTABLE'} (continuous), "
                      f"{'stable' if rg['stable_discrete'] else 'UNSTABLE'} (discrete)"
                      + (" [used in header]" if rg["used_in_header"] else ""))
+    sch = report.get("schedule")
+    if sch:
+        lines.append(f"  gain schedule over {sch['parameter']}: {len(sch['values'])} designs on "
+                     f"[{sch['values'][0]:g}, {sch['values'][-1]:g}], sampled loop stable at and between them "
+                     f"(worst spectral radius {sch['worst']['spectral_radius']:.6f} at {sch['parameter']} = "
+                     f"{sch['worst']['value']:g})")
     est = report.get("estimator")
     if est:
         extra = (f", separation spectral radius {est['separation_spectral_radius']:.6f}"

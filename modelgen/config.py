@@ -30,6 +30,7 @@ SCHEMA = {
                    "substeps": object, "substep_tol": float},
     "estimator": {"kind": str, "process_noise": list, "pitch_filter_tau": float, "gyro_noise_density": float,
                   "gyro_bias": float},
+    "schedule": {"parameter": str, "values": list, "checks_between": int},
 }
 ESTIMATORS = ("differences", "gyro", "kalman")
 FLOAT_SAFE = 1e30      # a float header's literals stay well below FLT_MAX (3.4e38), products included
@@ -85,6 +86,17 @@ class Estimator:
 
 
 @dataclass(frozen=True)
+class Schedule:
+    """The [schedule] table: LQR gains designed at each value of one parameter (the equilibrium
+    leg length delta, say) and interpolated linearly between them in C, so the robot can stand
+    at other heights; the sampled loop's stability is checked at every value and at
+    checks_between points inside each interval."""
+    parameter: str
+    values: tuple
+    checks_between: int = 4
+
+
+@dataclass(frozen=True)
 class Config:
     source: str                 # file path, or "built-in NAME"
     text: str                   # the TOML text, for the provenance hash
@@ -109,6 +121,7 @@ class Config:
     encoder: Encoder | None = None
     simulation: Simulation | None = None
     estimator: Estimator = Estimator()
+    schedule: Schedule | None = None
 
     @property
     def rate_int(self) -> int:
@@ -363,6 +376,7 @@ def load_data(model: Model, data: dict, where: str, text: str) -> Config:
     encoder = _encoder(data["encoder"], model, legs, where) if "encoder" in data else None
     simulation = _simulation(data.get("simulation", {}), model, lqr, Q, where)
     estimator = _estimator(data.get("estimator", {}), model, where)
+    schedule = _schedule(data["schedule"], model, params, estimator, where) if "schedule" in data else None
     if fw["scalar"] == "float":
         big = [(f"firmware.u_min[{i}]", v) for i, v in enumerate(u_min)] + \
               [(f"firmware.u_max[{i}]", v) for i, v in enumerate(u_max)] + \
@@ -373,7 +387,7 @@ def load_data(model: Model, data: dict, where: str, text: str) -> Config:
     return Config(where, text, model.name, params, Q, R, f"Q: {q_rule}, R: {r_rule}",
                   None if cap is None else float(cap), apply_cap, gains, rate, fw["scalar"], prefix,
                   u_min, u_max, legs, None if limit is None else float(limit), tau_f, safety=safety, encoder=encoder,
-                  derivative_cap_coordinates=cap_coords, simulation=simulation, estimator=estimator)
+                  derivative_cap_coordinates=cap_coords, simulation=simulation, estimator=estimator, schedule=schedule)
 
 
 def _quoted(text) -> str:
@@ -529,6 +543,43 @@ def _estimator(table: dict, model: Model, where: str) -> Estimator:
     if not abs(bias) <= 1.0:
         raise InputError(f"{where}: 'estimator.gyro_bias' must be within +-1 rad/s, got {bias:g}")
     return Estimator(kind, noise, float(tau), float(density), float(bias))
+
+
+def _schedule(table: dict, model: Model, params: dict, estimator, where: str) -> Schedule:
+    for key in ("parameter", "values"):
+        if key not in table:
+            raise InputError(f"{where}: missing key 'schedule.{key}'")
+    name = table["parameter"]
+    if not isinstance(name, str) or name not in params:
+        raise InputError(f"{where}: 'schedule.parameter' must name a parameter of {model.name} "
+                         f"({', '.join(params)}), got {_quoted(name)}")
+    raw = table["values"]
+    if not isinstance(raw, list) or not 2 <= len(raw) <= 64:
+        raise InputError(f"{where}: 'schedule.values' must be a list of 2 to 64 numbers")
+    values = _vector(raw, len(raw), where, "schedule.values")
+    if np.any(np.diff(values) <= 0):
+        raise InputError(f"{where}: 'schedule.values' must be strictly increasing")
+    nominal = params[name]
+    if not values[0] <= nominal <= values[-1]:
+        raise InputError(f"{where}: the config's {name} = {nominal:g} is outside the schedule "
+                         f"[{values[0]:g}, {values[-1]:g}] (the controller starts there)")
+    if model.extras.get("leg"):
+        L1, L2 = (params[k] for k in model.extras["leg"])
+        # the 5-bar maps need every scheduled equilibrium inside the leg's reach
+        from modelgen.linearization import equilibrium_values
+        il = [q.name for q in model.coordinates].index(model.extras["leg_length"])
+        for v in values:
+            l_eq = float(equilibrium_values(model, {**params, name: float(v)})[0][il])
+            if not L2 - L1 < l_eq < L1 + L2:
+                raise InputError(f"{where}: at {name} = {v:g} the equilibrium leg length {l_eq:g} m is outside the "
+                                 f"leg's reach ({L2 - L1:g}, {L1 + L2:g}) m")
+    if estimator.kind == "kalman":
+        raise InputError(f"{where}: [schedule] with estimator.kind = 'kalman' is not supported (the filter's model "
+                         "is designed at one equilibrium)")
+    checks = table.get("checks_between", 4)
+    if isinstance(checks, bool) or not isinstance(checks, int) or not 1 <= checks <= 100:
+        raise InputError(f"{where}: 'schedule.checks_between' must be a whole number in [1, 100]")
+    return Schedule(name, tuple(float(v) for v in values), checks)
 
 
 def _encoder(table: dict, model: Model, legs, where: str) -> Encoder:

@@ -40,6 +40,12 @@ def wrapper_source(header: Path, prefix: str, functions: list[str]) -> str:
                                  "out);"),
         "controller_step": (f"int w_controller_step(void *est, const {r} *m, {r} *out)",
                             f"return {prefix}_controller_step(({prefix}_estimator *)est, m, out);"),
+        "schedule_at": (f"int w_schedule_at({r} value, {r} *K, {r} *x_eq, {r} *u_eq)",
+                        f"return {prefix}_schedule_at(value, ({r} (*)[{prefix.upper()}_N_STATES])K, x_eq, u_eq);"),
+        "lqr_control_at": (f"int w_lqr_control_at({r} value, const {r} *x, {r} *u)",
+                           f"return {prefix}_lqr_control_at(value, x, u);"),
+        "set_delta": (f"int w_set_delta(void *est, {r} value)",
+                      f"return {prefix}_set_delta(({prefix}_estimator *)est, value);"),
         "encoder_angle": (f"int w_encoder_angle(unsigned int count, int k, {r} *angle)",
                           f"return {prefix}_encoder_angle((uint32_t)count, &{prefix}_encoder_calibration_default[k], "
                           "angle);"),
@@ -130,6 +136,20 @@ class CLib:
         out = np.full(n_out, np.nan, self.dtype)
         status = self.lib.w_controller_step(est, self._ptr(m), self._ptr(out))
         return out.astype(float), int(status)
+
+    def schedule_at(self, value, nu, nx):
+        K, x_eq, u_eq = np.full((nu, nx), np.nan, self.dtype), np.full(nx, np.nan, self.dtype), np.full(nu, np.nan, self.dtype)
+        status = int(self.lib.w_schedule_at(self.ct(value), self._ptr(K), self._ptr(x_eq), self._ptr(u_eq)))
+        return status, K.astype(float), x_eq.astype(float), u_eq.astype(float)
+
+    def lqr_control_at(self, value, x, nu):
+        x = self.arr(x)
+        out = np.zeros(nu, self.dtype)
+        self.status = int(self.lib.w_lqr_control_at(self.ct(value), self._ptr(x), self._ptr(out)))
+        return out
+
+    def set_delta(self, est, value) -> int:
+        return int(self.lib.w_set_delta(est, self.ct(value)))
 
     def encoder_angle(self, count, k):
         out = np.full(1, np.nan, self.dtype)

@@ -23,13 +23,16 @@ CASES = {
     "acrobot": (None, ROOT / "examples" / "acrobot.toml"),
     "cartpole": (ROOT / "examples" / "cartpole.py", ROOT / "examples" / "cartpole.toml"),
 }
-# The same model with the other [estimator] kinds: their controller step reads the gyro. Their
+# The same model with the other [estimator] kinds (their controller step reads the gyro) and with
+# a gain schedule over delta. Their
 # dynamics functions are minitaur's (measured under CASES); the step, the compile flags and the
 # self-test are checked for them too (STEP_CASES).
 GYRO_TABLE = '\n[estimator]\nkind = "gyro"\npitch_filter_tau = 1.0\n'
+SCHEDULE_TABLE = '\n[schedule]\nparameter = "delta"\nvalues = [0.14, 0.17, 0.2, 0.23, 0.26]\n'
 ESTIMATOR_CASES = {
     "minitaur_gyro": (None, ROOT / "examples" / "minitaur.toml", GYRO_TABLE),
     "minitaur_robust": (None, ROOT / "examples" / "minitaur_robust.toml"),
+    "minitaur_schedule": (None, ROOT / "examples" / "minitaur.toml", SCHEDULE_TABLE),  # gains over delta
 }
 STEP_CASES = {**CASES, **ESTIMATOR_CASES}
 N_SAMPLES = 1000

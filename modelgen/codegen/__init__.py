@@ -224,13 +224,15 @@ def function_name(f: CFunction) -> str:
     return f.signature.split("(")[0].split(" ")[-1]
 
 
-def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq, lanes: int = 0, kalman=None) -> tuple[str, dict]:
+def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq, lanes: int = 0, kalman=None,
+             schedule=None) -> tuple[str, dict]:
     """The dependency-free C99 header for ``model`` with the chosen gains, and the
     operation counts of each generated function {name: {op: count}}. ``lanes`` > 0 (a double
     header for the simulator) adds ``<prefix>_forward_dynamics_lanes``: the same forward
     dynamics over a batch of that many states in structure-of-arrays layout, branch-free so
     that the compiler vectorises across the batch, bit for bit equal to the scalar function.
-    ``kalman``: the filter of a config with [estimator] kind = "kalman" (design.estimator.header_filter)."""
+    ``kalman``: the filter of a config with [estimator] kind = "kalman" (design.estimator.header_filter);
+    ``schedule``: the gain table of a config with [schedule] (design.schedule.design_schedule)."""
     est = config.estimator
     if (est.kind == "kalman") != (kalman is not None):
         raise ValueError("c_header: a Kalman filter goes with [estimator] kind = 'kalman' and only with it")
@@ -337,7 +339,8 @@ def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq, lanes: int = 0
         hold_ticks=safety.hold_ticks, safe_out=[lit(v) for v in safety.safe_output],
         slew_step=[lit(v * config.dt) for v in safety.slew_rate] if safety.slew_rate is not None else None,
         slew_text=fmt(safety.slew_rate) if safety.slew_rate is not None else "",
-        self_test=self_test_source(model, config, gains, x_eq, u_eq, kalman), **leg_doc, **_estimator_context(config, kalman, lit, safety))
+        self_test=self_test_source(model, config, gains, x_eq, u_eq, kalman, schedule), **leg_doc,
+        **_estimator_context(config, kalman, lit, safety), **_schedule_context(config, schedule, lit))
     return text, {function_name(f): {k: v for k, v in sorted(f.ops.items()) if v} for f in funcs + leg}
 
 
@@ -355,6 +358,19 @@ def _estimator_context(config, kalman, lit, safety) -> dict:
                    kf_C=rows(kalman.C), kf_L=rows(kalman.L),
                    kalman_text=", ".join(f"{v:g}" for v in est.process_noise) + " m/s^2 or rad/s^2")
     return out
+
+
+def _schedule_context(config, schedule, lit) -> dict:
+    if (config.schedule is None) != (schedule is None):
+        raise ValueError("c_header: a gain schedule goes with a [schedule] table and only with it")
+    if schedule is None:
+        return dict(schedule=None)
+    return dict(schedule=dict(
+        name=schedule.parameter, n=len(schedule.values), grid=[lit(v) for v in schedule.values],
+        K=[[[lit(v) for v in row] for row in K] for K in schedule.K], x_eq=[[lit(v) for v in x] for x in schedule.x_eq],
+        u_eq=[[lit(v) for v in u] for u in schedule.u_eq], nominal=lit(config.parameters[schedule.parameter]),
+        range_text=f"[{schedule.values[0]:g}, {schedule.values[-1]:g}]", checks=config.schedule.checks_between,
+        worst=f"{schedule.worst[1]:.6f}"))
 
 
 def _matrix_text(M: np.ndarray) -> str:

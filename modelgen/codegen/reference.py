@@ -39,6 +39,8 @@ class StepDesign:
     pitch_b: float = 0.0             # gyro: complementary filter weight tau / (tau + dt)
     gyro_max: float | None = None    # gyro, kalman: |gyro| beyond this (phi's max_rate) is rejected
     kf: object = None                # kalman: design.estimator.KalmanDesign (rounded as in the header)
+    schedule: object = None          # design.schedule.GainSchedule, or None
+    nominal: float = 0.0             # the scheduled parameter's config value (the default setpoint)
 
     @property
     def n(self) -> int:
@@ -50,9 +52,10 @@ class StepDesign:
         return self.estimator != "differences"
 
     @classmethod
-    def from_config(cls, model, config, gains, x_eq, u_eq, kalman=None) -> "StepDesign":
-        """``kalman``: the header's filter (design.estimator.header_filter); designed here from
-        the config when it asks for one and none is given."""
+    def from_config(cls, model, config, gains, x_eq, u_eq, kalman=None, schedule=None) -> "StepDesign":
+        """``kalman``, ``schedule``: the header's filter (design.estimator.header_filter) and gain
+        schedule (design.schedule.design_schedule); designed here from the config when it asks
+        for them and none is given."""
         from modelgen.config import Safety
         from modelgen.kinematics import FiveBarLeg
 
@@ -67,7 +70,14 @@ class StepDesign:
             from modelgen.design.estimator import header_filter
             d, _, _ = design_for(model, config)
             kalman = header_filter(model, config, d.Ad, d.Bd, gains)
-        extra = dict(estimator=est.kind, kf=kalman if est.kind == "kalman" else None,
+        if config.schedule is not None and schedule is None:
+            from modelgen.design.schedule import design_schedule
+            schedule = design_schedule(model, config)
+        if config.schedule is not None:
+            extra_s = dict(schedule=schedule, nominal=float(config.parameters[config.schedule.parameter]))
+        else:
+            extra_s = {}
+        extra = dict(estimator=est.kind, kf=kalman if est.kind == "kalman" else None, **extra_s,
                      pitch_b=est.pitch_filter_tau / (est.pitch_filter_tau + dt) if est.kind == "gyro" else 0.0,
                      gyro_max=None if safety.max_rate is None or est.kind == "differences"
                      else float(safety.max_rate[2]))
@@ -81,12 +91,19 @@ class StepDesign:
                    None if safety.slew_rate is None else np.asarray(safety.slew_rate) * dt, **extra)
 
 
-def lqr_control(d: StepDesign, x) -> tuple[np.ndarray, int]:
+def lqr_control(d: StepDesign, x, value: float | None = None) -> tuple[np.ndarray, int]:
+    """The header's lqr_control, or with a schedule its lqr_control_at(value)."""
     x = np.asarray(x, float)
+    K, x_eq, u_eq = d.K, d.x_eq, d.u_eq
+    if value is not None:
+        law = d.schedule.at(value)
+        if law is None:
+            return d.u_safe.copy(), S.INPUT_NONFINITE
+        K, x_eq, u_eq = law
     if not np.all(np.isfinite(x)):
         return d.u_safe.copy(), S.INPUT_NONFINITE
     with np.errstate(over="ignore", invalid="ignore"):
-        acc = d.u_eq - d.K @ (x - d.x_eq)
+        acc = u_eq - K @ (x - x_eq)
     if np.any(np.isnan(acc)):
         return d.u_safe.copy(), S.NUMERIC_FAULT
     u = np.clip(acc, d.u_min, d.u_max)
@@ -114,9 +131,20 @@ class ControllerStep:
         self.xhat = np.zeros(0 if self.d.kf is None else self.d.kf.Ad.shape[0])
         self.out_prev = np.zeros(n_out)
         self.started, self.held = False, 0
+        self.setpoint = None  # a schedule's setpoint (None: the config's value)
+
+    def set_setpoint(self, value) -> int:
+        """The header's set_<parameter>: 0, or -1 (unchanged) outside the schedule."""
+        v = self.d.schedule.values
+        if not (value >= v[0] and value <= v[-1]):
+            return -1
+        self.setpoint = float(value)
+        return 0
 
     def _safe(self, status):
+        setpoint = self.setpoint
         self.reset()
+        self.setpoint = setpoint  # the height survives the safe output
         self.last_x = None
         return self.d.safe_output.copy(), status | S.SAFE_OUTPUT
 
@@ -205,7 +233,8 @@ class ControllerStep:
                 return self._safe(status)
         x = self._state()
         self.last_x = x
-        u, st = lqr_control(d, x)
+        value = None if d.schedule is None else (d.nominal if self.setpoint is None else self.setpoint)
+        u, st = lqr_control(d, x, value)
         status |= st
         if status & S.NUMERIC_FAULT:
             return self._safe(status)

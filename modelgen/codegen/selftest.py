@@ -59,13 +59,13 @@ def _rounded(v, scalar):
     return v.astype(np.float32).astype(float) if scalar == "float" else v
 
 
-def self_test_source(model, config, gains, x_eq, u_eq, kalman=None) -> str:
+def self_test_source(model, config, gains, x_eq, u_eq, kalman=None, schedule=None) -> str:
     P, scalar = config.prefix, config.scalar
     real, PU = f"{P}_real", P.upper()
     n = len(model.coordinates)
     nx = 2 * n
     is_leg = bool(model.extras.get("leg"))
-    d = StepDesign.from_config(model, config, gains, x_eq, u_eq, kalman)
+    d = StepDesign.from_config(model, config, gains, x_eq, u_eq, kalman, schedule)
     rnd = lambda v: _rounded(v, scalar)
     e = _Emitter(P, real, scalar)
     rng = np.random.default_rng(20160417)  # fixed: the vectors are part of the generated file
@@ -148,6 +148,20 @@ def self_test_source(model, config, gains, x_eq, u_eq, kalman=None) -> str:
         e.block("motor_torques", [e.arr("in", [x[0], F, tau]), e.arr("want", ref), f"{real} got[2];",
                                   f"if ({P}_motor_torques(in[0], in[1], in[2], got) != 0) return {e.check};",
                                   e.close("got", "want", 2, float(np.max(np.abs(M) @ np.abs([F, tau]))))])
+
+    if schedule is not None:  # the interpolation a third of the way into the first interval
+        v = schedule.values
+        value = float(rnd([v[0] + (v[1] - v[0]) / 3])[0])
+        K_at, x_at, u_at = schedule.at(value)
+        want = np.r_[K_at.ravel(), x_at, u_at]
+        scale = float(np.max(np.abs(np.r_[schedule.K.ravel(), schedule.x_eq.ravel(), schedule.u_eq.ravel()])))
+        nk = K_at.size
+        e.start()
+        e.block("schedule_at", [e.arr("want", want), f"{real} K[{len(u_eq)}][{nx}], got[{len(want)}];", "int i;",
+                                f"if ({P}_schedule_at({_lit(value, scalar)}, K, &got[{nk}], &got[{nk + nx}]) != 0) "
+                                f"return {e.check};",
+                                f"for (i = 0; i < {nk}; ++i) got[i] = K[i / {nx}][i % {nx}];",
+                                e.close("got", "want", len(want), scale)])
 
     # Controller step: seed, a small move, non-finite samples held then the safe output, re-seed;
     # then a saturated tick on a fresh estimator.

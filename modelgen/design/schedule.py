@@ -1,0 +1,90 @@
+"""Gain scheduling over one parameter (issue 12, section 2): the robot standing at other heights.
+
+The config's [schedule] names a parameter (Minitaur: the equilibrium leg length delta) and a grid
+of its values. At each value the equilibrium is linearized and the LQR designed with the same Q
+and R; the header holds the table and interpolates gains, equilibrium state and holding input
+linearly between the two grid values around the requested one (<prefix>_schedule_at). A
+schedule is only as good as its interpolation, so the sampled closed loop x+ = (Ad - Bd K) x is
+checked with the true linearization at every grid value and at ``checks_between`` evenly spaced
+values inside each interval, with the interpolated gains; a spectral radius >= 1 anywhere refuses
+the build.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from modelgen.errors import InputError
+
+
+@dataclass(frozen=True)
+class GainSchedule:
+    parameter: str
+    values: np.ndarray     # (N,) strictly increasing
+    K: np.ndarray          # (N, nu, nx): the gains the header uses at each value
+    x_eq: np.ndarray       # (N, nx)
+    u_eq: np.ndarray       # (N, nu)
+    checks: tuple          # ((value, spectral radius of Ad - Bd K, at a grid value), ...)
+
+    def at(self, value: float):
+        """(K, x_eq, u_eq) interpolated as the header does, or None outside the table."""
+        v = self.values
+        if not (np.isfinite(value) and v[0] <= value <= v[-1]):
+            return None
+        i = min(int(np.searchsorted(v, value, side="right")) - 1, len(v) - 2)
+        t = (value - v[i]) / (v[i + 1] - v[i])
+        lerp = lambda a: a[i] + t * (a[i + 1] - a[i])
+        return lerp(self.K), lerp(self.x_eq), lerp(self.u_eq)
+
+    @property
+    def worst(self) -> tuple:
+        return max(self.checks, key=lambda c: c[1])
+
+
+def at_value(config, value: float):
+    """``config`` with the scheduled parameter set to ``value``."""
+    name = config.schedule.parameter
+    return dataclasses.replace(config, parameters={**config.parameters, name: float(value)})
+
+
+def _design_at(model, config, value):
+    from modelgen.build import design_for
+    try:
+        return design_for(model, at_value(config, value))
+    except InputError as exc:
+        raise InputError(f"{exc} (schedule: at {config.schedule.parameter} = {value:.6g})") from None
+
+
+def design_schedule(model, config) -> GainSchedule:
+    """The LQR design at each grid value and the stability check at and between them."""
+    from modelgen.build import header_gains
+    sch = config.schedule
+    values = np.array(sch.values, float)
+    Ks, xs, us = [], [], []
+    for v in values:
+        d, x_eq, u_eq = _design_at(model, config, v)
+        Ks.append(header_gains(model, config, d))
+        xs.append(np.asarray(x_eq, float))
+        us.append(np.asarray(u_eq, float))
+    table = GainSchedule(sch.parameter, values, np.array(Ks), np.array(xs), np.array(us), ())
+    points = []
+    for i in range(len(values) - 1):
+        points.append((values[i], True))
+        for k in range(1, sch.checks_between + 1):
+            points.append((values[i] + k / (sch.checks_between + 1) * (values[i + 1] - values[i]), False))
+    points.append((values[-1], True))
+    checks = []
+    for v, grid in points:
+        d, _, _ = _design_at(model, config, v)   # the true linearization there (its LQR unused)
+        K, _, _ = table.at(v)
+        rho = float(np.max(np.abs(np.linalg.eigvals(d.Ad - d.Bd @ K))))
+        checks.append((float(v), rho, grid))
+    out = dataclasses.replace(table, checks=tuple(checks))
+    v, rho, grid = out.worst
+    if not rho < 1:
+        raise InputError(f"{config.source}: the gain schedule over {sch.parameter} is unstable "
+                         f"{'at' if grid else 'between grid values, at'} {sch.parameter} = {v:.6g} "
+                         f"(sampled closed loop spectral radius {rho:.6f}): refine schedule.values")
+    return out
