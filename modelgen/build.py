@@ -166,6 +166,18 @@ def estimator_report(model, config, kf) -> dict:
     est = config.estimator
     out = {"kind": est.kind, "in_header": True,
            "gyro_noise_density": est.gyro_noise_density, "gyro_bias": est.gyro_bias}
+    # what reading the gyro does to the rate estimates, and so to the usable derivative gains
+    from modelgen.design.estimator import rate_noise
+    from modelgen.simulation import paper_sensors
+    diff = rate_noise(model, config, paper_sensors(9), config.velocity_filter_tau, None)
+    gyro = rate_noise(model, config, paper_sensors(9), config.velocity_filter_tau, est.gyro_noise_density)
+    out["rate_noise_rms"] = {
+        "noise_model": "at rest: paper's encoders (9 useful bits) and IMU pitch (0.0723 rad, white at the loop rate), "
+                       "the config's gyro; the header's velocity filter",
+        "differences": {k: float(_round([v])[0]) for k, v in diff.items()},
+        "gyro": {k: float(_round([v])[0]) for k, v in gyro.items()},
+        "derivative_gain_for_1_Nm_rms": {"differences": {k: float(_round([1 / v])[0]) for k, v in diff.items()},
+                                         "gyro": {k: float(_round([1 / v])[0]) for k, v in gyro.items()}}}
     if est.kind == "gyro":
         out["pitch_filter_tau"] = est.pitch_filter_tau
         return out

@@ -97,3 +97,43 @@ def test_lqg_estimate_error_matches_its_predicted_covariance(minitaur):
     want = np.sqrt(np.diag(S))[:6]
     for i in (1, 2, 4, 5):  # gamma, phi and their rates (l's error, ~1e-6, is float rounding)
         assert abs(errs[:, i].std() / want[i] - 1) < 4 / np.sqrt(2 * len(errs)), (i, errs[:, i].std(), want[i])
+
+
+@pytest.mark.parametrize("kind", ["differences", "gyro"])
+def test_rate_noise_formula_against_the_header_estimator(minitaur, kind):
+    """design.estimator.rate_noise against the header's estimator (its Python reference, which
+    the fault-contract tests hold to the C) fed 20000 ticks at rest: motor angles with the
+    simulator's encoder noise (9 useful bits: +-4 counts uniform, quantised), the IMU pitch with
+    0.0723 rad white noise, the gyro with the MPU-6000 density. The rate estimates' std within 5 %
+    (sampling error of the correlated sequence: about 1.5 % for the slowest, tau = 5 ms)."""
+    from modelgen.codegen.reference import ControllerStep, StepDesign
+    from modelgen.config import load
+    from modelgen.design.estimator import rate_noise
+    from modelgen.kinematics import FiveBarLeg
+    from modelgen.simulation import GYRO_NOISE_DENSITY
+    model, cfg, _ = minitaur
+    if kind == "gyro":  # the IMU pitch only through a slow complementary filter
+        cfg = load(model, cfg.text + '\n[estimator]\nkind = "gyro"\npitch_filter_tau = 1.0\n', "gyro.toml")
+    from modelgen.build import build_outputs
+    _, report = build_outputs(model, cfg)
+    d = StepDesign.from_config(model, cfg, np.array(report["K_discrete"]), report["equilibrium"]["x_eq"],
+                               report["equilibrium"]["u_eq"])
+    d = dataclasses.replace(d, max_step=None)  # white IMU noise at 1 kHz would trip the gate
+    sen = paper_sensors(9)
+    x_eq = d.x_eq
+    th = np.ravel(FiveBarLeg(0.1, 0.2).inverse_numeric(*x_eq[:3]))
+    lsb = 2 * np.pi / 4096
+    rng = np.random.default_rng(1)
+    ref, rates = ControllerStep(d), []
+    for k in range(20000):
+        counts = np.round(th / lsb) + rng.integers(-4, 5, 2)
+        m = [*(counts * lsb), x_eq[2] + sen.imu_noise_rms * rng.normal()]
+        if kind == "gyro":
+            m.append(GYRO_NOISE_DENSITY / np.sqrt(cfg.dt) * rng.normal())
+        ref.step(m)
+        if k >= 500:
+            rates.append(ref.last_x[4:6])
+    got = np.std(rates, axis=0)
+    want = rate_noise(model, cfg, sen, cfg.velocity_filter_tau, GYRO_NOISE_DENSITY if kind == "gyro" else None)
+    assert got[0] == pytest.approx(want["gamma_dot"], rel=0.05) and got[1] == pytest.approx(want["phi_dot"], rel=0.05), \
+        (got, want)

@@ -172,3 +172,27 @@ def header_filter(model, cfg, Ad, Bd, gains) -> KalmanDesign:
     d = SimpleNamespace(Ad=_round(Ad), Bd=_round(Bd), K_discrete=np.asarray(gains, float))
     kf = kalman(model, cfg, d, paper_sensors(9), est.gyro_noise_density, est.process_noise)
     return dataclasses.replace(kf, Ad=_round(kf.Ad), Bd=_round(kf.Bd), L=_round(kf.L))
+
+
+def differenced_rate_noise(sigma: float, tau: float, dt: float) -> float:
+    """RMS of a rate estimated by filtered differences v += a ((q - q_prev) / dt - v),
+    a = dt / (tau + dt), of an angle with white noise sigma per sample: the filter's impulse
+    response on (1 - z^-1) / dt has energy 2 / (1 + b), b = 1 - a, so
+    std = sigma a / dt sqrt(2 / (2 - a))."""
+    a = dt / (tau + dt)
+    return float(sigma * a / dt * np.sqrt(2 / (2 - a)))
+
+
+def rate_noise(model, cfg, sensors, tau: float, gyro_noise_density: float | None) -> dict:
+    """RMS noise of the rate estimates phi' and gamma' (rad/s) at rest: by filtered differences
+    of the IMU pitch and the encoders (gyro None), or phi' from the gyro (density / sqrt(dt))
+    and gamma' = beta' + gyro with beta' the encoders' difference (beta = gamma - phi is the
+    encoders' alone). White noise assumed (the IMU's at the loop rate, the encoders' counts)."""
+    dt = cfg.dt
+    s_beta = encoder_noise_std(sensors) / np.sqrt(2)    # beta: the mean of two motor angles
+    beta_dot = differenced_rate_noise(s_beta, tau, dt)
+    if gyro_noise_density is None:
+        phi_dot = differenced_rate_noise(sensors.imu_noise_rms, tau, dt)
+        return {"phi_dot": phi_dot, "gamma_dot": float(np.hypot(phi_dot, beta_dot))}
+    g = gyro_noise_density / np.sqrt(dt)
+    return {"phi_dot": float(g), "gamma_dot": float(np.hypot(beta_dot, g))}
