@@ -758,7 +758,7 @@ def study_recoverable(model, cfg, opts, out):
     # recovery found (the radius is then the largest error with a recovery found in 400)
     max_iter = 400
     kw = dict(horizon=1.0, intervals=intervals, substeps=substeps, ground=ground,
-              ipopt={"max_iter": max_iter, "max_wall_time": 30.0})
+              ipopt={"max_iter": max_iter, "max_wall_time": 300.0})  # the iteration limit decides
     problem = _problem(model, cfg, kw)
     all_angles = [float(a) for a in np.arange(N_DIRECTIONS) * 360.0 / N_DIRECTIONS]
     angles = [0.0, 90.0, 180.0, PAPER_LINE_DEG] if quick else all_angles

@@ -153,7 +153,9 @@ class RecoveryProblem:
         self.V = lambda xe: float((xe - cert.x_ss) @ cert.P @ (xe - cert.x_ss))
         opti.subject_to(ca.bilin(P, dx, dx) <= cert.level)
         opti.minimize(ca.sumsqr(T) * (horizon / intervals) / lim**2)
-        opts = {"print_level": 0, "max_iter": 500, "max_wall_time": 30.0, "tol": 1e-8, "acceptable_tol": 1e-6,
+        # the iteration limit decides (deterministic); the wall-time cap is only a safety net: at 30 s
+        # a loaded machine timed out solves that converge in a few seconds otherwise
+        opts = {"print_level": 0, "max_iter": 500, "max_wall_time": 300.0, "tol": 1e-8, "acceptable_tol": 1e-6,
                 "constr_viol_tol": 1e-8, **(ipopt or {})}
         # NaN at trial points (the 5-bar's acos outside its reach) is IPOPT's to back off from
         opti.solver("ipopt", {"print_time": False, "ipopt.sb": "yes", "show_eval_warnings": False}, opts)
