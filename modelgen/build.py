@@ -167,23 +167,26 @@ def estimator_report(model, config, kf) -> dict:
     out = {"kind": est.kind, "in_header": True,
            "gyro_noise_density": est.gyro_noise_density, "gyro_bias": est.gyro_bias}
     # what reading the gyro does to the rate estimates, and so to the usable derivative gains
-    from modelgen.design.estimator import rate_noise
-    from modelgen.simulation import paper_sensors
-    diff = rate_noise(model, config, paper_sensors(9), config.velocity_filter_tau, None)
-    gyro = rate_noise(model, config, paper_sensors(9), config.velocity_filter_tau, est.gyro_noise_density)
+    from modelgen.design.estimator import noise_sensors, rate_noise
+    sen = noise_sensors(config)
+    noise_text = (f"encoders {sen.encoder_useful_bits} useful of {sen.encoder_bits} bits, IMU pitch "
+                  f"{sen.imu_noise_rms:g} rad RMS (white at the loop rate), gyro {est.gyro_noise_density:g} rad/s/sqrt(Hz) "
+                  "(config [estimator]; defaults the paper's)")
+    diff = rate_noise(model, config, sen, config.velocity_filter_tau, None)
+    gyro = rate_noise(model, config, sen, config.velocity_filter_tau, est.gyro_noise_density)
     out["rate_noise_rms"] = {
-        "noise_model": "at rest: paper's encoders (9 useful bits) and IMU pitch (0.0723 rad, white at the loop rate), "
-                       "the config's gyro; the header's velocity filter",
+        "noise_model": f"at rest, {noise_text}; the header's velocity filter",
         "differences": {k: float(_round([v])[0]) for k, v in diff.items()},
         "gyro": {k: float(_round([v])[0]) for k, v in gyro.items()},
-        "derivative_gain_for_1_Nm_rms": {"differences": {k: float(_round([1 / v])[0]) for k, v in diff.items()},
-                                         "gyro": {k: float(_round([1 / v])[0]) for k, v in gyro.items()}}}
+        # None: a noise-free estimate (ideal sensors) limits no gain
+        "derivative_gain_for_1_Nm_rms": {name: {k: float(_round([1 / v])[0]) if v > 0 else None for k, v in r.items()}
+                                         for name, r in (("differences", diff), ("gyro", gyro))}}
     if est.kind == "gyro":
         out["pitch_filter_tau"] = est.pitch_filter_tau
         return out
     out.update({"process_noise": list(est.process_noise), "measurements": list(MEASUREMENTS),
                 "state": [s.name for s in model.states] + ["gyro_bias"],
-                "noise_model": "paper's sensors: 9 useful encoder bits, IMU pitch 0.0723 rad RMS; the gyro above",
+                "noise_model": noise_text,
                 "L": _rows(kf.L), "V": _rows(kf.V), "eig_estimator": _eig(kf.eig_estimator),
                 "eig_controller": _eig(kf.eig_controller),
                 "separation_spectral_radius": float(_round([kf.spectral_radius])[0])})

@@ -29,7 +29,7 @@ SCHEMA = {
     "simulation": {"t_final": float, "settle_time": float, "tol_q": dict, "fall_q": dict, "x0": dict,
                    "substeps": object, "substep_tol": float},
     "estimator": {"kind": str, "process_noise": list, "pitch_filter_tau": float, "gyro_noise_density": float,
-                  "gyro_bias": float},
+                  "gyro_bias": float, "imu_noise_rms": float, "encoder_useful_bits": int},
     "schedule": {"parameter": str, "values": list, "checks_between": int},
 }
 ESTIMATORS = ("differences", "gyro", "kalman")
@@ -77,12 +77,17 @@ class Estimator:
     differences: rates by filtered differences (the header's controller step); gyro: the pitch
     rate from the rate gyro, the pitch by a complementary filter (pitch_filter_tau); kalman: the
     steady-state Kalman filter of design.estimator (encoders, IMU pitch and gyro; process_noise:
-    white accelerations per coordinate). The gyro's noise density and bias describe the sensor."""
+    white accelerations per coordinate). The gyro's noise density and bias describe the sensor;
+    the Kalman filter's measurement noise is the gyro's, the IMU pitch error imu_noise_rms and the
+    encoders' with encoder_useful_bits of the [encoder]'s counts (defaults: the paper's 0.0723
+    rad and 9 of 12 bits)."""
     kind: str = "differences"
     process_noise: tuple | None = None
     pitch_filter_tau: float = 0.0
     gyro_noise_density: float = 0.0
     gyro_bias: float = 0.0
+    imu_noise_rms: float = 0.0723
+    encoder_useful_bits: int = 9
 
 
 @dataclass(frozen=True)
@@ -375,7 +380,7 @@ def load_data(model: Model, data: dict, where: str, text: str) -> Config:
     safety = _safety(data.get("safety", {}), model, u_min, u_max, limit, where)
     encoder = _encoder(data["encoder"], model, legs, where) if "encoder" in data else None
     simulation = _simulation(data.get("simulation", {}), model, lqr, Q, where)
-    estimator = _estimator(data.get("estimator", {}), model, where)
+    estimator = _estimator(data.get("estimator", {}), model, where, encoder)
     schedule = _schedule(data["schedule"], model, params, estimator, where) if "schedule" in data else None
     if fw["scalar"] == "float":
         big = [(f"firmware.u_min[{i}]", v) for i, v in enumerate(u_min)] + \
@@ -509,7 +514,7 @@ def _safety(table: dict, model: Model, u_min, u_max, limit, where: str) -> Safet
     return Safety(max_rate, int(hold), safe, slew)
 
 
-def _estimator(table: dict, model: Model, where: str) -> Estimator:
+def _estimator(table: dict, model: Model, where: str, encoder=None) -> Estimator:
     if not table:
         return Estimator()
     from modelgen.simulation import GYRO_BIAS, GYRO_NOISE_DENSITY
@@ -519,8 +524,9 @@ def _estimator(table: dict, model: Model, where: str) -> Estimator:
     if kind != "differences" and not model.extras.get("leg"):
         raise InputError(f"{where}: 'estimator.kind' = {kind!r} needs the stance model's IMU and gyro "
                          f"(model {model.name} has no 5-bar leg)")
-    extra = {"differences": ("process_noise", "pitch_filter_tau", "gyro_noise_density", "gyro_bias"),
-             "gyro": ("process_noise",), "kalman": ("pitch_filter_tau",)}[kind]
+    extra = {"differences": ("process_noise", "pitch_filter_tau", "gyro_noise_density", "gyro_bias", "imu_noise_rms",
+                             "encoder_useful_bits"),
+             "gyro": ("process_noise", "imu_noise_rms", "encoder_useful_bits"), "kalman": ("pitch_filter_tau",)}[kind]
     for key in extra:
         if key in table:
             raise InputError(f"{where}: 'estimator.{key}' does not apply to estimator.kind = {kind!r}")
@@ -542,7 +548,15 @@ def _estimator(table: dict, model: Model, where: str) -> Estimator:
         raise InputError(f"{where}: 'estimator.gyro_noise_density' must be in [0, 1] rad/s/sqrt(Hz), got {density:g}")
     if not abs(bias) <= 1.0:
         raise InputError(f"{where}: 'estimator.gyro_bias' must be within +-1 rad/s, got {bias:g}")
-    return Estimator(kind, noise, float(tau), float(density), float(bias))
+    imu = _number(table.get("imu_noise_rms", 0.0723), where, "estimator.imu_noise_rms")
+    if not 0 < imu <= 1.0:
+        raise InputError(f"{where}: 'estimator.imu_noise_rms' must be in (0, 1] rad, got {imu:g}")
+    bits = table.get("encoder_useful_bits", 9)
+    total = int(round(np.log2(encoder.counts_per_rev))) if encoder is not None else 12
+    if isinstance(bits, bool) or not isinstance(bits, int) or not 1 <= bits <= total:
+        raise InputError(f"{where}: 'estimator.encoder_useful_bits' must be a whole number in [1, {total}] "
+                         f"(the encoders' {total} bits)")
+    return Estimator(kind, noise, float(tau), float(density), float(bias), float(imu), int(bits))
 
 
 def _schedule(table: dict, model: Model, params: dict, estimator, where: str) -> Schedule:

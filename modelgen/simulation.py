@@ -113,13 +113,16 @@ def controller_config(cfg, sensors: Sensors):
     if sensors.kalman_process_noise is not None:
         if sensors.gyro_noise_density < 0:
             raise InputError("sensors: the header's Kalman filter reads the gyro: it needs gyro_noise_density >= 0")
-        est = Estimator("kalman", tuple(float(v) for v in sensors.kalman_process_noise), 0.0,
-                        float(sensors.gyro_noise_density), float(sensors.gyro_bias))
+        kw = dict(kind="kalman", process_noise=tuple(float(v) for v in sensors.kalman_process_noise),
+                  pitch_filter_tau=0.0)
     elif sensors.pitch_filter_tau > 0:
-        est = Estimator("gyro", None, float(sensors.pitch_filter_tau), float(sensors.gyro_noise_density),
-                        float(sensors.gyro_bias))
+        kw = dict(kind="gyro", process_noise=None, pitch_filter_tau=float(sensors.pitch_filter_tau))
     else:
         return cfg
+    # the filter's noise model stays the config's (what the firmware assumes, not the simulated truth)
+    base = cfg.estimator if cfg.estimator.kind == kw["kind"] else Estimator()
+    est = dataclasses.replace(base, gyro_noise_density=float(sensors.gyro_noise_density),
+                              gyro_bias=float(sensors.gyro_bias), **kw)
     return cfg if cfg.estimator == est else dataclasses.replace(cfg, estimator=est)
 
 

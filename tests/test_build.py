@@ -175,3 +175,33 @@ def test_kalman_filter_in_report_and_header(tmp_path):
     assert np.allclose(Lh, L, rtol=1e-6, atol=0)
     eig = np.linalg.eigvals((np.eye(7) - Lh @ C) @ Ad)
     assert np.allclose(sorted(np.abs(eig)), sorted(np.hypot(*e) for e in est["eig_estimator"]), rtol=0, atol=1e-6)
+
+
+def test_kalman_noise_model_from_the_config():
+    """[estimator] imu_noise_rms and encoder_useful_bits set the filter's measurement noise: the
+    header's gain is the Kalman design for those sensors (designed here directly), and differs
+    from the paper-noise default."""
+    import dataclasses
+
+    import numpy as np
+
+    from modelgen import ROOT, models
+    from modelgen.build import build_outputs, design_for
+    from modelgen.config import load
+    from modelgen.design.estimator import kalman
+    from modelgen.simulation import Sensors
+    model = models.get("minitaur")
+    base = (ROOT / "examples" / "minitaur.toml").read_text() + '\n[estimator]\nkind = "kalman"\nprocess_noise = [3.0, 3.0, 3.0]\n'
+    L = {}
+    for extra in ("", "imu_noise_rms = 0.02\nencoder_useful_bits = 10\n"):
+        cfg = load(model, base + extra, "kf.toml")
+        _, report = build_outputs(model, cfg)
+        L[extra] = np.array(report["estimator"]["L"])
+    cfg = load(model, base, "kf.toml")
+    d, _, _ = design_for(model, cfg)
+    d = dataclasses.replace(d, K_discrete=np.array(report["K_discrete"]))
+    sen = Sensors(encoder_bits=12, encoder_useful_bits=10, imu_noise_rms=0.02)
+    want = kalman(model, cfg, d, sen, cfg.estimator.gyro_noise_density, (3.0, 3.0, 3.0)).L
+    got = L["imu_noise_rms = 0.02\nencoder_useful_bits = 10\n"]
+    assert np.allclose(got, want, rtol=1e-6, atol=1e-9 * np.abs(want).max())
+    assert not np.allclose(got, L[""], rtol=1e-2)

@@ -159,18 +159,28 @@ def _check_detectable(Ad, C, cfg):
                                  f"mode at z = {z:.6g} of the sampled model: no stable estimator")
 
 
+def noise_sensors(cfg):
+    """The sensors the config's [estimator] assumes (simulation.Sensors): the encoders'
+    counts_per_rev bits ([encoder], else 12) with estimator.encoder_useful_bits useful, the IMU
+    pitch error estimator.imu_noise_rms."""
+    from modelgen.simulation import paper_sensors
+    bits = int(round(np.log2(cfg.encoder.counts_per_rev))) if cfg.encoder is not None else 12
+    est = cfg.estimator
+    return dataclasses.replace(paper_sensors(est.encoder_useful_bits), encoder_bits=bits,
+                               imu_noise_rms=est.imu_noise_rms)
+
+
 def header_filter(model, cfg, Ad, Bd, gains) -> KalmanDesign:
     """The filter the header runs for ``cfg``'s [estimator] kind = "kalman": designed from the
-    sampled model (Ad, Bd as report.json rounds them) for the paper's encoder and IMU noise and
-    the config's gyro, its matrices rounded like the gains (so the header's bytes do not depend
-    on LAPACK's last bits); C is exact."""
+    sampled model (Ad, Bd as report.json rounds them) for the config's sensor noise (IMU pitch
+    error, encoders' useful bits, gyro density; defaults the paper's), its matrices rounded like
+    the gains (so the header's bytes do not depend on LAPACK's last bits); C is exact."""
     from types import SimpleNamespace
 
     from modelgen.build import _round
-    from modelgen.simulation import paper_sensors
     est = cfg.estimator
     d = SimpleNamespace(Ad=_round(Ad), Bd=_round(Bd), K_discrete=np.asarray(gains, float))
-    kf = kalman(model, cfg, d, paper_sensors(9), est.gyro_noise_density, est.process_noise)
+    kf = kalman(model, cfg, d, noise_sensors(cfg), est.gyro_noise_density, est.process_noise)
     return dataclasses.replace(kf, Ad=_round(kf.Ad), Bd=_round(kf.Bd), L=_round(kf.L))
 
 

@@ -123,7 +123,9 @@ def design_from(cfg, f: dict, kind: str, name: str):
     bias = e.gyro_bias if e.kind != "differences" else GYRO_BIAS
     est = {"differences": Estimator(),
            "gyro": Estimator("gyro", None, e.pitch_filter_tau or 1.0, density, bias),
-           "kalman": Estimator("kalman", (f.get("process_noise", 1.0),) * n, 0.0, density, bias)}
+           "kalman": dataclasses.replace(e if e.kind == "kalman" else Estimator(), kind="kalman",
+                                         process_noise=(f.get("process_noise", 1.0),) * n, pitch_filter_tau=0.0,
+                                         gyro_noise_density=density, gyro_bias=bias)}
     if kind not in est:
         raise InputError(f"unknown estimator {kind!r} (differences, gyro or kalman)")
     return dataclasses.replace(with_weights(cfg, x, u, f"{cfg.source} ({name})"), estimator=est[kind])
