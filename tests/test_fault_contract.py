@@ -15,8 +15,9 @@ from test_c_header import STEP_CASES, functions_of, load_case
 # Controller-step agreement with the double reference, relative to step_scale (output_scale plus
 # the estimator's condition). At most 10x the largest error measured over >= 10^4 ticks
 # (test_step_bound_is_measured). Measured (max over models): float 5.3e-8 (minitaur_robust, the
-# Kalman filter's recursion; rates by differences 2.2e-8), double 7.9e-17 (minitaur_robust).
-STEP_BOUND = {"float": 1e-7, "double": 1e-16}
+# Kalman filter's recursion; rates by differences 2.2e-8), double 9.6e-17 (minitaur_robust; on
+# the saturated set of the agreement test 1.8e-16, hence 3e-16).
+STEP_BOUND = {"float": 1e-7, "double": 3e-16}
 N_SEQUENCES, N_TICKS = 500, 20
 
 
