@@ -27,6 +27,11 @@ def _round(a, digits: int = GAIN_DIGITS):
     return out
 
 
+def _num(v) -> float:
+    """One report number, rounded as _round does."""
+    return float(_round([v])[0])
+
+
 def _eig(vals) -> list:
     vals = sorted((complex(v) for v in vals), key=lambda z: (round(z.real, 9), round(z.imag, 9)))
     re, im = _round([z.real for z in vals]), _round([z.imag for z in vals])
@@ -152,9 +157,8 @@ def schedule_report(model, sch) -> dict:
     return {"parameter": sch.parameter, "values": [float(x) for x in sch.values],
             "K": [_rows(K) for K in sch.K], "x_eq": [[float(v) for v in x] for x in sch.x_eq],
             "u_eq": [[float(v) for v in u] for u in sch.u_eq],
-            "checks": [{"value": float(_round([c[0]])[0]), "spectral_radius": float(_round([c[1]])[0]), "grid": c[2]}
-                       for c in sch.checks],
-            "worst": {"value": float(_round([v])[0]), "spectral_radius": float(_round([rho])[0])},
+            "checks": [{"value": _num(c[0]), "spectral_radius": _num(c[1]), "grid": c[2]} for c in sch.checks],
+            "worst": {"value": _num(v), "spectral_radius": _num(rho)},
             "criterion": "sampled closed loop Ad - Bd K at the loop rate, true linearization, interpolated gains"}
 
 
@@ -176,10 +180,10 @@ def estimator_report(model, config, kf) -> dict:
     gyro = rate_noise(model, config, sen, config.velocity_filter_tau, est.gyro_noise_density)
     out["rate_noise_rms"] = {
         "noise_model": f"at rest, {noise_text}; the header's velocity filter",
-        "differences": {k: float(_round([v])[0]) for k, v in diff.items()},
-        "gyro": {k: float(_round([v])[0]) for k, v in gyro.items()},
+        "differences": {k: _num(v) for k, v in diff.items()},
+        "gyro": {k: _num(v) for k, v in gyro.items()},
         # None: a noise-free estimate (ideal sensors) limits no gain
-        "derivative_gain_for_1_Nm_rms": {name: {k: float(_round([1 / v])[0]) if v > 0 else None for k, v in r.items()}
+        "derivative_gain_for_1_Nm_rms": {name: {k: _num(1 / v) if v > 0 else None for k, v in r.items()}
                                          for name, r in (("differences", diff), ("gyro", gyro))}}
     if est.kind == "gyro":
         out["pitch_filter_tau"] = est.pitch_filter_tau
@@ -189,7 +193,7 @@ def estimator_report(model, config, kf) -> dict:
                 "noise_model": noise_text,
                 "L": _rows(kf.L), "V": _rows(kf.V), "eig_estimator": _eig(kf.eig_estimator),
                 "eig_controller": _eig(kf.eig_controller),
-                "separation_spectral_radius": float(_round([kf.spectral_radius])[0])})
+                "separation_spectral_radius": _num(kf.spectral_radius)})
     return out
 
 

@@ -587,6 +587,9 @@ def _schedule(table: dict, model: Model, params: dict, estimator, where: str) ->
             if not L2 - L1 < l_eq < L1 + L2:
                 raise InputError(f"{where}: at {name} = {v:g} the equilibrium leg length {l_eq:g} m is outside the "
                                  f"leg's reach ({L2 - L1:g}, {L1 + L2:g}) m")
+    if model.extras.get("leg") and name in model.extras["leg"]:
+        raise InputError(f"{where}: 'schedule.parameter' = {name!r} is a 5-bar link length: the header's leg maps "
+                         "are generated for one geometry")
     if estimator.kind == "kalman":
         raise InputError(f"{where}: [schedule] with estimator.kind = 'kalman' is not supported (the filter's model "
                          "is designed at one equilibrium)")

@@ -156,6 +156,7 @@ def test_unstable_or_invalid_schedule_refused(tmp_path):
         '[schedule]\nparameter = "delta"\nvalues = [0.05, 0.2]\n': "outside the leg's reach",
         '[schedule]\nparameter = "delta"\nvalues = [0.2, 0.17, 0.23]\n': "must be strictly increasing",
         '[schedule]\nparameter = "height"\nvalues = [0.17, 0.23]\n': "'schedule.parameter' must name a parameter",
+        '[schedule]\nparameter = "L1"\nvalues = [0.09, 0.11]\n': "is a 5-bar link length",
         '[schedule]\nparameter = "delta"\nvalues = [0.17, 0.23]\n\n[estimator]\nkind = "kalman"\n'
         'process_noise = [1.0, 1.0, 1.0]\n': "with estimator.kind = 'kalman' is not supported",
     }

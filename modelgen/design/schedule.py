@@ -62,13 +62,19 @@ def design_schedule(model, config) -> GainSchedule:
     from modelgen.build import header_gains
     sch = config.schedule
     values = np.array(sch.values, float)
-    Ks, xs, us = [], [], []
+    Ks, xs, us, at_grid = [], [], [], {}
     for v in values:
-        d, x_eq, u_eq = _design_at(model, config, v)
+        d, x_eq, u_eq = at_grid[float(v)] = _design_at(model, config, v)
         Ks.append(header_gains(model, config, d))
         xs.append(np.asarray(x_eq, float))
         us.append(np.asarray(u_eq, float))
     table = GainSchedule(sch.parameter, values, np.array(Ks), np.array(xs), np.array(us), ())
+    if config.scalar == "float":
+        from modelgen.config import FLOAT_SAFE
+        big = max(np.abs(values).max(), np.abs(table.K).max(), np.abs(table.x_eq).max(), np.abs(table.u_eq).max())
+        if big > FLOAT_SAFE:
+            raise InputError(f"{config.source}: the gain schedule holds {big:g}, which does not fit the float header "
+                             f"(|value| <= {FLOAT_SAFE:g})")
     points = []
     for i in range(len(values) - 1):
         points.append((values[i], True))
@@ -77,7 +83,8 @@ def design_schedule(model, config) -> GainSchedule:
     points.append((values[-1], True))
     checks = []
     for v, grid in points:
-        d, _, _ = _design_at(model, config, v)   # the true linearization there (its LQR unused)
+        # the true linearization there (between grid values its LQR is unused)
+        d = at_grid[float(v)][0] if grid else _design_at(model, config, v)[0]
         K, _, _ = table.at(v)
         rho = float(np.max(np.abs(np.linalg.eigvals(d.Ad - d.Bd @ K))))
         checks.append((float(v), rho, grid))
