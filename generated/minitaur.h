@@ -8,6 +8,7 @@
  *             R = diag(0.0011111111111111111, 0.01)
  *             weights Q: Bryson, R: Bryson; gains in this header: discrete
  * scalar:     float; loop rate 1000.0 Hz
+ * loop:       sampled closed loop with the differences estimator and these gains: spectral radius 0.996559, stable
  * estimator:  rates by filtered differences (tau = 0.005 s)
  *
  * C99 and C++11, header-only: needs <math.h> and <stdint.h> only, no heap, no mutable state.
@@ -59,7 +60,7 @@ typedef float minitaur_real;
 #endif
 
 /* Compile-time contract: firmware checks these with #if (see the README). */
-#define MINITAUR_ABI_VERSION 4  /* function signatures, status bits, estimator layout */
+#define MINITAUR_ABI_VERSION 5  /* function signatures, status bits, estimator layout */
 #define MINITAUR_RATE_HZ 1000  /* the loop rate the gains and the estimator assume */
 #define MINITAUR_MODEL_HASH 0x19585f833dcddb70ULL
 #define MINITAUR_CONFIG_HASH 0x81a1b8cce3e11e32ULL
@@ -80,6 +81,7 @@ typedef float minitaur_real;
 #define MINITAUR_STATUS_ESTIMATOR_RESET 0x20  /* the estimator was (re)seeded from this measurement */
 #define MINITAUR_STATUS_SAFE_OUTPUT 0x40      /* the output is the safe command, the estimator reset */
 #define MINITAUR_STATUS_NUMERIC_FAULT 0x80    /* an intermediate overflowed to inf/NaN */
+#define MINITAUR_STATUS_IMPLAUSIBLE 0x100     /* a measurement outside its plausible window: rejected */
 
 /* Control period (s) at 1000.0 Hz. */
 static const minitaur_real minitaur_dt = 0.001f;
@@ -113,9 +115,13 @@ static const minitaur_real minitaur_K[2][6] = {
  * Measured inputs (theta1, theta2, phi); commands (tau1, tau2).
  * Plausibility gate: a sample that moved more than max_step = max_rate * dt since the last
  * accepted one (times the ticks since) is rejected; max_rate = (167.7, 167.7, 34.9) per s.
+ * Plausibility window: a sample outside [window_lo, window_hi] (theta1 +-3.14159, theta2 +-3.14159, phi +-1.5708 about upright) is
+ * rejected (IMPLAUSIBLE) before anything else reads it: it never seeds the estimator.
  * A rejected sample holds the last good state for at most MINITAUR_HOLD_TICKS ticks; the next
  * rejection commands minitaur_safe_output and resets the estimator. */
 #define MINITAUR_HOLD_TICKS 5
+static const minitaur_real minitaur_window_lo[3] = { -1.3181161f, 1.3181161f, 0.0f };
+static const minitaur_real minitaur_window_hi[3] = { 4.9650693f, 7.601301f, 3.1415927f };
 static const minitaur_real minitaur_max_step[3] = { 0.1677f, 0.1677f, 0.0349f };
 static const minitaur_real minitaur_safe_output[2] = { 0.0f, 0.0f };
 
@@ -411,10 +417,14 @@ typedef struct {
     minitaur_real q_prev[3];   /* its coordinates (l, gamma, phi) */
     minitaur_real v[3];        /* rate estimate */
     minitaur_real out_prev[2]; /* last command (slew limit) */
+    minitaur_real x_law[6];     /* the state the law acted on at the last tick */
     int started;            /* 0 until a sample is accepted */
     int held;               /* consecutive rejected ticks */
 } minitaur_estimator;
 
+/* Forget the estimate: the next accepted sample seeds it. A schedule's setpoint and target are
+ * kept (a reset must not move the robot to another height by itself); a zero-initialised
+ * estimator stands at the config's value. */
 static inline void minitaur_estimator_reset(minitaur_estimator *est)
 {
     int i;
@@ -424,15 +434,37 @@ static inline void minitaur_estimator_reset(minitaur_estimator *est)
         est->v[i] = 0.0f;
     }
     for (i = 0; i < 2; ++i) est->out_prev[i] = 0.0f;
+    for (i = 0; i < 6; ++i) est->x_law[i] = 0.0f;
     est->started = 0;
     est->held = 0;
+}
+
+/* 1 if every measured input lies in its plausible window. */
+static inline int minitaur_plausible(const minitaur_real *m)
+{
+    int i;
+    for (i = 0; i < 3; ++i) {
+        if (!(m[i] >= minitaur_window_lo[i] && m[i] <= minitaur_window_hi[i])) return 0;
+    }
+    return 1;
+}
+
+/* The state the law acted on at the last tick (the estimate), for telemetry and the
+ * simulator's trace. Returns 0, or -1 (x untouched) before the first accepted sample and
+ * after a safe output. */
+static inline int minitaur_estimator_state(const minitaur_estimator *est, minitaur_real x[6])
+{
+    int i;
+    if (!est->started) return -1;
+    for (i = 0; i < 6; ++i) x[i] = est->x_law[i];
+    return 0;
 }
 
 /* The safe command: reset the estimator, output minitaur_safe_output. */
 static inline int minitaur_safe_stop(minitaur_estimator *est, minitaur_real out[2], int status)
 {
     int i;
-    minitaur_estimator_reset(est);
+    minitaur_estimator_reset(est);  /* a schedule's setpoint survives it */
     for (i = 0; i < 2; ++i) out[i] = minitaur_safe_output[i];
     return status | MINITAUR_STATUS_SAFE_OUTPUT;
 }
@@ -463,6 +495,9 @@ static inline int minitaur_controller_step(minitaur_estimator *est, minitaur_rea
     if (!minitaur_all_finite(m, 3)) {
         ok = 0;
         status |= MINITAUR_STATUS_INPUT_NONFINITE;
+    } else if (!minitaur_plausible(m)) {
+        ok = 0;
+        status |= MINITAUR_STATUS_IMPLAUSIBLE;
     } else if (minitaur_leg_from_motors(theta1, theta2, phi, &q[0], &q[1]) != 0) {
         ok = 0;
         status |= MINITAUR_STATUS_OUT_OF_REACH;
@@ -507,6 +542,7 @@ static inline int minitaur_controller_step(minitaur_estimator *est, minitaur_rea
         x[i] = est->q_prev[i];
         x[3 + i] = est->v[i];
     }
+    for (i = 0; i < 6; ++i) est->x_law[i] = x[i];
     status |= minitaur_lqr_control(x, u);
     if (status & MINITAUR_STATUS_NUMERIC_FAULT) return minitaur_safe_stop(est, motor_tau, status);
     if (minitaur_motor_torques(x[0], u[0], u[1], out) != 0) {

@@ -135,10 +135,40 @@ def build_outputs(model, config) -> tuple[dict, dict]:
         from modelgen.design.schedule import design_schedule
         schedule = design_schedule(model, config)
         report["schedule"] = schedule_report(model, schedule)
-    header, report["ops"] = c_header(model, config, gains, x_eq, u_eq, kalman=kf, schedule=schedule)
+    loop = emitted_loop(model, config, d, gains, x_eq, u_eq, kf)
+    report["loop"] = loop_report(loop, config)
+    header, report["ops"] = c_header(model, config, gains, x_eq, u_eq, kalman=kf, schedule=schedule,
+                                     loop_text=loop_text(report["loop"], config))
     files = {f"{config.prefix}.h": header,
              "report.json": json.dumps(report, indent=2, sort_keys=False) + "\n"}
     return files, report
+
+
+LOOP_CRITERION = ("sampled closed loop: the true linearization under zero-order hold at the loop rate, "
+                  "closed through the header's estimator and gains (design.loop); stable: spectral radius < 1")
+
+
+def emitted_loop(model, config, d, gains, x_eq, u_eq, kf):
+    """The loop the header runs (design.loop), refused when unstable unless the config's
+    [lqr] allow_unstable says so."""
+    from modelgen.design.loop import check_loop, estimator_dynamics
+    loop = check_loop(estimator_dynamics(model, config, gains, x_eq, u_eq, kf), d.Ad, d.Bd)
+    if not loop.stable and not config.allow_unstable:
+        raise InputError(f"{config.source}: the sampled closed loop the header runs is unstable: spectral radius "
+                         f"{loop.spectral_radius:.6f} with the {config.estimator.kind} estimator and the header's gains "
+                         "(set [lqr] allow_unstable = true to build it anyway)")
+    return loop
+
+
+def loop_report(loop, config) -> dict:
+    return {"estimator": loop.estimator, "spectral_radius": round(loop.spectral_radius, 9),
+            "stable": loop.stable, "allow_unstable": config.allow_unstable, "states": loop.n_states,
+            "criterion": LOOP_CRITERION}
+
+
+def loop_text(rep: dict, config) -> str:
+    return (f"sampled closed loop with the {rep['estimator']} estimator and these gains: spectral radius "
+            f"{rep['spectral_radius']:.6f}, " + ("stable" if rep["stable"] else "UNSTABLE ([lqr] allow_unstable)"))
 
 
 def header_gains(model, config, d) -> np.ndarray:
@@ -158,8 +188,9 @@ def schedule_report(model, sch) -> dict:
             "K": [_rows(K) for K in sch.K], "x_eq": [[float(v) for v in x] for x in sch.x_eq],
             "u_eq": [[float(v) for v in u] for u in sch.u_eq],
             "checks": [{"value": _num(c[0]), "spectral_radius": _num(c[1]), "grid": c[2]} for c in sch.checks],
-            "worst": {"value": _num(v), "spectral_radius": _num(rho)},
-            "criterion": "sampled closed loop Ad - Bd K at the loop rate, true linearization, interpolated gains"}
+            "worst": {"value": _num(v), "spectral_radius": _num(rho)}, "max_rate": _num(sch.max_rate),
+            "criterion": "sampled closed loop at the loop rate, true linearization, interpolated gains, "
+                         "the header's estimator"}
 
 
 def estimator_report(model, config, kf) -> dict:
@@ -280,7 +311,8 @@ def summary(report: dict, files: dict, out: Path) -> str:
              f"  continuous closed loop: slowest eigenvalue real part {slowest:.4g} 1/s",
              f"  discrete ({1 / report['dt']:g} Hz): spectral radius "
              f"{max(np.hypot(*e) for e in report['eig_closed_loop_discrete']):.6f}",
-             f"  gains in header: {report['gains_in_header']}"]
+             f"  gains in header: {report['gains_in_header']}",
+             f"  the loop the header runs: {loop_text(report['loop'], None)}"]
     rg = report.get("reduced_gains")
     if rg:
         lines.append(f"  derivative gains capped at {rg['derivative_gain_cap']:g}: closed loop "

@@ -20,17 +20,18 @@ SCHEMA = {
     "model": str,
     "parameters": dict,
     "lqr": {"Q": list, "Q_diag": list, "x_max": list, "R": list, "R_diag": list, "u_max": list,
-            "derivative_gain_cap": float, "gains": str, "apply_cap": bool, "derivative_cap_coordinates": list},
+            "derivative_gain_cap": float, "gains": str, "apply_cap": bool, "derivative_cap_coordinates": list,
+            "allow_unstable": bool},
     "firmware": {"rate_hz": float, "scalar": str, "prefix": str, "u_min": list, "u_max": list,
                  "velocity_filter_tau": float},
     "leg": {"legs": int, "motor_torque_limit": float},
-    "safety": {"max_rate": list, "hold_ticks": int, "safe_output": list, "slew_rate": list},
+    "safety": {"max_rate": list, "hold_ticks": int, "safe_output": list, "slew_rate": list, "window": list},
     "encoder": {"counts_per_rev": int, "zero_count": list, "zero_angle": list, "direction": list},
     "simulation": {"t_final": float, "settle_time": float, "tol_q": dict, "fall_q": dict, "x0": dict,
                    "substeps": object, "substep_tol": float},
     "estimator": {"kind": str, "process_noise": list, "pitch_filter_tau": float, "gyro_noise_density": float,
                   "gyro_bias": float, "imu_noise_rms": float, "encoder_useful_bits": int},
-    "schedule": {"parameter": str, "values": list, "checks_between": int},
+    "schedule": {"parameter": str, "values": list, "checks_between": int, "max_rate": float},
 }
 ESTIMATORS = ("differences", "gyro", "kalman")
 FLOAT_SAFE = 1e30      # a float header's literals stay well below FLT_MAX (3.4e38), products included
@@ -60,6 +61,10 @@ class Safety:
     hold_ticks: int                 # rejected ticks that hold the last good state before the safe output
     safe_output: np.ndarray         # the command on a rejected input (motor torques, or u)
     slew_rate: np.ndarray | None    # per output, units/s (None: no slew limit)
+    # per measured input, the half-width of its plausible window about its upright value (None:
+    # no window); the stance models' default: each motor angle within half a turn, the pitch
+    # within 90 deg of upright (WINDOW_DEFAULT)
+    window: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -99,6 +104,7 @@ class Schedule:
     parameter: str
     values: tuple
     checks_between: int = 4
+    max_rate: float | None = None   # units/s the setpoint ramps at; None: from the closed loop (SETPOINT_LAG)
 
 
 @dataclass(frozen=True)
@@ -127,6 +133,7 @@ class Config:
     simulation: Simulation | None = None
     estimator: Estimator = Estimator()
     schedule: Schedule | None = None
+    allow_unstable: bool = False      # [lqr] allow_unstable: build a header whose sampled loop is unstable
 
     @property
     def rate_int(self) -> int:
@@ -323,6 +330,7 @@ def load_data(model: Model, data: dict, where: str, text: str) -> Config:
     if cap is not None and not (math.isfinite(cap) and cap > 0):
         raise InputError(f"{where}: 'lqr.derivative_gain_cap' must be a positive number")
     apply_cap = lqr.get("apply_cap", False)
+    allow_unstable = lqr.get("allow_unstable", False)
     if apply_cap and cap is None:
         raise InputError(f"{where}: 'lqr.apply_cap' needs 'lqr.derivative_gain_cap'")
     cap_coords = None
@@ -392,7 +400,8 @@ def load_data(model: Model, data: dict, where: str, text: str) -> Config:
     return Config(where, text, model.name, params, Q, R, f"Q: {q_rule}, R: {r_rule}",
                   None if cap is None else float(cap), apply_cap, gains, rate, fw["scalar"], prefix,
                   u_min, u_max, legs, None if limit is None else float(limit), tau_f, safety=safety, encoder=encoder,
-                  derivative_cap_coordinates=cap_coords, simulation=simulation, estimator=estimator, schedule=schedule)
+                  derivative_cap_coordinates=cap_coords, simulation=simulation, estimator=estimator, schedule=schedule,
+                  allow_unstable=bool(allow_unstable))
 
 
 def _quoted(text) -> str:
@@ -511,7 +520,21 @@ def _safety(table: dict, model: Model, u_min, u_max, limit, where: str) -> Safet
             raise InputError(f"{where}: 'safety.slew_rate' entries must be positive (units/s of {', '.join(outs)})")
         if np.any(slew > 1e9):  # beyond it the per-tick step overflows a float literal
             raise InputError(f"{where}: 'safety.slew_rate' entries must be at most 1e9 (units/s of {', '.join(outs)})")
-    return Safety(max_rate, int(hold), safe, slew)
+    window = WINDOW_DEFAULT if model.extras.get("leg") else None
+    if "window" in table:
+        window = _vector(table["window"], len(meas), where, "safety.window")
+        if np.any(window <= 0):
+            raise InputError(f"{where}: 'safety.window' entries must be positive half-widths (units of "
+                             f"{', '.join(meas)}) about their upright values")
+        if len(meas) >= 3 and model.extras.get("leg") and window[2] >= math.pi:
+            raise InputError(f"{where}: 'safety.window' for phi must be below pi (half a turn either way of upright)")
+    return Safety(max_rate, int(hold), safe, slew, None if window is None else np.asarray(window, float))
+
+
+# The stance models' plausibility window (half-widths about upright): the motor angles within half
+# a turn (the [encoder] maps counts into half a turn each way of their zero, so no correct encoder
+# chain reads beyond it), the pitch within 90 deg (the body horizontal: fall_q is 69 deg).
+WINDOW_DEFAULT = np.array([math.pi, math.pi, math.pi / 2])
 
 
 def _estimator(table: dict, model: Model, where: str, encoder=None) -> Estimator:
@@ -596,7 +619,12 @@ def _schedule(table: dict, model: Model, params: dict, estimator, where: str) ->
     checks = table.get("checks_between", 4)
     if isinstance(checks, bool) or not isinstance(checks, int) or not 1 <= checks <= 100:
         raise InputError(f"{where}: 'schedule.checks_between' must be a whole number in [1, 100]")
-    return Schedule(name, tuple(float(v) for v in values), checks)
+    max_rate = None
+    if "max_rate" in table:
+        max_rate = _number(table["max_rate"], where, "schedule.max_rate")
+        if not 0 < max_rate <= 1e6:
+            raise InputError(f"{where}: 'schedule.max_rate' must be in (0, 1e6] ({name} per s), got {max_rate:g}")
+    return Schedule(name, tuple(float(v) for v in values), checks, max_rate)
 
 
 def _encoder(table: dict, model: Model, legs, where: str) -> Encoder:

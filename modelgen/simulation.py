@@ -3,10 +3,18 @@
 The controller is the generated C header itself (float by default), compiled together
 with a double-precision header of the plant (the same model with the true, possibly
 perturbed, parameters) and a small C loop (templates/sim.c.j2) into a shared library
-called through ctypes. Per control period: sensors (encoder counts through the true
-5-bar, IMU pitch with noise, bias and drift, velocities from filtered differences),
-the firmware law, per-motor torque limits through the leg map, the ground reaction
-force, then RK4 substeps of the plant under the held input.
+called through ctypes. Per control period the loop synthesises the raw readings from the
+true state (motor angles through the true 5-bar and the encoders: quantised, noisy, through
+the header's own encoder_angle; the IMU pitch with its error model; the rate gyro with its
+noise and bias) and calls the firmware's entry point, ``<prefix>_controller_step``: its gate,
+hold, safe output, estimator, law, clamp and slew limit are the flashed ones. Its motor
+torques act through the true 5-bar; then the ground reaction force, and RK4 substeps of the
+plant under the held input. Before the release the robot is held at x0 while the step runs
+(the warm-up), so that its estimator starts where the firmware's would.
+
+``Sensors(idealised=True)`` instead runs the paper's idealised loop (the law on the sensed
+coordinates and true or differenced rates, no gate, hold or estimator): for the paper's
+idealised cases only, never a design comparison.
 """
 from __future__ import annotations
 
@@ -43,7 +51,9 @@ class Sensors:
                                       # order filtered noise, correlation time imu_tau), like a filtered estimate
     imu_bias: float = 0.0             # rad
     imu_drift: float = 0.0            # rad/s
-    velocity_filter_tau: float = -1.0  # s; < 0: ideal rates, 0: raw differences
+    # s: the header's rate filter (None: the config's firmware.velocity_filter_tau); with
+    # ``idealised``, < 0 (or None) means true rates
+    velocity_filter_tau: float | None = None
     # a rate gyro on the body (stance models): phi' measured, not differentiated; its white noise
     # density (rad/s/sqrt(Hz); < 0: no gyro) and bias (rad/s). With pitch_filter_tau > 0 the pitch is
     # a complementary filter of gyro and IMU pitch: phi_est <- b (phi_est + gyro dt) + (1 - b) phi_imu,
@@ -54,6 +64,8 @@ class Sensors:
     # a steady-state Kalman filter instead (stance models; design.estimator): white accelerations
     # (one per coordinate) as its process noise; it fuses the encoders, the IMU pitch and the gyro
     kalman_process_noise: tuple | None = None
+    # the paper's idealised loop instead of the controller step (no gate, hold, estimator)
+    idealised: bool = False
 
     def check(self):
         if self.encoder_bits < 0 or not (0 <= self.encoder_useful_bits <= self.encoder_bits):
@@ -68,6 +80,12 @@ class Sensors:
             raise InputError("sensors: pitch_filter_tau fuses the gyro: it needs gyro_noise_density >= 0")
         if self.kalman_process_noise is not None and self.pitch_filter_tau > 0:
             raise InputError("sensors: the Kalman filter fuses the IMU pitch itself: pitch_filter_tau must be 0")
+        if self.idealised and (self.kalman_process_noise is not None or self.pitch_filter_tau > 0):
+            raise InputError("sensors: the idealised loop has no estimator: the gyro filter and the Kalman filter run "
+                             "in the controller step only")
+        if not self.idealised and self.velocity_filter_tau is not None and not self.velocity_filter_tau >= 0:
+            raise InputError("sensors: true rates (velocity_filter_tau < 0) exist in the idealised loop only: the "
+                             "controller step estimates them")
 
 
 # MPU-6000 rate gyro, minitaur.md: 0.005 deg/s/sqrt(Hz); the bias after a standstill calibration at
@@ -95,21 +113,16 @@ def estimator_sensors(base: Sensors, est) -> Sensors:
                                kalman_process_noise=tuple(est.process_noise))
 
 
-def kalman_for(model, cfg, report):
-    """The steady-state Kalman filter the header of ``cfg`` (kind = "kalman") runs, from the
-    build's sampled model and gains (report.json), not a second LQR design."""
-    from modelgen.design.estimator import header_filter
-    gains = report["K_discrete"] if cfg.gains == "discrete" else report["K"]
-    if cfg.apply_cap:
-        gains = report["reduced_gains"]["K_discrete" if cfg.gains == "discrete" else "K"]
-    return header_filter(model, cfg, np.array(report["Ad"]), np.array(report["Bd"]), np.array(gains))
-
-
 def controller_config(cfg, sensors: Sensors):
     """``cfg`` with the [estimator] these sensors are read through, so that the simulated
     firmware runs it from the header: the Kalman filter (kalman_process_noise) or the
     complementary pitch filter (pitch_filter_tau > 0) with the sensors' gyro."""
     from modelgen.config import Estimator
+    tau = sensors.velocity_filter_tau
+    if not sensors.idealised and tau is not None and tau != cfg.velocity_filter_tau:
+        cfg = dataclasses.replace(cfg, velocity_filter_tau=float(tau))  # the header's filter is the sensors' tau
+    if sensors.idealised:
+        return cfg
     if sensors.kalman_process_noise is not None:
         if sensors.gyro_noise_density < 0:
             raise InputError("sensors: the header's Kalman filter reads the gyro: it needs gyro_noise_density >= 0")
@@ -146,6 +159,11 @@ class SimSettings:
     settle_time: float = 0.25
     fall_q: tuple | None = None        # fell: |q - q_eq| beyond this
     open_loop: bool = False            # u = 0: the plant's free response (no controller)
+    # s the robot is held at x0 while the controller step runs before the release (None: WARMUP_TIME_CONSTANTS
+    # of the header's estimator, at most WARMUP_MAX)
+    warmup: float | None = None
+    # a schedule's setpoint the firmware requests at the release (<prefix>_set_<parameter>; None: none)
+    setpoint: float | None = None
 
     @classmethod
     def from_config(cls, cfg, **overrides) -> "SimSettings":
@@ -173,22 +191,44 @@ class SimSettings:
             raise InputError("simulation: impossible tolerances: tol_q must be below fall_q")
         if not self.t_final > self.settle_time > 0:
             raise InputError("simulation: need t_final > settle_time > 0")
+        if self.setpoint is not None and (cfg.schedule is None or not np.isfinite(self.setpoint)):
+            raise InputError("simulation: a setpoint needs a finite value and a config with a [schedule]")
+        if self.warmup is not None and not 0 <= self.warmup <= 60:
+            raise InputError(f"simulation: the warm-up must be in [0, 60] s, got {self.warmup!r}")
         if self.t_final / cfg.dt > 1e8:
             raise InputError(f"simulation: t_final {self.t_final:g} s is {self.t_final / cfg.dt:.3g} control periods "
                              "(at most 1e8)")
         return tuple(tol_q), tuple(fall_q)
 
 
+WARMUP_TIME_CONSTANTS = 5.0   # default warm-up: this many of the estimator's slowest time constant
+WARMUP_MAX = 5.0              # s
+
+
+def warmup_time(cfg, report) -> float:
+    """The default warm-up of ``cfg``'s controller step: WARMUP_TIME_CONSTANTS of its estimator's
+    slowest time constant (the rate filter's tau; the complementary filter's), at most
+    WARMUP_MAX s; none for the Kalman filter (reset at the release)."""
+    est = cfg.estimator
+    if est.kind == "kalman":
+        # held, the filter predicts motion from its commands that the hands prevent: its driver
+        # resets it at the release (README), which is where the run starts
+        return 0.0
+    T = cfg.velocity_filter_tau
+    if est.kind == "gyro":
+        T = max(T, est.pitch_filter_tau)
+    return float(min(WARMUP_MAX, WARMUP_TIME_CONSTANTS * T))
+
+
 def _settings_layout(nq: int, nu: int):
     names = ["dt", "steps", "substeps", "settle_steps", "encoder_lsb", "encoder_noise_counts", "imu_noise",
              "imu_bias", "imu_drift", "velocity_filter_tau", "motor_limit", "mu", "strict_contact", "open_loop",
-             "v_c", "imu_tau", "gyro_noise", "gyro_bias", "pitch_filter_tau", "kf"]
+             "v_c", "imu_tau", "gyro_noise", "gyro_bias", "idealised", "warmup_ticks", "header_encoder", "setpoint"]
     layout = [(n, i) for i, n in enumerate(names)]
     nx = 2 * nq
     k = len(names)
     # arrays: name, length
-    na = nx + 1  # the Kalman filter's state: x, and the gyro's bias
-    for name, size in (("tol_q", nq), ("fall_q", nq), ("x_ss", nx), ("v_p", nx * nx), ("kf_p0", na * na)):
+    for name, size in (("tol_q", nq), ("fall_q", nq), ("x_ss", nx), ("v_p", nx * nx)):
         layout.append((name, k))
         k += size
     return layout, k
@@ -470,7 +510,8 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
     if controller_gains == "reduced":
         if cfg.derivative_gain_cap is None:
             raise InputError(f"{cfg.source}: reduced gains need 'lqr.derivative_gain_cap'")
-        cfg = dataclasses.replace(cfg, apply_cap=True)
+        # the paper's reduced gains give an unstable loop: built to be simulated, as the paper does
+        cfg = dataclasses.replace(cfg, apply_cap=True, allow_unstable=True)
     files, report = build_outputs(model, cfg)
     ctrl_header = files[f"{cfg.prefix}.h"]
     plant = plant_model or model
@@ -479,7 +520,7 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
         raise InputError(f"plant model {plant.name} and controller model {model.name} differ in states or inputs")
     true = plant_values(model, plant, cfg.parameters, plant_parameters)
     from modelgen.config import Estimator
-    plant_cfg = dataclasses.replace(cfg, scalar="double", prefix=PLANT_PREFIX, parameters=true, apply_cap=False,
+    plant_cfg = dataclasses.replace(cfg, scalar="double", prefix=PLANT_PREFIX, parameters=true, apply_cap=False, schedule=None,
                                     estimator=Estimator(),
                                     u_min=np.full(len(model.inputs), -1e300), u_max=np.full(len(model.inputs), 1e300))
     from modelgen.codegen import c_header
@@ -500,7 +541,9 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
     sim_c = env.get_template("sim.c.j2").render(
         version=__version__, plant=PLANT_PREFIX, ctrl=cfg.prefix, ctrl_scalar=cfg.scalar, nx=nx, nq=nq, nu=nu,
         settings=s_layout, metrics=m_layout, n_metrics=n_metrics, n_trace=len(trace_names), leg=leg, grf=grf,
-        lanes=LANES, kalman=cfg.estimator.kind == "kalman", pitch_filter=cfg.estimator.kind == "gyro")
+        lanes=LANES, gyro=leg and cfg.estimator.kind != "differences", encoder=leg and cfg.encoder is not None,
+        legs=cfg.legs or 1, counts_per_rev=cfg.encoder.counts_per_rev if cfg.encoder is not None else 0,
+        schedule=cfg.schedule.parameter if cfg.schedule is not None else None)
     tol_q, fall_q = settings.criteria(model, cfg)
     dt = cfg.dt
     steps = int(round(settings.t_final / dt))
@@ -509,23 +552,22 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
     noise_counts = (2 ** (sen.encoder_bits - sen.encoder_useful_bits)) // 2 if sen.encoder_bits else 0
     values = dict(dt=dt, steps=steps, substeps=settings.substeps, settle_steps=int(round(settings.settle_time / dt)),
                   encoder_lsb=lsb, encoder_noise_counts=noise_counts, imu_noise=sen.imu_noise_rms, imu_tau=sen.imu_tau,
-                  imu_bias=sen.imu_bias, imu_drift=sen.imu_drift, velocity_filter_tau=sen.velocity_filter_tau,
+                  imu_bias=sen.imu_bias, imu_drift=sen.imu_drift,
                   # per-sample white noise of the gyro at the loop rate: density * sqrt(rate)
                   gyro_noise=sen.gyro_noise_density / np.sqrt(dt) if sen.gyro_noise_density >= 0 else -1.0,
-                  gyro_bias=sen.gyro_bias, pitch_filter_tau=sen.pitch_filter_tau,
+                  gyro_bias=sen.gyro_bias, idealised=1.0 if sen.idealised else 0.0,
+                  velocity_filter_tau=(-1.0 if sen.velocity_filter_tau is None else sen.velocity_filter_tau),
+                  header_encoder=1.0 if (cfg.encoder is not None and sen.encoder_bits
+                                         and 2 ** sen.encoder_bits == cfg.encoder.counts_per_rev) else 0.0,
+                  setpoint=float("nan") if settings.setpoint is None else float(settings.setpoint),
+                  warmup_ticks=0 if sen.idealised else int(round(
+                      (warmup_time(cfg, report) if settings.warmup is None else settings.warmup) / dt)),
                   motor_limit=cfg.motor_torque_limit or 0.0, mu=settings.mu,
                   strict_contact=1.0 if settings.strict_contact else 0.0,
                   open_loop=1.0 if settings.open_loop else 0.0)
     cert = certificate(plant, cfg, report, true)
     values["v_c"] = -1.0 if settings.open_loop else cert.level
     arrays = {"tol_q": tol_q, "fall_q": fall_q, "x_ss": cert.x_ss, "v_p": cert.P.ravel()}
-    values["kf"] = 0.0
-    if sen.kalman_process_noise is not None:
-        # the header runs the filter; the simulator draws its start from the filter's stationary error
-        kf = kalman_for(model, cfg, report)
-        na = kf.Ad.shape[0]
-        values["kf"] = 1.0
-        arrays["kf_p0"] = np.linalg.cholesky(kf.P_post + 1e-18 * np.eye(na))
     vec = np.zeros(n_settings)
     for name, idx in s_layout:
         if name in arrays:

@@ -131,6 +131,9 @@ class CLib:
         self.lib.w_estimator_reset(est)
         return est
 
+    def estimator_reset(self, est):
+        self.lib.w_estimator_reset(est)
+
     def controller_step(self, est, m, n_out):
         m = self.arr(m)
         out = np.full(n_out, np.nan, self.dtype)

@@ -76,11 +76,16 @@ def test_lqg_with_exact_sensors_recovers_the_ideal_loop(minitaur):
 def test_lqg_estimate_error_matches_its_predicted_covariance(minitaur):
     """IMU pitch noise and a biased, noisy gyro, no encoder quantisation (not white at rest), no
     disturbance on the plant: the estimate's error e+ = x - x+ obeys e+_k+1 = (I - L C) Ad e+_k - L v,
-    started from the filter's stationary draw N(0, P+). Its covariance after 1000 ticks by that
+    started where the step seeds it at the release (measured positions, so gamma and phi carry the
+    same IMU error; zero rates at rest; the bias's offset is deterministic and leaves the spread
+    alone). Its covariance after 1000 ticks by that
     recursion (an independent prediction) against 200 seeds of the simulation: std within 4 sigma
     of the ensemble's sampling error (20 %)."""
     model, cfg, d = minitaur
-    base = dataclasses.replace(Sensors(), imu_noise_rms=0.0723)
+    # 0.005 rad: white 0.0723 rad at 1 kHz moves the IMU pitch by 0.1 rad per tick, beyond phi's
+    # rate gate (34.9 rad/s: the step holds, then stops), and the step seeds its pitch from one
+    # reading (README: what the driver does at the release)
+    base = dataclasses.replace(Sensors(), imu_noise_rms=0.005)
     sen = dataclasses.replace(gyro_sensors(base, 0.0), kalman_process_noise=(3.0, 3.0, 3.0))
     prog = program(model, cfg, settings=SimSettings(t_final=1.05, sensors=sen))
     # the filter the header runs (designed for the paper's sensors, here run on these)
@@ -89,7 +94,9 @@ def test_lqg_estimate_error_matches_its_predicted_covariance(minitaur):
     kf = header_filter(model, controller_config(cfg, sen), d.Ad, d.Bd, d.K_discrete)
     F = (np.eye(len(kf.Ad)) - kf.L @ kf.C) @ kf.Ad
     V = np.diag([0.0, 0.0, sen.imu_noise_rms ** 2, sen.gyro_noise_density ** 2 / cfg.dt])
-    S = kf.P_post.copy()
+    v0 = np.zeros(len(kf.Ad))
+    v0[1] = v0[2] = 1.0
+    S = sen.imu_noise_rms ** 2 * np.outer(v0, v0)
     for _ in range(1000):
         S = F @ S @ F.T + kf.L @ V @ kf.L.T
     x0 = x0_grid(model, cfg, [0.0], [0.0])[0]

@@ -14,10 +14,11 @@ from test_c_header import STEP_CASES, functions_of, load_case
 
 # Controller-step agreement with the double reference, relative to step_scale (output_scale plus
 # the estimator's condition). At most 10x the largest error measured over >= 10^4 ticks
-# (test_step_bound_is_measured). Measured (max over models): float 5.3e-8 (minitaur_robust, the
-# Kalman filter's recursion; rates by differences 2.2e-8), double 9.6e-17 (minitaur_robust; on
-# the saturated set of the agreement test 1.8e-16, hence 3e-16).
-STEP_BOUND = {"float": 1e-7, "double": 3e-16}
+# (test_step_bound_is_measured). Measured (max over models): float 2.1e-7 (minitaur_gyro: its
+# complementary-filtered pitch, rounded each tick, is differenced; the Kalman filter 5.3e-8,
+# rates by differences 2.2e-8), double 9.6e-17 (minitaur_robust; on the saturated set of the
+# agreement test 1.8e-16, hence 3e-16).
+STEP_BOUND = {"float": 1e-6, "double": 3e-16}
 N_SEQUENCES, N_TICKS = 500, 20
 
 
@@ -216,25 +217,66 @@ def test_extreme_finite_values(case, which):
         st = outs[3][1]
         glitch = abs(value - good[0][i]) > d.max_step[i] if i < d.n else abs(value) > d.gyro_max
         if glitch:
-            assert st & (S.GLITCH_REJECTED | S.OUT_OF_REACH) and not st & S.SAFE_OUTPUT, st
+            assert st & (S.GLITCH_REJECTED | S.OUT_OF_REACH | S.IMPLAUSIBLE) and not st & S.SAFE_OUTPUT, st
             assert outs[4][1] & S.SAFE_OUTPUT == 0 and outs[4][1] & S.GLITCH_REJECTED == 0  # recovered next tick
         else:
             assert st & ~(S.SATURATED | S.SLEW_LIMITED) == 0, st
 
 
 def test_without_gate_huge_values_still_give_finite_output(tmp_path):
-    """With the plausibility gate off, FLT_MAX passes as a measurement: the rate estimate
-    overflows and the step commands the safe output (NUMERIC_FAULT) instead of inf."""
+    """With the rate gate off: on the stance model the plausibility window still rejects
+    -FLT_MAX as a pitch (IMPLAUSIBLE, held, never seeding the estimator); on a model without a
+    window (acrobot) it passes, the rate estimate overflows and the step commands the safe
+    output (NUMERIC_FAULT) instead of inf."""
     drop_gate = lambda text: text.replace("max_rate = [167.7, 167.7, 34.9]", "")
     _, config, _, lib, d = _build("minitaur", "float", tmp_path, drop_gate)
-    assert d.max_step is None
+    assert d.max_step is None and d.window is not None
     good = nominal(d, "float")
     m = good[0].copy()
     m[2] = -big("float")
     outs, _ = run(lib, d, good[:2] + [m] + good[:2])
     assert all(np.all(np.isfinite(o)) for o, _ in outs)
+    assert outs[2][1] & S.IMPLAUSIBLE and not outs[2][1] & S.SAFE_OUTPUT
+    assert outs[3][1] == S.OK and np.array_equal(outs[3][0], outs[1][0])  # held through it, back as before
+    drop = lambda text: text.replace("max_rate = [50.0, 50.0]", "")
+    _, config, _, lib, d = _build("acrobot", "float", tmp_path, drop)
+    assert d.max_step is None and d.window is None
+    good = nominal(d, "float")
+    m = good[0].copy()
+    m[1] = -big("float")
+    outs, _ = run(lib, d, good[:2] + [m] + good[:2])
+    assert all(np.all(np.isfinite(o)) for o, _ in outs)
     assert outs[2][1] & S.NUMERIC_FAULT and outs[2][1] & S.SAFE_OUTPUT
     assert np.array_equal(outs[2][0], d.safe_output) and outs[3][1] == S.ESTIMATOR_RESET
+
+
+@pytest.mark.parametrize("value", [100.0, 1e30, -7.0])
+@pytest.mark.parametrize("which", [0, 1, 2])
+def test_absurd_finite_reading_never_seeds_the_estimator(tmp_path_factory, which, value):
+    """A finite but absurd reading (a pitch of 100 rad or 1e30, a motor angle half a turn off),
+    first tick or later: IMPLAUSIBLE, never ESTIMATOR_RESET on it; the first plausible sample
+    after it seeds the estimator exactly as a fresh one does."""
+    key = ("minitaur", "float")
+    if key not in _ABSURD:
+        _ABSURD[key] = _build(*key, tmp_path_factory.mktemp("absurd"))
+    _, config, _, lib, d = _ABSURD[key]
+    good = nominal(d, "float")
+    bad = good[0].copy()
+    bad[which] = value
+    assert not (d.window[0][which] <= value <= d.window[1][which])
+    outs, _ = run(lib, d, [bad, good[0]])  # before any good sample
+    assert outs[0][1] & S.IMPLAUSIBLE and outs[0][1] & S.SAFE_OUTPUT and not outs[0][1] & S.ESTIMATOR_RESET
+    fresh, _ = run(lib, d, [good[0]])
+    assert outs[1] == fresh[0]
+    outs, _ = run(lib, d, good[:3] + [bad] + good[:3])  # later: held, not absorbed
+    ref = ControllerStep(d)
+    for m, (out, st) in zip(good[:3] + [bad] + good[:3], outs):
+        want, st_ref = ref.step(m)
+        assert st == st_ref and np.max(np.abs(out - want)) <= STEP_BOUND["float"] * max(step_scale(d, ref), 1.0)
+    assert outs[3][1] & S.IMPLAUSIBLE and not outs[3][1] & (S.SAFE_OUTPUT | S.ESTIMATOR_RESET)
+
+
+_ABSURD = {}
 
 
 def test_first_tick_zero_initialised_equals_reset(case):
@@ -257,7 +299,7 @@ def test_out_of_reach_is_held_then_safe(tmp_path):
     _, config, _, lib, d = _leg_case(tmp_path)
     good = nominal(d, "float")
     bad = good[0].copy()
-    bad[1] = bad[0] + 2 * np.pi + 0.1  # (theta2 - theta1)/2 > pi
+    bad[1] = bad[0]  # (theta2 - theta1)/2 = 0: folded, inside the plausibility window
     outs, _ = run(lib, d, good[:2] + [bad] * (d.hold_ticks + 1) + good[:1])
     for k, (out, st) in enumerate(outs[2:-1]):
         assert st & S.OUT_OF_REACH and np.all(np.isfinite(out))

@@ -75,8 +75,11 @@ def test_c_interpolates_as_numpy(sched):
 
 def test_stability_checks_recomputed(sched):
     """Every reported check (grid values and 4 points inside each interval): the spectral radius
-    of Ad - Bd K with Ad, Bd the exact ZOH of the true linearization there and K the
-    interpolated table, recomputed here; all below 1."""
+    of the loop the header runs (design.loop: its rate estimator closed around Ad, Bd, the exact
+    ZOH of the true linearization there, and K the interpolated table), recomputed here; all
+    below 1, and above the radius of Ad - Bd K with the state known (the estimator's lag)."""
+    from modelgen.design.loop import check_loop, estimator_dynamics
+    from modelgen.design.schedule import at_value
     model, cfg, report, *_ = sched
     sch = report["schedule"]
     K = np.array(sch["K"])
@@ -87,8 +90,11 @@ def test_stability_checks_recomputed(sched):
         A, B, _, _ = linearize_numeric(model, {**cfg.parameters, "delta": v})
         Ad, Bd = lqr.c2d(A, B, cfg.dt)
         Kv = np.array([[np.interp(v, GRID, K[:, a, b]) for b in range(K.shape[2])] for a in range(K.shape[1])])
-        rho = np.max(np.abs(np.linalg.eigvals(Ad - Bd @ Kv)))
+        x_eq = np.array([np.interp(v, GRID, np.array(sch["x_eq"])[:, i]) for i in range(6)])
+        u_eq = np.array([np.interp(v, GRID, np.array(sch["u_eq"])[:, i]) for i in range(2)])
+        rho = check_loop(estimator_dynamics(model, at_value(cfg, v), Kv, x_eq, u_eq), Ad, Bd).spectral_radius
         assert rho == pytest.approx(c["spectral_radius"], abs=1e-9) and rho < 1, v
+        assert rho > np.max(np.abs(np.linalg.eigvals(Ad - Bd @ Kv)))
     assert sch["worst"]["spectral_radius"] == max(c["spectral_radius"] for c in checks)
 
 
@@ -106,6 +112,16 @@ def test_controller_step_stands_at_another_height(sched):
     out, st = lib.controller_step(est, m, 2)
     want, st_ref = ref.step(m)
     assert st == st_ref == S.ESTIMATOR_RESET and rel_err(out, want, d, ref) <= STEP_BOUND["double"]
+    first = out
+    # the setpoint ramps at the schedule's max_rate: 0.03 m takes this many ticks
+    ramp = int(np.ceil(0.03 / (report["schedule"]["max_rate"] * cfg.dt)))
+    for k in range(ramp + 1):
+        out, st = lib.controller_step(est, m, 2)
+        want, st_ref = ref.step(m)
+        assert st == st_ref and rel_err(out, want, d, ref) <= STEP_BOUND["double"]
+        if k == ramp // 2:
+            assert 0.17 < ref.setpoint < 0.2  # half way down the ramp
+    assert ref.setpoint == 0.17 and np.max(np.abs(first - out)) > 0.1
     hold = np.ravel(d.leg.motor_torques_numeric(report["schedule"]["u_eq"][GRID.index(0.17)][0], 0.0, 0.17, legs=2))
     assert np.allclose(out, hold, rtol=0, atol=1e-9), out - hold  # at rest at 0.17: just the holding torque
     default, _ = lib.controller_step(lib.new_estimator(), m, 2)
@@ -116,6 +132,9 @@ def test_controller_step_stands_at_another_height(sched):
         lib.controller_step(est, bad, 2)
     out2, st2 = lib.controller_step(est, m, 2)
     assert st2 == S.ESTIMATOR_RESET and np.array_equal(out2, out)  # re-seeded, still at 0.17
+    lib.estimator_reset(est)  # a reset by the driver keeps the setpoint too
+    out3, st3 = lib.controller_step(est, m, 2)
+    assert st3 == S.ESTIMATOR_RESET and np.array_equal(out3, out)
 
 
 def test_closed_loop_through_the_c_settles_between_grid_values(sched):

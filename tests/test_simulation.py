@@ -10,7 +10,7 @@ from modelgen import ROOT, models
 from modelgen.build import build_outputs
 from modelgen.config import builtin
 from modelgen.numerics import casadi_model
-from modelgen.simulation import Sensors, SimSettings, program, run_many, simulate
+from modelgen.simulation import Sensors, SimSettings, initial_state, program, run_many, simulate
 from modelgen.studies import x0_grid
 
 
@@ -56,12 +56,16 @@ def test_energy_conserved_with_zero_input_and_no_damping(acrobot):
     assert np.abs(energy - energy[0]).max() < 1e-8 * (abs(energy[0]) + 10)
 
 
-def test_trajectory_matches_scipy_reference(acrobot):
-    """Same ZOH loop computed independently: scipy solve_ivp on CasADi dynamics, the LQR law
-    in numpy (double controller so the comparison is not limited by float)."""
+@pytest.mark.parametrize("path", ["step", "idealised"])
+def test_trajectory_matches_scipy_reference(acrobot, path):
+    """Same ZOH loop computed independently: scipy solve_ivp on CasADi dynamics, the LQR law in
+    numpy (double controller so the comparison is not limited by float). ``step``: the
+    controller step's filtered differences of exact readings (zero rates while held at x0 over
+    the warm-up, then v += a ((q - q_prev) / dt - v)); ``idealised``: the law on the true state."""
     model, cfg = acrobot
     cfg = cfg.with_scalar("double")
-    st = SimSettings(t_final=0.5)
+    sen = Sensors(idealised=True) if path == "idealised" else Sensors()
+    st = SimSettings(t_final=0.5, sensors=sen)
     x0 = np.array([np.pi + 0.05, -0.05, 0.0, 0.0])
     tr = simulate(program(model, cfg, settings=st), x0)
     files, rep = build_outputs(model, cfg)
@@ -69,13 +73,23 @@ def test_trajectory_matches_scipy_reference(acrobot):
     x_eq, u_eq = np.array(rep["equilibrium"]["x_eq"]), np.array(rep["equilibrium"]["u_eq"])
     cm = casadi_model(model)
     p = [cfg.parameters[k] for k in cm.parameter_names]
+    n = len(model.coordinates)
+    a = cfg.dt / (cfg.velocity_filter_tau + cfg.dt)
     x = x0.copy()
+    q_prev, v = x0[:n].copy(), np.zeros(n)
     for k in range(len(tr.t)):
         np.testing.assert_allclose(tr.x[k], x, rtol=0, atol=1e-7)
-        u = np.clip(u_eq - K @ (x - x_eq), cfg.u_min, cfg.u_max)
+        if path == "idealised":
+            xc = x
+        else:
+            v = v + a * ((x[:n] - q_prev) / cfg.dt - v)
+            q_prev = x[:n].copy()
+            xc = np.r_[x[:n], v]
+        u = np.clip(u_eq - K @ (xc - x_eq), cfg.u_min, cfg.u_max)
         sol = si.solve_ivp(lambda t, y: np.array(cm.forward_dynamics(y, u, p)).ravel(), (0, cfg.dt), x,
                            rtol=1e-12, atol=1e-13)
         x = sol.y[:, -1]
+    assert path == "idealised" or np.max(np.abs(tr.x_est[5:, n:] - tr.x[5:, n:])) > 1e-4  # the rates are estimated
 
 
 def test_mass_error_leaves_the_static_leg_offset(minitaur):
@@ -350,38 +364,28 @@ def _held_run(minitaur, sensors, seed=5, t_final=3.0):
     return simulate(prog, near_upright(model, cfg, 0.0, 0.0), seed)
 
 
-def test_gyro_sensing_exact_gyro_equals_ideal_rates(minitaur):
-    """A noise- and bias-free gyro without fusion, with ideal rate sensing: the firmware sees the
-    ideal state up to the float rounding of (gamma - phi)' + phi' (the relative rate from the
-    encoders, the pitch rate from the gyro)."""
-    from modelgen.simulation import gyro_sensors
-    ideal = _held_run(minitaur, Sensors())
-    tr = _held_run(minitaur, gyro_sensors(Sensors(), pitch_filter_tau=0.0, noise_density=0.0, bias=0.0))
-    assert tr.outcome == ideal.outcome
-    assert np.abs(tr.x_est - ideal.x_est).max() < 1e-5  # float controller state, |x| ~ 1.6
-
-
-def test_gyro_noise_and_bias_reach_the_rate_estimate(minitaur):
-    """The pitch rate the firmware sees is the true rate plus the bias plus white noise of RMS
-    density / sqrt(dt) (sample std within 3 sigma of its own sampling error)."""
+def test_gyro_kind_with_exact_sensors_tracks_the_differences_kind(minitaur):
+    """Exact readings: the gyro kind's pitch (gyro integrated by the trapezoid rule, IMU
+    low-passed) and its rates (the same filtered differences) give the differences kind's
+    estimate up to the trapezoid's error, so the two closed loops run alike (measured: states
+    within 0.0087, estimates within 0.0078 from the config's start; bound 0.02)."""
     from modelgen.simulation import gyro_sensors
     model, cfg = minitaur
-    density, bias = 2e-3, 0.01
-    tr = _held_run(minitaur, gyro_sensors(Sensors(), pitch_filter_tau=0.0, noise_density=density, bias=bias))
-    err = tr.x_est[1:, 5] - tr.x[1:, 5]
-    want = density / np.sqrt(cfg.dt)
-    n = len(err)
-    assert abs(err.mean() - bias) < 4 * want / np.sqrt(n)
-    assert abs(err.std() / want - 1) < 3 / np.sqrt(2 * n)
+    x0 = initial_state(model, cfg)
+    runs = [simulate(program(model, cfg, settings=SimSettings(t_final=2.0, sensors=sen)), x0, 5)
+            for sen in (Sensors(), gyro_sensors(Sensors(), pitch_filter_tau=1.0, noise_density=0.0, bias=0.0))]
+    assert runs[0].outcome == runs[1].outcome == "converged"
+    assert np.abs(runs[0].x - runs[1].x).max() < 0.02
+    assert np.abs(runs[0].x_est - runs[1].x_est).max() < 0.02
 
 
 def test_complementary_pitch_filter_spread_and_bias_offset(minitaur):
     """With IMU pitch noise sigma (white) and the complementary filter b = tau / (tau + dt):
-    the pitch estimate's error is stationary from the first tick with std
-    sigma sqrt((1 - b) / (1 + b)), and a gyro bias leaves the offset tau * bias."""
+    the pitch estimate's error is stationary with std sigma sqrt((1 - b) / (1 + b)), already
+    at the release (the warm-up ran it while held), and a gyro bias leaves the offset tau * bias."""
     from modelgen.simulation import gyro_sensors
     model, cfg = minitaur
-    sigma, tau, bias = 0.02, 0.01, 0.05
+    sigma, tau, bias = 0.005, 0.01, 0.05   # tick-to-tick IMU changes well inside phi's gate
     base = dataclasses.replace(Sensors(), imu_noise_rms=sigma)
     tr = _held_run(minitaur, gyro_sensors(base, pitch_filter_tau=tau, noise_density=0.0, bias=bias))
     err = tr.x_est[:, 2] - tr.x[:, 2]
@@ -390,7 +394,7 @@ def test_complementary_pitch_filter_spread_and_bias_offset(minitaur):
     n_eff = len(err) * (1 - b) / (1 + b)   # AR(1) with coefficient b: effective independent samples
     assert abs(err.mean() - tau * bias) < 4 * want / np.sqrt(n_eff)
     assert abs(err.std() / want - 1) < 4 / np.sqrt(2 * n_eff)
-    # the first tick already has the stationary spread: over an ensemble of seeds
+    # at the release (after the warm-up) the spread is already stationary: over an ensemble of seeds
     model, cfg = minitaur
     prog = program(model, cfg, settings=SimSettings(t_final=0.3, sensors=gyro_sensors(
         base, pitch_filter_tau=tau, noise_density=0.0, bias=bias)))

@@ -26,7 +26,10 @@ from modelgen.model import Model, ddot, time_derivative
 # 3: forward_dynamics and the ground-force functions take restrict-qualified pointers (outputs
 # must not overlap inputs). 4: the estimator may read the rate gyro (<PREFIX>_HAS_GYRO: the leg
 # controller step takes its rate after phi) and run a Kalman filter (its state in the estimator).
-ABI_VERSION = 4
+# 5: STATUS_IMPLAUSIBLE (0x100, the plausibility window), the gyro estimator's new memory
+# (gyro_prev; rates of (l, gamma_est, phi_est)), a schedule's ramped setpoint (target), and
+# <prefix>_estimator_state.
+ABI_VERSION = 5
 
 
 def model_hash(model: Model) -> str:
@@ -225,14 +228,15 @@ def function_name(f: CFunction) -> str:
 
 
 def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq, lanes: int = 0, kalman=None,
-             schedule=None) -> tuple[str, dict]:
+             schedule=None, loop_text: str = "not checked (a simulator's plant header)") -> tuple[str, dict]:
     """The dependency-free C99 header for ``model`` with the chosen gains, and the
     operation counts of each generated function {name: {op: count}}. ``lanes`` > 0 (a double
     header for the simulator) adds ``<prefix>_forward_dynamics_lanes``: the same forward
     dynamics over a batch of that many states in structure-of-arrays layout, branch-free so
     that the compiler vectorises across the batch, bit for bit equal to the scalar function.
     ``kalman``: the filter of a config with [estimator] kind = "kalman" (design.estimator.header_filter);
-    ``schedule``: the gain table of a config with [schedule] (design.schedule.design_schedule)."""
+    ``schedule``: the gain table of a config with [schedule] (design.schedule.design_schedule);
+    ``loop_text``: the header comment's line on the sampled closed loop it runs (design.loop)."""
     est = config.estimator
     if (est.kind == "kalman") != (kalman is not None):
         raise ValueError("c_header: a Kalman filter goes with [estimator] kind = 'kalman' and only with it")
@@ -340,6 +344,7 @@ def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq, lanes: int = 0
         slew_step=[lit(v * config.dt) for v in safety.slew_rate] if safety.slew_rate is not None else None,
         slew_text=fmt(safety.slew_rate) if safety.slew_rate is not None else "",
         self_test=self_test_source(model, config, gains, x_eq, u_eq, kalman, schedule), **leg_doc,
+        loop_text=loop_text, half_dt=lit(0.5 * config.dt), **_window_context(model, config, x_eq, safety, lit),
         **_estimator_context(config, kalman, lit, safety), **_schedule_context(config, schedule, lit))
     return text, {function_name(f): {k: v for k, v in sorted(f.ops.items()) if v} for f in funcs + leg}
 
@@ -360,6 +365,32 @@ def _estimator_context(config, kalman, lit, safety) -> dict:
     return out
 
 
+def window_bounds(model, config, x_eq, safety):
+    """(lo, hi) of the plausibility window per measured input, or None: the safety.window
+    half-widths about the inputs' upright values (the motor angles of the equilibrium stance)."""
+    if safety.window is None:
+        return None
+    n = len(model.coordinates)
+    if model.extras.get("leg"):
+        from modelgen.kinematics import FiveBarLeg
+        leg = FiveBarLeg(*(config.parameters[k] for k in model.extras["leg"]))
+        th = np.ravel(leg.inverse_numeric(x_eq[0], x_eq[1], x_eq[2]))
+        center = np.r_[th, np.asarray(x_eq[2:n], float)]
+    else:
+        center = np.asarray(x_eq[:n], float)
+    return center - safety.window, center + safety.window
+
+
+def _window_context(model, config, x_eq, safety, lit) -> dict:
+    from modelgen.config import measured_inputs
+    b = window_bounds(model, config, x_eq, safety)
+    if b is None:
+        return dict(window_lo=None, window_hi=None, window_text="")
+    names = measured_inputs(model)
+    return dict(window_lo=[lit(v) for v in b[0]], window_hi=[lit(v) for v in b[1]],
+                window_text=", ".join(f"{k} +-{w:g}" for k, w in zip(names, safety.window)) + " about upright")
+
+
 def _schedule_context(config, schedule, lit) -> dict:
     if (config.schedule is None) != (schedule is None):
         raise ValueError("c_header: a gain schedule goes with a [schedule] table and only with it")
@@ -370,6 +401,7 @@ def _schedule_context(config, schedule, lit) -> dict:
         K=[[[lit(v) for v in row] for row in K] for K in schedule.K], x_eq=[[lit(v) for v in x] for x in schedule.x_eq],
         u_eq=[[lit(v) for v in u] for u in schedule.u_eq], nominal=lit(config.parameters[schedule.parameter]),
         range_text=f"[{schedule.values[0]:g}, {schedule.values[-1]:g}]", checks=config.schedule.checks_between,
+        setpoint_step=lit(schedule.max_rate * config.dt), max_rate_text=f"{schedule.max_rate:.6g}",
         worst=f"{schedule.worst[1]:.6f}"))
 
 

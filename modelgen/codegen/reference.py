@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 STATUS = {"OK": 0x00, "SATURATED": 0x01, "SLEW_LIMITED": 0x02, "INPUT_NONFINITE": 0x04, "OUT_OF_REACH": 0x08,
-          "GLITCH_REJECTED": 0x10, "ESTIMATOR_RESET": 0x20, "SAFE_OUTPUT": 0x40, "NUMERIC_FAULT": 0x80}
+          "GLITCH_REJECTED": 0x10, "ESTIMATOR_RESET": 0x20, "SAFE_OUTPUT": 0x40, "NUMERIC_FAULT": 0x80,
+          "IMPLAUSIBLE": 0x100}
 S = type("S", (), STATUS)  # S.SATURATED etc.
 
 
@@ -41,6 +42,7 @@ class StepDesign:
     kf: object = None                # kalman: design.estimator.KalmanDesign (rounded as in the header)
     schedule: object = None          # design.schedule.GainSchedule, or None
     nominal: float = 0.0             # the scheduled parameter's config value (the default setpoint)
+    window: tuple | None = None      # (lo, hi) per measured input: the plausibility window, or None
 
     @property
     def n(self) -> int:
@@ -77,6 +79,8 @@ class StepDesign:
             extra_s = dict(schedule=schedule, nominal=float(config.parameters[config.schedule.parameter]))
         else:
             extra_s = {}
+        from modelgen.codegen import window_bounds
+        extra_s["window"] = window_bounds(model, config, np.asarray(x_eq, float), safety)
         extra = dict(estimator=est.kind, kf=kalman if est.kind == "kalman" else None, **extra_s,
                      pitch_b=est.pitch_filter_tau / (est.pitch_filter_tau + dt) if est.kind == "gyro" else 0.0,
                      gyro_max=None if safety.max_rate is None or est.kind == "differences"
@@ -129,22 +133,38 @@ class ControllerStep:
         n, n_out = self.d.n, len(self.d.safe_output)
         self.m_prev, self.q_prev, self.v = np.zeros(n), np.zeros(n), np.zeros(n)
         self.xhat = np.zeros(0 if self.d.kf is None else self.d.kf.Ad.shape[0])
+        self.gyro_prev = 0.0
         self.out_prev = np.zeros(n_out)
         self.started, self.held = False, 0
-        self.setpoint = None  # a schedule's setpoint (None: the config's value)
+        if not hasattr(self, "setpoint"):
+            self.setpoint = self.target = None  # a schedule's setpoint (None: the config's value); kept by reset
 
     def set_setpoint(self, value) -> int:
-        """The header's set_<parameter>: 0, or -1 (unchanged) outside the schedule."""
+        """The header's set_<parameter>: 0, or -1 (unchanged) outside the schedule; the setpoint
+        then ramps to it (ramp_setpoint)."""
         v = self.d.schedule.values
         if not (value >= v[0] and value <= v[-1]):
             return -1
-        self.setpoint = float(value)
+        if self.setpoint is None:
+            self.setpoint = self.d.nominal
+        self.target = float(value)
         return 0
 
+    def ramp_setpoint(self) -> float:
+        """The header's setpoint_ramp: the setpoint moved towards the target by at most one step."""
+        if self.setpoint is None:
+            return self.d.nominal
+        step = self.d.schedule.max_rate / self.d.rate
+        if self.target > self.setpoint + step:
+            self.setpoint = self.setpoint + step
+        elif self.target < self.setpoint - step:
+            self.setpoint = self.setpoint - step
+        else:
+            self.setpoint = self.target
+        return self.setpoint
+
     def _safe(self, status):
-        setpoint = self.setpoint
-        self.reset()
-        self.setpoint = setpoint  # the height survives the safe output
+        self.reset()  # a schedule's setpoint survives it
         self.last_x = None
         return self.d.safe_output.copy(), status | S.SAFE_OUTPUT
 
@@ -163,10 +183,7 @@ class ControllerStep:
         d, n = self.d, self.d.n
         if d.estimator == "kalman":
             return d.x_eq + self.xhat[: 2 * n]
-        if d.estimator == "gyro":  # q_prev = (l, beta, phi_est), v = (l', beta', gyro)
-            l, beta, phi = self.q_prev
-            return np.array([l, beta + phi, phi, self.v[0], self.v[1] + self.v[2], self.v[2]])
-        return np.concatenate([self.q_prev, self.v])
+        return np.concatenate([self.q_prev, self.v])  # gyro: q_prev = (l, gamma_est, phi_est)
 
     def _accept(self, m, q):
         """Update the estimator with an accepted sample; returns the status bits it adds."""
@@ -190,14 +207,16 @@ class ControllerStep:
                 ok = np.all(np.isfinite(self.xhat))
             elif d.estimator == "gyro":
                 beta, gyro = q[1] - m[2], m[3]
-                phi = m[2] if seed else d.pitch_b * (self.q_prev[2] + gyro * k / d.rate) + (1 - d.pitch_b) * m[2]
-                diff = np.array([q[0], beta])
                 if seed:
-                    v = np.zeros(2)
+                    self.q_prev, self.v = np.array([q[0], q[1], m[2]]), np.zeros(n)
                 else:
-                    v = self.v[:2] + d.alpha * ((diff - self.q_prev[:2]) * (d.rate / k) - self.v[:2])
-                self.q_prev, self.v = np.array([q[0], beta, phi]), np.array([v[0], v[1], gyro])
-                ok = np.all(np.isfinite(self.v)) and np.isfinite(phi)
+                    phi = (d.pitch_b * (self.q_prev[2] + (gyro + self.gyro_prev) * k * (0.5 / d.rate))
+                           + (1 - d.pitch_b) * m[2])
+                    qe = np.array([q[0], beta + phi, phi])
+                    self.v = self.v + d.alpha * ((qe - self.q_prev) * (d.rate / k) - self.v)
+                    self.q_prev = qe
+                self.gyro_prev = gyro
+                ok = np.all(np.isfinite(self.v)) and np.all(np.isfinite(self.q_prev))
             else:
                 if seed:
                     self.q_prev, self.v = q.copy(), np.zeros(n)
@@ -214,6 +233,8 @@ class ControllerStep:
         q = None
         if not np.all(np.isfinite(m)):
             ok, status = False, status | S.INPUT_NONFINITE
+        elif d.window is not None and not np.all((m[:n] >= d.window[0]) & (m[:n] <= d.window[1])):
+            ok, status = False, status | S.IMPLAUSIBLE
         else:
             q = self.coordinates(m)
             if q is None:
@@ -233,7 +254,7 @@ class ControllerStep:
                 return self._safe(status)
         x = self._state()
         self.last_x = x
-        value = None if d.schedule is None else (d.nominal if self.setpoint is None else self.setpoint)
+        value = None if d.schedule is None else self.ramp_setpoint()
         u, st = lqr_control(d, x, value)
         status |= st
         if status & S.NUMERIC_FAULT:

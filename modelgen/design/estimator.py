@@ -193,16 +193,39 @@ def differenced_rate_noise(sigma: float, tau: float, dt: float) -> float:
     return float(sigma * a / dt * np.sqrt(2 / (2 - a)))
 
 
-def rate_noise(model, cfg, sensors, tau: float, gyro_noise_density: float | None) -> dict:
+def pitch_rate_noise(imu_sigma: float, gyro_sigma: float, pitch_b: float, tau: float, dt: float) -> float:
+    """RMS of phi' as the gyro kind estimates it at rest: the filtered difference of the
+    complementary filter's pitch phi_est <- b (phi_est + (g + g_prev) dt / 2) + (1 - b) phi_imu,
+    with white IMU error imu_sigma and white gyro noise gyro_sigma per sample: the stationary
+    covariance of the linear recursion (a discrete Lyapunov equation), exact for white inputs."""
+    from scipy.linalg import solve_discrete_lyapunov
+    a, b = dt / (tau + dt), pitch_b
+
+    def step(s, w):  # state (phi_est, g_prev, v), inputs (imu error, gyro noise)
+        pe, g_prev, v = s
+        e, g = w
+        pe1 = b * (pe + (g + g_prev) * (0.5 * dt)) + (1 - b) * e
+        return np.array([pe1, g, v + a * ((pe1 - pe) / dt - v)])
+    A = np.column_stack([step(c, np.zeros(2)) for c in np.eye(3)])
+    B = np.column_stack([step(np.zeros(3), c) for c in np.eye(2)])
+    P = solve_discrete_lyapunov(A, B @ np.diag([imu_sigma**2, gyro_sigma**2]) @ B.T)
+    return float(np.sqrt(max(P[2, 2], 0.0)))
+
+
+def rate_noise(model, cfg, sensors, tau: float, gyro_noise_density: float | None,
+               pitch_filter_tau: float | None = None) -> dict:
     """RMS noise of the rate estimates phi' and gamma' (rad/s) at rest: by filtered differences
-    of the IMU pitch and the encoders (gyro None), or phi' from the gyro (density / sqrt(dt))
-    and gamma' = beta' + gyro with beta' the encoders' difference (beta = gamma - phi is the
-    encoders' alone). White noise assumed (the IMU's at the loop rate, the encoders' counts)."""
+    of the IMU pitch and the encoders (gyro None), or, with the gyro kind's step, the filtered
+    differences of its complementary-filtered pitch (pitch_rate_noise; ``pitch_filter_tau`` the
+    filter's, default the config's) and of gamma_est = beta + phi_est, beta = gamma - phi the
+    encoders' alone. White noise assumed (the IMU's at the loop rate, the encoders' counts)."""
     dt = cfg.dt
     s_beta = encoder_noise_std(sensors) / np.sqrt(2)    # beta: the mean of two motor angles
     beta_dot = differenced_rate_noise(s_beta, tau, dt)
     if gyro_noise_density is None:
         phi_dot = differenced_rate_noise(sensors.imu_noise_rms, tau, dt)
         return {"phi_dot": phi_dot, "gamma_dot": float(np.hypot(phi_dot, beta_dot))}
-    g = gyro_noise_density / np.sqrt(dt)
-    return {"phi_dot": float(g), "gamma_dot": float(np.hypot(beta_dot, g))}
+    ptau = cfg.estimator.pitch_filter_tau if pitch_filter_tau is None else pitch_filter_tau
+    ptau = ptau if ptau > 0 else 1.0
+    phi_dot = pitch_rate_noise(sensors.imu_noise_rms, gyro_noise_density / np.sqrt(dt), ptau / (ptau + dt), tau, dt)
+    return {"phi_dot": phi_dot, "gamma_dot": float(np.hypot(beta_dot, phi_dot))}

@@ -26,7 +26,8 @@ class GainSchedule:
     K: np.ndarray          # (N, nu, nx): the gains the header uses at each value
     x_eq: np.ndarray       # (N, nx)
     u_eq: np.ndarray       # (N, nu)
-    checks: tuple          # ((value, spectral radius of Ad - Bd K, at a grid value), ...)
+    checks: tuple          # ((value, spectral radius of the emitted loop, at a grid value), ...)
+    max_rate: float = 0.0  # the setpoint's ramp rate (units/s): the config's, or SETPOINT_LAG's rule
 
     def at(self, value: float):
         """(K, x_eq, u_eq) interpolated as the header does, or None outside the table."""
@@ -41,6 +42,12 @@ class GainSchedule:
     @property
     def worst(self) -> tuple:
         return max(self.checks, key=lambda c: c[1])
+
+
+# The default ramp rate of the setpoint: a ramp at rate r is followed with a lag of about
+# r / |sigma| (sigma the slowest closed-loop eigenvalue's real part over the table); the default
+# keeps that lag at this fraction of the table's span.
+SETPOINT_LAG = 0.05
 
 
 def at_value(config, value: float):
@@ -68,7 +75,9 @@ def design_schedule(model, config) -> GainSchedule:
         Ks.append(header_gains(model, config, d))
         xs.append(np.asarray(x_eq, float))
         us.append(np.asarray(u_eq, float))
-    table = GainSchedule(sch.parameter, values, np.array(Ks), np.array(xs), np.array(us), ())
+    slowest = min(float(np.min(np.abs(np.real(at_grid[float(v)][0].eig)))) for v in values)
+    max_rate = sch.max_rate if sch.max_rate is not None else SETPOINT_LAG * slowest * float(values[-1] - values[0])
+    table = GainSchedule(sch.parameter, values, np.array(Ks), np.array(xs), np.array(us), (), float(max_rate))
     if config.scalar == "float":
         from modelgen.config import FLOAT_SAFE
         big = max(np.abs(values).max(), np.abs(table.K).max(), np.abs(table.x_eq).max(), np.abs(table.u_eq).max())
@@ -81,17 +90,20 @@ def design_schedule(model, config) -> GainSchedule:
         for k in range(1, sch.checks_between + 1):
             points.append((values[i] + k / (sch.checks_between + 1) * (values[i + 1] - values[i]), False))
     points.append((values[-1], True))
+    from modelgen.design.loop import check_loop, estimator_dynamics
     checks = []
     for v, grid in points:
-        # the true linearization there (between grid values its LQR is unused)
+        # the true linearization there (between grid values its LQR is unused), closed through
+        # the header's estimator with the interpolated law
         d = at_grid[float(v)][0] if grid else _design_at(model, config, v)[0]
-        K, _, _ = table.at(v)
-        rho = float(np.max(np.abs(np.linalg.eigvals(d.Ad - d.Bd @ K))))
+        K, x_eq, u_eq = table.at(v)
+        rho = check_loop(estimator_dynamics(model, at_value(config, v), K, x_eq, u_eq), d.Ad, d.Bd).spectral_radius
         checks.append((float(v), rho, grid))
     out = dataclasses.replace(table, checks=tuple(checks))
     v, rho, grid = out.worst
-    if not rho < 1:
+    if not rho < 1 and not config.allow_unstable:
         raise InputError(f"{config.source}: the gain schedule over {sch.parameter} is unstable "
                          f"{'at' if grid else 'between grid values, at'} {sch.parameter} = {v:.6g} "
-                         f"(sampled closed loop spectral radius {rho:.6f}): refine schedule.values")
+                         f"(sampled closed loop with the {config.estimator.kind} estimator: spectral radius "
+                         f"{rho:.6f}): refine schedule.values")
     return out
