@@ -14,11 +14,16 @@ from test_c_header import STEP_CASES, functions_of, load_case
 
 # Controller-step agreement with the double reference, relative to step_scale (output_scale plus
 # the estimator's condition). At most 10x the largest error measured over >= 10^4 ticks
-# (test_step_bound_is_measured). Measured (max over models): float 2.1e-7 (minitaur_gyro: its
-# complementary-filtered pitch, rounded each tick, is differenced; the Kalman filter 5.3e-8,
-# rates by differences 2.2e-8), double 9.6e-17 (minitaur_robust; on the saturated set of the
-# agreement test 1.8e-16, hence 3e-16).
-STEP_BOUND = {"float": 1e-6, "double": 3e-16}
+# (test_step_bound_is_measured). Measured (max over models): float 5.3e-8 (minitaur_robust, the
+# Kalman filter's recursion; rates by differences 2.2e-8), double 9.6e-17 (minitaur_robust; on
+# the saturated set of the agreement test 1.8e-16, hence 3e-16). The gyro kind on its own:
+# its complementary-filtered pitch, rounded each tick, is differenced (float 2.1e-7).
+STEP_BOUND = {"float": 1e-7, "double": 3e-16}
+GYRO_STEP_BOUND = {"float": 1e-6, "double": 3e-16}
+
+
+def bound(d, scalar):
+    return (GYRO_STEP_BOUND if d.estimator == "gyro" else STEP_BOUND)[scalar]
 N_SEQUENCES, N_TICKS = 500, 20
 
 
@@ -139,7 +144,7 @@ def test_step_agrees_with_reference_unclamped_and_saturated(case):
                 want, st_ref = ref.step(m)
                 got, st = lib.controller_step(est, m, len(d.safe_output))
                 assert np.all(np.isfinite(got))
-                assert rel_err(got, want, d, ref) <= STEP_BOUND[scalar], (k, got, want)
+                assert rel_err(got, want, d, ref) <= bound(d, scalar), (k, got, want)
                 borderline = np.min(np.abs(np.abs(want) - d.motor_limit)) < 1e-3 if d.leg else False
                 assert st == st_ref or borderline, (k, st, st_ref)
                 total += 1
@@ -154,7 +159,7 @@ def test_step_bound_is_measured(tmp_path):
     """STEP_BOUND holds over 10^4 unclamped ticks of each model and is at most 10x the largest
     error measured."""
     for scalar in ("float", "double"):
-        worst = 0.0
+        worst = {False: 0.0, True: 0.0}
         for name in STEP_CASES:
             (tmp_path / f"{name}_{scalar}").mkdir()
             _, config, report, lib, d = _build(name, scalar, tmp_path / f"{name}_{scalar}")
@@ -169,8 +174,9 @@ def test_step_bound_is_measured(tmp_path):
                     got, _ = lib.controller_step(est, m, len(d.safe_output))
                     w = max(w, rel_err(got, want, d, ref))
             print(f"{name} {scalar}: controller_step max error {w:.3g} over {N_SEQUENCES * N_TICKS} ticks")
-            worst = max(worst, w)
-        assert worst <= STEP_BOUND[scalar] <= 10 * worst, (scalar, worst)
+            worst[d.estimator == "gyro"] = max(worst[d.estimator == "gyro"], w)
+        assert worst[False] <= bound(d, scalar) <= 10 * worst[False], (scalar, worst)
+        assert worst[True] <= GYRO_STEP_BOUND[scalar] <= 10 * max(worst[True], worst[False]), (scalar, worst)
 
 
 @pytest.mark.parametrize("bad", ["nan", "inf", "-inf"])
@@ -191,7 +197,7 @@ def test_nonfinite_held_then_safe_then_reseeded(case, bad):
             assert np.all(np.isfinite(out))
             want, st_ref = ref.step(m)
             if k < d.hold_ticks and d.kf is not None:  # held: the filter's prediction
-                assert st == st_ref == S.INPUT_NONFINITE and rel_err(out, want, d, ref) <= STEP_BOUND[scalar], (k, st)
+                assert st == st_ref == S.INPUT_NONFINITE and rel_err(out, want, d, ref) <= bound(d, scalar), (k, st)
                 assert not np.array_equal(out, ok_out)  # the prediction moves on
             elif k < d.hold_ticks:  # held: the command of the last good state
                 assert st == S.INPUT_NONFINITE and np.array_equal(out, ok_out), (k, st, out, ok_out)
@@ -267,12 +273,12 @@ def test_absurd_finite_reading_never_seeds_the_estimator(tmp_path_factory, which
     outs, _ = run(lib, d, [bad, good[0]])  # before any good sample
     assert outs[0][1] & S.IMPLAUSIBLE and outs[0][1] & S.SAFE_OUTPUT and not outs[0][1] & S.ESTIMATOR_RESET
     fresh, _ = run(lib, d, [good[0]])
-    assert outs[1] == fresh[0]
+    assert outs[1][1] == fresh[0][1] == S.ESTIMATOR_RESET and np.array_equal(outs[1][0], fresh[0][0])
     outs, _ = run(lib, d, good[:3] + [bad] + good[:3])  # later: held, not absorbed
     ref = ControllerStep(d)
     for m, (out, st) in zip(good[:3] + [bad] + good[:3], outs):
         want, st_ref = ref.step(m)
-        assert st == st_ref and np.max(np.abs(out - want)) <= STEP_BOUND["float"] * max(step_scale(d, ref), 1.0)
+        assert st == st_ref and np.max(np.abs(out - want)) <= bound(d, "float") * max(step_scale(d, ref), 1.0)
     assert outs[3][1] & S.IMPLAUSIBLE and not outs[3][1] & (S.SAFE_OUTPUT | S.ESTIMATOR_RESET)
 
 
@@ -288,7 +294,7 @@ def test_first_tick_zero_initialised_equals_reset(case):
     assert a[1] == b[1] == S.ESTIMATOR_RESET and np.array_equal(a[0], b[0])
     ref = ControllerStep(d)
     want, _ = ref.step(m)
-    assert np.max(np.abs(a[0] - want)) <= STEP_BOUND[config.scalar] * step_scale(d, ref)
+    assert np.max(np.abs(a[0] - want)) <= bound(d, config.scalar) * step_scale(d, ref)
 
 
 def _leg_case(tmp_path, scalar="float", edit=None):
@@ -403,7 +409,7 @@ def test_large_glitch_rejected_and_next_tick_clean(case):
         ref = ControllerStep(d)
         for k, m in enumerate(glitched[:9]):
             want, st_ref = ref.step(m)
-        assert dirty[8][1] == st_ref == S.GLITCH_REJECTED and rel_err(dirty[8][0], want, d, ref) <= STEP_BOUND[config.scalar]
+        assert dirty[8][1] == st_ref == S.GLITCH_REJECTED and rel_err(dirty[8][0], want, d, ref) <= bound(d, config.scalar)
         dev = [np.max(np.abs(a[0] - b[0])) for a, b in zip(clean, dirty)]
         assert [b[1] for b in dirty[9:]] == [a[1] for a in clean[9:]]
         assert 0 < max(dev[9:]) <= 1e-3 * d.motor_limit and dev[-1] <= 1e-5, (max(dev[9:]), dev[-1])

@@ -13,7 +13,7 @@ from modelgen.firmware import CortexM4, cross_build, double_precision_uses, reso
 from modelgen.numerics import casadi_model
 from modelgen.codegen.reference import S, ControllerStep, StepDesign
 from test_c_header import BOUNDS, unclamped_states
-from test_fault_contract import STEP_BOUND, measurement, rel_err, step_states
+from test_fault_contract import STEP_BOUND, bound, measurement, rel_err, step_states
 
 
 
@@ -100,7 +100,7 @@ def test_emulated_controller_step_sequence(image):
     rng = np.random.default_rng(4)
     unclamped = total = 0
     for x0 in step_states(d, rng, 20, (0.0, 1.0)):
-        est, pin, pout = cpu.zero(768, 64), cpu.scratch + 1024, cpu.scratch + 512
+        est, pin, pout = cpu.zero(768, 128), cpu.scratch + 1024, cpu.scratch + 512
         ref = ControllerStep(d)
         v0 = x0[3:] - d.x_eq[3:]
         for tick in range(20):
@@ -109,7 +109,7 @@ def test_emulated_controller_step_sequence(image):
             status = cpu.call("emu_controller_step", est, pin, pout)
             want, st_ref = ref.step(m)
             got = cpu.read_floats(pout, 2)
-            assert rel_err(got, want, d, ref) <= STEP_BOUND["float"], (tick, got, want)
+            assert rel_err(got, want, d, ref) <= bound(d, "float"), (tick, got, want)
             assert status == st_ref, (tick, status, st_ref)
             total += 1
             unclamped += not st_ref & S.SATURATED

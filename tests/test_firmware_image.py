@@ -12,7 +12,7 @@ from modelgen.build import build_outputs
 from modelgen.codegen.reference import S, ControllerStep, StepDesign
 from modelgen.config import builtin, load
 from modelgen.firmware import Firmware, build_example_firmware, toolchain_missing
-from test_fault_contract import STEP_BOUND, rel_err
+from test_fault_contract import STEP_BOUND, bound, rel_err
 
 F32 = np.float32
 N_TICKS = 1200
@@ -21,7 +21,7 @@ N_TICKS = 1200
 EXPECTED = {200: S.INPUT_NONFINITE, 202: S.INPUT_NONFINITE, 203: 0, 300: S.GLITCH_REJECTED, 301: 0,
             400: S.INPUT_NONFINITE, 404: S.INPUT_NONFINITE, 405: S.INPUT_NONFINITE | S.SAFE_OUTPUT,
             407: S.INPUT_NONFINITE | S.SAFE_OUTPUT, 408: S.ESTIMATOR_RESET, 409: 0, 500: S.INPUT_NONFINITE,
-            600: S.INPUT_NONFINITE, 900: S.GLITCH_REJECTED, 950: S.GLITCH_REJECTED, 1025: 0,
+            600: S.INPUT_NONFINITE, 900: S.IMPLAUSIBLE, 950: S.GLITCH_REJECTED, 1025: 0,
             1100: S.OUT_OF_REACH, 1101: S.OUT_OF_REACH, 1102: 0}
 # and for a header that reads the gyro: its faults (phi's max_rate, 34.9 rad/s, bounds the rate)
 EXPECTED_GYRO = {800: S.INPUT_NONFINITE, 801: 0, 850: S.GLITCH_REJECTED, 851: 0}
@@ -83,7 +83,7 @@ def stream(cfg, report):
     """A gentle motion about upright stance with faults at stated ticks:
     200-202 IMU NaN (held), 300 a 1000-count glitch on one encoder (rejected), 400-407 IMU NaN
     (beyond the 5-tick hold: safe output, then re-seed), 500 an invalid count (> 4095), 600 IMU
-    +inf, 700 a one-count glitch, 900 IMU FLT_MAX, 950 IMU subnormal, 1000-1049 the IMU stuck
+    +inf, 700 a one-count glitch, 900 IMU FLT_MAX (outside the plausibility window), 950 IMU subnormal, 1000-1049 the IMU stuck
     at one value, 1100-1101 motor 1 reading motor 2's counts (out of reach). The gyro reads phi'
     (float), NaN at 800 and 40 rad/s (beyond its range) at 850."""
     from modelgen.kinematics import FiveBarLeg
@@ -161,7 +161,7 @@ def test_1200_ticks_with_faults_match_the_host_reference(firmware):
         got = r["torque"]
         assert np.all(np.isfinite(got)) and np.array_equal(got[0], got[1])  # both legs the same command
         assert r["status"] == st_ref, (k, r["status"], st_ref)
-        assert rel_err(got[0], want, d, ref) <= STEP_BOUND["float"], (k, got[0], want)
+        assert rel_err(got[0], want, d, ref) <= bound(d, "float"), (k, got[0], want)
         seen |= st_ref
         unclamped += not st_ref & S.SATURATED
         if k in expected:
@@ -247,5 +247,5 @@ def test_encoder_seam_in_the_travel_under_emulation(tmp_path):
         m = [firmware_angle(cfg, c[0], 0), firmware_angle(cfg, c[1], 1), float(F32(np.pi / 2))]
         want, st_ref = ref.step(m)
         assert r["status"] == st_ref and not r["status"] & (S.GLITCH_REJECTED | S.SAFE_OUTPUT), (k, r["status"])
-        assert rel_err(r["torque"][0], want, d, ref) <= STEP_BOUND["float"], k
+        assert rel_err(r["torque"][0], want, d, ref) <= bound(d, "float"), k
     assert crossed == {True, False}  # counts on both sides of the seam

@@ -111,7 +111,8 @@ def test_controller_step_stands_at_another_height(sched):
         assert lib.set_delta(est, bad) == -1 and ref.set_setpoint(bad) == -1
     out, st = lib.controller_step(est, m, 2)
     want, st_ref = ref.step(m)
-    assert st == st_ref == S.ESTIMATOR_RESET and rel_err(out, want, d, ref) <= STEP_BOUND["double"]
+    # the first tick stands near 0.2 still (the ramp starts): the leg 3 cm off may saturate
+    assert st == st_ref and st & ~S.SATURATED == S.ESTIMATOR_RESET and rel_err(out, want, d, ref) <= STEP_BOUND["double"]
     first = out
     # the setpoint ramps at the schedule's max_rate: 0.03 m takes this many ticks
     ramp = int(np.ceil(0.03 / (report["schedule"]["max_rate"] * cfg.dt)))
