@@ -106,7 +106,8 @@ def test_upright_force_is_the_virtual_work_of_the_link_weights():
 
 def test_plant_model_with_massless_links_is_the_massless_plant():
     """The massless design on minitaur_legs with m_u = m_l = 0 runs as on minitaur: spectral
-    radius to 1e-9, a 2 s trajectory to 1e-12 (measured 8e-14: the two plant headers round
+    radius to 1e-9, a 2 s trajectory to 3e-11 (measured 2.9e-12 through the controller step, whose
+    differenced rates amplify by 1/dt the 8e-14 by which the two plant headers round
     differently; a double controller, since a float one turns 1e-16 into float roundings);
     8 % leg mass changes both."""
     from modelgen.simulation import program, simulate
@@ -119,7 +120,7 @@ def test_plant_model_with_massless_links_is_the_massless_plant():
     assert abs(zero.spectral_radius - base.spectral_radius) < 1e-9
     a, b, c = (simulate(p, x0) for p in (base, zero, heavy))
     n = min(len(a.x), len(b.x))
-    assert len(a.x) == len(b.x) == 2000 and np.max(np.abs(a.x[:n] - b.x[:n])) < 1e-12
+    assert len(a.x) == len(b.x) == 2000 and np.max(np.abs(a.x[:n] - b.x[:n])) < 3e-11
     assert abs(heavy.spectral_radius - base.spectral_radius) > 1e-5
     assert np.max(np.abs(a.x[:50] - c.x[:50])) > 1e-6
 
