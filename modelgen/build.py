@@ -138,7 +138,7 @@ def build_outputs(model, config) -> tuple[dict, dict]:
     loop = emitted_loop(model, config, d, gains, x_eq, u_eq, kf)
     report["loop"] = loop_report(loop, config)
     header, report["ops"] = c_header(model, config, gains, x_eq, u_eq, kalman=kf, schedule=schedule,
-                                     loop_text=loop_text(report["loop"], config))
+                                     loop_text=loop_text(report["loop"]))
     files = {f"{config.prefix}.h": header,
              "report.json": json.dumps(report, indent=2, sort_keys=False) + "\n"}
     return files, report
@@ -166,7 +166,7 @@ def loop_report(loop, config) -> dict:
             "criterion": LOOP_CRITERION}
 
 
-def loop_text(rep: dict, config) -> str:
+def loop_text(rep: dict) -> str:
     return (f"sampled closed loop with the {rep['estimator']} estimator and these gains: spectral radius "
             f"{rep['spectral_radius']:.6f}, " + ("stable" if rep["stable"] else "UNSTABLE ([lqr] allow_unstable)"))
 
@@ -312,7 +312,7 @@ def summary(report: dict, files: dict, out: Path) -> str:
              f"  discrete ({1 / report['dt']:g} Hz): spectral radius "
              f"{max(np.hypot(*e) for e in report['eig_closed_loop_discrete']):.6f}",
              f"  gains in header: {report['gains_in_header']}",
-             f"  the loop the header runs: {loop_text(report['loop'], None)}"]
+             f"  the loop the header runs: {loop_text(report['loop'])}"]
     rg = report.get("reduced_gains")
     if rg:
         lines.append(f"  derivative gains capped at {rg['derivative_gain_cap']:g}: closed loop "

@@ -34,6 +34,7 @@ SCHEMA = {
     "schedule": {"parameter": str, "values": list, "checks_between": int, "max_rate": float},
 }
 ESTIMATORS = ("differences", "gyro", "kalman")
+PITCH_FILTER_TAU = 1.0  # s: the gyro kind's default complementary filter (and the report's gyro comparison)
 FLOAT_SAFE = 1e30      # a float header's literals stay well below FLT_MAX (3.4e38), products included
 HOLD_FRACTION = 0.25   # default tol_q: this fraction of the coordinate's weight scale (x_max)
 FALL_MULTIPLE = 6.0    # default fall_q: this many times the weight scale
@@ -523,8 +524,8 @@ def _safety(table: dict, model: Model, u_min, u_max, limit, where: str) -> Safet
     window = WINDOW_DEFAULT if model.extras.get("leg") else None
     if "window" in table:
         window = _vector(table["window"], len(meas), where, "safety.window")
-        if np.any(window <= 0):
-            raise InputError(f"{where}: 'safety.window' entries must be positive half-widths (units of "
+        if np.any(window <= 0) or np.any(window > 1e6):  # beyond it a float header's bounds lose the centre
+            raise InputError(f"{where}: 'safety.window' entries must be half-widths in (0, 1e6] (units of "
                              f"{', '.join(meas)}) about their upright values")
         if len(meas) >= 3 and model.extras.get("leg") and window[2] >= math.pi:
             raise InputError(f"{where}: 'safety.window' for phi must be below pi (half a turn either way of upright)")
@@ -562,7 +563,8 @@ def _estimator(table: dict, model: Model, where: str, encoder=None) -> Estimator
         if np.any(noise <= 0) or np.any(noise > 1e6):
             raise InputError(f"{where}: 'estimator.process_noise' entries must be in (0, 1e6]")
         noise = tuple(float(v) for v in noise)
-    tau = _number(table.get("pitch_filter_tau", 1.0 if kind == "gyro" else 0.0), where, "estimator.pitch_filter_tau")
+    tau = _number(table.get("pitch_filter_tau", PITCH_FILTER_TAU if kind == "gyro" else 0.0), where,
+                  "estimator.pitch_filter_tau")
     if kind == "gyro" and not 0 < tau <= 100:
         raise InputError(f"{where}: 'estimator.pitch_filter_tau' must be in (0, 100] s, got {tau:g}")
     density = _number(table.get("gyro_noise_density", GYRO_NOISE_DENSITY), where, "estimator.gyro_noise_density")

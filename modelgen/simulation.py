@@ -54,10 +54,10 @@ class Sensors:
     # s: the header's rate filter (None: the config's firmware.velocity_filter_tau); with
     # ``idealised``, < 0 (or None) means true rates
     velocity_filter_tau: float | None = None
-    # a rate gyro on the body (stance models): phi' measured, not differentiated; its white noise
-    # density (rad/s/sqrt(Hz); < 0: no gyro) and bias (rad/s). With pitch_filter_tau > 0 the pitch is
-    # a complementary filter of gyro and IMU pitch: phi_est <- b (phi_est + gyro dt) + (1 - b) phi_imu,
-    # b = tau / (tau + dt), so the IMU error is low-passed and the gyro's bias gives tau * bias
+    # a rate gyro on the body (stance models): its white noise density (rad/s/sqrt(Hz); < 0: no
+    # gyro) and bias (rad/s). pitch_filter_tau > 0 builds the header with the gyro kind: the pitch a
+    # complementary filter of gyro and IMU pitch (b = tau / (tau + dt): the IMU error low-passed, the
+    # gyro's bias an offset tau * bias), the rates filtered differences (the header's comment)
     gyro_noise_density: float = -1.0
     gyro_bias: float = 0.0
     pitch_filter_tau: float = 0.0
@@ -191,8 +191,10 @@ class SimSettings:
             raise InputError("simulation: impossible tolerances: tol_q must be below fall_q")
         if not self.t_final > self.settle_time > 0:
             raise InputError("simulation: need t_final > settle_time > 0")
-        if self.setpoint is not None and (cfg.schedule is None or not np.isfinite(self.setpoint)):
-            raise InputError("simulation: a setpoint needs a finite value and a config with a [schedule]")
+        if self.setpoint is not None and (cfg.schedule is None or not (
+                cfg.schedule.values[0] <= self.setpoint <= cfg.schedule.values[-1])):
+            raise InputError("simulation: a setpoint needs a config with a [schedule] and a value inside its table"
+                             + (f" [{cfg.schedule.values[0]:g}, {cfg.schedule.values[-1]:g}]" if cfg.schedule else ""))
         if self.warmup is not None and not 0 <= self.warmup <= 60:
             raise InputError(f"simulation: the warm-up must be in [0, 60] s, got {self.warmup!r}")
         if self.t_final / cfg.dt > 1e8:

@@ -52,8 +52,9 @@ def test_loop_matrix_is_the_reference_step_linearized(path, kind):
     """The loop matrix against the closed loop of the plant's exact ZOH (Ad, Bd) and the header's
     controller step (its Python reference, double) fed the readings of x_eq + e x (motor angles
     through the 5-bar, the pitch, the gyro's rate) and acting through the 5-bar at the true l:
-    from a seeded estimator, 30 ticks at e = 1e-6 agree with the matrix's to 1e-5 of the state's
-    size (the step is smooth there; second-order terms are e^2 relative)."""
+    from a seeded estimator, 30 ticks at e = 1e-6 agree with the matrix's to 5e-7 of the state's
+    size (measured at most 5.6e-8, acrobot; 10x smaller at e = 1e-5 where rounding matters less:
+    the step is smooth there and second-order terms are e relative)."""
     model, cfg = _case(path, kind)
     d, sd = step_design(model, cfg)
     A = loop_matrix(sd, d.Ad, d.Bd)
@@ -91,7 +92,25 @@ def test_loop_matrix_is_the_reference_step_linearized(path, kind):
         assert st == 0, st
         x = sd.x_eq + d.Ad @ (x - sd.x_eq) + d.Bd @ (delivered(x, out) - sd.u_eq)
         s = A @ s
-        assert np.max(np.abs((x - sd.x_eq) - s[:nx])) <= 1e-5 * np.max(np.abs(s[:nx])), k
+        assert np.max(np.abs((x - sd.x_eq) - s[:nx])) <= 5e-7 * np.max(np.abs(s[:nx])), k
+
+
+def test_length_coupling_is_the_5bar_differentiated():
+    """The Kalman loop's force error per metre of leg-length estimate: the torques formed for
+    u_eq at l0, delivered at l0 +- h (central difference of the numeric 5-bar maps, h = 1e-6 m),
+    within 1e-6 relative. (With the shipped filters the estimated l follows the encoders' to
+    about 1e-10, so the loop test above cannot see this term; this checks it on its own.)"""
+    from modelgen.design.loop import length_coupling
+    model, cfg = _case("examples/minitaur.toml", "kalman")
+    d, sd = step_design(model, cfg)
+    c = length_coupling(sd, sd.u_eq)
+    l0, h = sd.x_eq[0], 1e-6
+    M = np.array([np.ravel(sd.leg.motor_torques_numeric(F, tau, l0, legs=sd.legs)) for F, tau in ((1, 0), (0, 1))]).T
+    mt = M @ sd.u_eq
+    V = lambda l: np.ravel(sd.leg.virtual_inputs_numeric(mt[0], mt[1], l)) * sd.legs
+    want = (V(l0 + h) - V(l0 - h)) / (2 * h)
+    assert np.abs(want).max() > 1.0  # tens of N per metre: not a vanishing term
+    assert np.max(np.abs(c - want)) <= 1e-6 * np.abs(want).max()
 
 
 def test_gyro_estimator_stable_with_default_weights_and_the_old_one_was_not():

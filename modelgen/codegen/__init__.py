@@ -18,6 +18,8 @@ from modelgen import TEMPLATES, __version__
 from modelgen.codegen.c_printer import CPrinter, c_literal
 from modelgen.codegen.text import c_comment
 from modelgen.codegen.kernels import Kernel, cse_kernel, fold, ldl_substitution, symbolic_ldl
+from modelgen.design.loop import estimator_dynamics
+from modelgen.design.window import window_bounds
 from modelgen.mechanics import derive, derive_implicit
 from modelgen.model import Model, ddot, time_derivative
 
@@ -331,7 +333,7 @@ def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq, lanes: int = 0
         Q=_matrix_text(config.Q), R=_matrix_text(config.R), funcs=funcs, leg=leg, ops_text=_ops_text,
         param_text=", ".join(f"{p.name} = {config.parameters[p.name]!r} {c_comment(p.unit)}" for p in model.parameters),
         function_name=function_name, zero=lit(0.0), uses_sincos=any("sincos" in f.ops for f in funcs + leg),
-        alpha=lit(config.dt / (config.velocity_filter_tau + config.dt)),
+        alpha=lit(estimator_dynamics(model, config, gains, x_eq, u_eq).alpha),
         motor_limit=config.motor_torque_limit, motor_limit_lit=lit(config.motor_torque_limit or 1e30),
         abi=ABI_VERSION, rate_int=config.rate_int, lanes=lanes, encoder=enc, fabs="fabsf" if config.scalar == "float" else "fabs",
         encoder_rows=[(c, d, lit(a)) for c, d, a in zip(enc.zero_count, enc.direction, enc.zero_angle)] if enc else [],
@@ -345,17 +347,18 @@ def c_header(model: Model, config, gains: np.ndarray, x_eq, u_eq, lanes: int = 0
         slew_text=fmt(safety.slew_rate) if safety.slew_rate is not None else "",
         self_test=self_test_source(model, config, gains, x_eq, u_eq, kalman, schedule), **leg_doc,
         loop_text=loop_text, half_dt=lit(0.5 * config.dt), **_window_context(model, config, x_eq, safety, lit),
-        **_estimator_context(config, kalman, lit, safety), **_schedule_context(config, schedule, lit))
+        **_estimator_context(model, config, kalman, lit, safety, gains, x_eq, u_eq),
+        **_schedule_context(config, schedule, lit))
     return text, {function_name(f): {k: v for k, v in sorted(f.ops.items()) if v} for f in funcs + leg}
 
 
-def _estimator_context(config, kalman, lit, safety) -> dict:
+def _estimator_context(model, config, kalman, lit, safety, gains, x_eq, u_eq) -> dict:
     est = config.estimator
     gyro = est.kind != "differences"
     out = dict(gyro=gyro, kalman=kalman is not None,  # the gyro reads phi': phi's max_rate bounds it
                gyro_max=lit(safety.max_rate[2]) if gyro and safety.max_rate is not None else "")
     if est.kind == "gyro":
-        b = est.pitch_filter_tau / (est.pitch_filter_tau + config.dt)
+        b = estimator_dynamics(model, config, gains, x_eq, u_eq).pitch_b
         out.update(pitch_b=lit(b), pitch_1mb=lit(1 - b))
     if kalman is not None:
         rows = lambda a: [[lit(v) for v in row] for row in np.asarray(a, float)]
@@ -363,22 +366,6 @@ def _estimator_context(config, kalman, lit, safety) -> dict:
                    kf_C=rows(kalman.C), kf_L=rows(kalman.L),
                    kalman_text=", ".join(f"{v:g}" for v in est.process_noise) + " m/s^2 or rad/s^2")
     return out
-
-
-def window_bounds(model, config, x_eq, safety):
-    """(lo, hi) of the plausibility window per measured input, or None: the safety.window
-    half-widths about the inputs' upright values (the motor angles of the equilibrium stance)."""
-    if safety.window is None:
-        return None
-    n = len(model.coordinates)
-    if model.extras.get("leg"):
-        from modelgen.kinematics import FiveBarLeg
-        leg = FiveBarLeg(*(config.parameters[k] for k in model.extras["leg"]))
-        th = np.ravel(leg.inverse_numeric(x_eq[0], x_eq[1], x_eq[2]))
-        center = np.r_[th, np.asarray(x_eq[2:n], float)]
-    else:
-        center = np.asarray(x_eq[:n], float)
-    return center - safety.window, center + safety.window
 
 
 def _window_context(model, config, x_eq, safety, lit) -> dict:

@@ -12,6 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from modelgen.design.loop import estimator_dynamics
+from modelgen.design.window import window_bounds
+
 STATUS = {"OK": 0x00, "SATURATED": 0x01, "SLEW_LIMITED": 0x02, "INPUT_NONFINITE": 0x04, "OUT_OF_REACH": 0x08,
           "GLITCH_REJECTED": 0x10, "ESTIMATOR_RESET": 0x20, "SAFE_OUTPUT": 0x40, "NUMERIC_FAULT": 0x80,
           "IMPLAUSIBLE": 0x100}
@@ -79,16 +82,15 @@ class StepDesign:
             extra_s = dict(schedule=schedule, nominal=float(config.parameters[config.schedule.parameter]))
         else:
             extra_s = {}
-        from modelgen.codegen import window_bounds
         extra_s["window"] = window_bounds(model, config, np.asarray(x_eq, float), safety)
-        extra = dict(estimator=est.kind, kf=kalman if est.kind == "kalman" else None, **extra_s,
-                     pitch_b=est.pitch_filter_tau / (est.pitch_filter_tau + dt) if est.kind == "gyro" else 0.0,
+        dyn = estimator_dynamics(model, config, gains, x_eq, u_eq, kalman)
+        extra = dict(estimator=est.kind, kf=kalman if est.kind == "kalman" else None, **extra_s, pitch_b=dyn.pitch_b,
                      gyro_max=None if safety.max_rate is None or est.kind == "differences"
                      else float(safety.max_rate[2]))
         return cls(np.asarray(gains, float), np.asarray(x_eq, float), np.asarray(u_eq, float),
                    np.asarray(config.u_min, float), np.asarray(config.u_max, float),
                    np.zeros(nu) if is_leg else np.asarray(safety.safe_output, float),
-                   dt / (config.velocity_filter_tau + dt), 1.0 / dt, leg, config.legs or 1,
+                   dyn.alpha, dyn.rate, leg, config.legs or 1,
                    config.motor_torque_limit or np.inf,
                    None if safety.max_rate is None else np.asarray(safety.max_rate) * dt, safety.hold_ticks,
                    np.asarray(safety.safe_output, float),
@@ -127,6 +129,7 @@ class ControllerStep:
 
     def __init__(self, design: StepDesign):
         self.d = design
+        self.setpoint = self.target = None  # a schedule's setpoint (None: the config's value); kept by reset
         self.reset()
 
     def reset(self):
@@ -136,8 +139,6 @@ class ControllerStep:
         self.gyro_prev = 0.0
         self.out_prev = np.zeros(n_out)
         self.started, self.held = False, 0
-        if not hasattr(self, "setpoint"):
-            self.setpoint = self.target = None  # a schedule's setpoint (None: the config's value); kept by reset
 
     def set_setpoint(self, value) -> int:
         """The header's set_<parameter>: 0, or -1 (unchanged) outside the schedule; the setpoint

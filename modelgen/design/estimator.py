@@ -225,7 +225,8 @@ def rate_noise(model, cfg, sensors, tau: float, gyro_noise_density: float | None
     if gyro_noise_density is None:
         phi_dot = differenced_rate_noise(sensors.imu_noise_rms, tau, dt)
         return {"phi_dot": phi_dot, "gamma_dot": float(np.hypot(phi_dot, beta_dot))}
+    from modelgen.config import PITCH_FILTER_TAU
     ptau = cfg.estimator.pitch_filter_tau if pitch_filter_tau is None else pitch_filter_tau
-    ptau = ptau if ptau > 0 else 1.0
+    ptau = ptau if ptau > 0 else PITCH_FILTER_TAU  # a config without the gyro kind: its default filter
     phi_dot = pitch_rate_noise(sensors.imu_noise_rms, gyro_noise_density / np.sqrt(dt), ptau / (ptau + dt), tau, dt)
     return {"phi_dot": phi_dot, "gamma_dot": float(np.hypot(beta_dot, phi_dot))}

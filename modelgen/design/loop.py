@@ -22,6 +22,7 @@ it holds exactly the operations of the tick.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -72,22 +73,29 @@ class LoopCheck:
         return bool(self.spectral_radius < 1)
 
 
+@lru_cache(maxsize=None)
+def _dV_dl(L1: float, L2: float, legs: int):
+    """d(F, tau)/dl at fixed motor torques, (tau1, tau2, l) -> 2 numbers: the 5-bar's eq. 5-6
+    differentiated once per geometry (sympy, then numpy)."""
+    import sympy as sp
+    from modelgen.kinematics import FiveBarLeg
+    leg = FiveBarLeg(sp.Float(L1, 53), sp.Float(L2, 53))
+    t1, t2, l = sp.symbols("tau1 tau2 l", real=True)
+    V = sp.Matrix([legs * e for e in leg.virtual_inputs(t1, t2, l)])
+    return sp.lambdify([t1, t2, l], list(V.diff(l)), "numpy")
+
+
 def length_coupling(step, u_eq) -> np.ndarray:
     """d(F, tau) delivered / d(l_true - l_est) at upright: the torques the step forms for u_eq at
     the estimated l, delivered through the true l (zero for a model without the 5-bar leg)."""
     if step.leg is None:
         return np.zeros(len(u_eq))
-    import sympy as sp
-    from modelgen.kinematics import FiveBarLeg
-    leg = FiveBarLeg(sp.Float(float(step.leg.L1), 53), sp.Float(float(step.leg.L2), 53))
-    t1, t2, l = sp.symbols("tau1 tau2 l", real=True)
-    V = sp.Matrix([step.legs * e for e in leg.virtual_inputs(t1, t2, l)])
     l0 = float(step.x_eq[0])
     M = np.array([np.ravel(step.leg.motor_torques_numeric(F, tau, l0, legs=step.legs))
                   for F, tau in ((1.0, 0.0), (0.0, 1.0))]).T
     mt = M @ np.asarray(u_eq, float)
-    dV = V.diff(l).subs({t1: float(mt[0]), t2: float(mt[1]), l: l0})
-    return np.array([float(v) for v in dV])
+    dV = _dV_dl(float(step.leg.L1), float(step.leg.L2), int(step.legs))
+    return np.array([float(v) for v in dV(float(mt[0]), float(mt[1]), l0)])
 
 
 def _tick(step, Ad, Bd, K, coupling):
