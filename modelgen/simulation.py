@@ -164,6 +164,10 @@ class SimSettings:
     warmup: float | None = None
     # a schedule's setpoint the firmware requests at the release (<prefix>_set_<parameter>; None: none)
     setpoint: float | None = None
+    # (start, duration) s: every reading frozen at its value from the start (a stalled sensor bus);
+    # reset_after_freeze: the driver calls <prefix>_estimator_reset() when they move again
+    freeze: tuple | None = None
+    reset_after_freeze: bool = False
 
     @classmethod
     def from_config(cls, cfg, **overrides) -> "SimSettings":
@@ -195,6 +199,12 @@ class SimSettings:
                 cfg.schedule.values[0] <= self.setpoint <= cfg.schedule.values[-1])):
             raise InputError("simulation: a setpoint needs a config with a [schedule] and a value inside its table"
                              + (f" [{cfg.schedule.values[0]:g}, {cfg.schedule.values[-1]:g}]" if cfg.schedule else ""))
+        if self.freeze is not None and not (len(self.freeze) == 2 and 0 <= self.freeze[0] < self.t_final
+                                            and 0 < self.freeze[1] <= self.t_final):
+            raise InputError("simulation: a sensor freeze is (start, duration) s with 0 <= start < t_final and "
+                             "0 < duration <= t_final")
+        if self.freeze is not None and self.sensors.idealised:
+            raise InputError("simulation: a sensor freeze acts on the controller step's readings, not the idealised loop")
         if self.warmup is not None and not 0 <= self.warmup <= 60:
             raise InputError(f"simulation: the warm-up must be in [0, 60] s, got {self.warmup!r}")
         if self.t_final / cfg.dt > 1e8:
@@ -225,7 +235,8 @@ def warmup_time(cfg, report) -> float:
 def _settings_layout(nq: int, nu: int):
     names = ["dt", "steps", "substeps", "settle_steps", "encoder_lsb", "encoder_noise_counts", "imu_noise",
              "imu_bias", "imu_drift", "velocity_filter_tau", "motor_limit", "mu", "strict_contact", "open_loop",
-             "v_c", "imu_tau", "gyro_noise", "gyro_bias", "idealised", "warmup_ticks", "header_encoder", "setpoint"]
+             "v_c", "imu_tau", "gyro_noise", "gyro_bias", "idealised", "warmup_ticks", "header_encoder", "setpoint", "freeze_start", "freeze_ticks",
+             "reset_after_freeze"]
     layout = [(n, i) for i, n in enumerate(names)]
     nx = 2 * nq
     k = len(names)
@@ -562,6 +573,9 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
                   header_encoder=1.0 if (cfg.encoder is not None and sen.encoder_bits
                                          and 2 ** sen.encoder_bits == cfg.encoder.counts_per_rev) else 0.0,
                   setpoint=float("nan") if settings.setpoint is None else float(settings.setpoint),
+                  freeze_start=-1.0 if settings.freeze is None else float(settings.freeze[0]),
+                  freeze_ticks=0 if settings.freeze is None else int(round(settings.freeze[1] / dt)),
+                  reset_after_freeze=1.0 if settings.reset_after_freeze else 0.0,
                   warmup_ticks=0 if sen.idealised else int(round(
                       (warmup_time(cfg, report) if settings.warmup is None else settings.warmup) / dt)),
                   motor_limit=cfg.motor_torque_limit or 0.0, mu=settings.mu,
