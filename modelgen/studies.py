@@ -572,11 +572,11 @@ def study_sensors(model, cfg, opts, out):
     cases = [
         ("ideal sensors (exact readings through the controller step)", dataclasses.replace(opts.settings)),
         ("encoders 12 bit, 10 useful (idealised: true rates)", dataclasses.replace(opts.settings, sensors=dataclasses.replace(
-            paper_sensors(10), imu_noise_rms=0.0, idealised=True))),
+            paper_sensors(10), imu_noise_rms=0.0, idealised=True, velocity_filter_tau=-1.0))),
         ("encoders 12 bit, 9 useful (idealised: true rates)", dataclasses.replace(opts.settings, sensors=dataclasses.replace(
-            paper_sensors(9), imu_noise_rms=0.0, idealised=True))),
+            paper_sensors(9), imu_noise_rms=0.0, idealised=True, velocity_filter_tau=-1.0))),
         ("IMU noise 0.0723 rad RMS (idealised: true rates)", dataclasses.replace(opts.settings, sensors=dataclasses.replace(
-            paper_sensors(9), encoder_bits=0, encoder_useful_bits=0, idealised=True))),
+            paper_sensors(9), encoder_bits=0, encoder_useful_bits=0, idealised=True, velocity_filter_tau=-1.0))),
         ("paper's sensors, filtered rates", dataclasses.replace(opts.settings, sensors=paper_sensors(9))),
         # the paper's Fig. 4 is the error of a filtered estimate: correlated, not white; 0.1 s (the period of
         # its 10 Hz motion) is our assumption for the correlation time; its drift is not modelled

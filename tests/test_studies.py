@@ -202,13 +202,15 @@ def test_wilson_interval_matches_scipy():
 
 
 def test_noisy_ensemble_reports_probabilities():
-    """Quantized encoders (9 useful bits): the robot holds from small errors for every seed and
-    falls from large ones; the probabilities come from 40 seeds per initial error."""
+    """Quantized encoders (9 useful bits), the paper's idealised loop (true rates): the robot
+    holds from small errors for every seed and falls from large ones; the probabilities come
+    from 40 seeds per initial error."""
     from modelgen.simulation import SimSettings, paper_sensors
     import dataclasses
     from modelgen.studies import ensemble
     model, cfg = models.get("minitaur"), builtin("minitaur")
-    st = SimSettings(sensors=dataclasses.replace(paper_sensors(9), imu_noise_rms=0.0, velocity_filter_tau=-1.0))
+    st = SimSettings(sensors=dataclasses.replace(paper_sensors(9), imu_noise_rms=0.0, idealised=True,
+                                                     velocity_filter_tau=-1.0))  # true rates
     rows = ensemble(model, cfg, StudyOptions(), st, 45.0, errors_deg=(0.5, 10.0))
     (e0, k0, n0, p0, lo0, hi0), (e1, k1, n1, p1, lo1, hi1) = rows
     assert n0 == n1 == 40 and p0 == 1.0 and p1 == 0.0 and lo0 > 0.9 and hi1 < 0.1
