@@ -36,14 +36,17 @@ def step_design(model, cfg):
     return d, StepDesign.from_config(model, cfg, K, x_eq, u_eq, kalman=kf)
 
 
+# every shipped config (the user-model examples with their model files), every estimator kind
 CASES = [("examples/minitaur.toml", k) for k in ("differences", "gyro", "kalman")] + [
     ("examples/minitaur_robust.toml", "kalman"), ("examples/minitaur_legs.toml", "differences"),
-    ("examples/acrobot.toml", "differences")]
+    ("examples/acrobot.toml", "differences"), ("examples/cartpole.toml", "differences"),
+    ("examples/reaction_wheel.toml", "differences")]
 
 
 def _case(path, kind):
     from modelgen import ROOT
-    model, cfg = load_for(str(ROOT / path), None)
+    model_file = ROOT / path.replace(".toml", ".py")
+    model, cfg = load_for(str(ROOT / path), str(model_file) if model_file.is_file() else None)
     return model, with_kind(cfg, kind)
 
 
