@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from modelgen import ROOT, __version__, in_checkout
-from modelgen.errors import InputError
+from modelgen.errors import InputError, UnstableLoopError
 
 GAIN_DIGITS = 12  # gains and report numbers are rounded so LAPACK's last bits cannot change the output
 
@@ -154,7 +154,7 @@ def emitted_loop(model, config, d, gains, x_eq, u_eq, kf):
     from modelgen.design.loop import check_loop, estimator_dynamics
     loop = check_loop(estimator_dynamics(model, config, gains, x_eq, u_eq, kf), d.Ad, d.Bd)
     if not loop.stable and not config.allow_unstable:
-        raise InputError(f"{config.source}: the sampled closed loop the header runs is unstable: spectral radius "
+        raise UnstableLoopError(f"{config.source}: the sampled closed loop the header runs is unstable: spectral radius "
                          f"{loop.spectral_radius:.6f} with the {config.estimator.kind} estimator and the header's gains "
                          "(set [lqr] allow_unstable = true to build it anyway)")
     return loop

@@ -9,5 +9,10 @@ class ModelError(InputError, ValueError):
     """A model declaration that cannot work (a model file's mistake), said in one line."""
 
 
+class UnstableLoopError(InputError):
+    """The sampled loop a header would run (its estimator and gains) is unstable: a build refuses
+    it unless [lqr] allow_unstable; a design search scores such a candidate as no basin."""
+
+
 class VerificationError(Exception):
     """A check that the tool performs on a model failed (e.g. not an equilibrium)."""

@@ -87,3 +87,20 @@ def test_config_text_replaces_weights_written_over_several_lines(minitaur):
     x, u = np.array([0.02, 0.3, 0.1, 1.0, 3.0, 0.7]), np.array([20.0, 4.0])
     c = load(model, config_text(base, x, u, "multi-line"), "multi-line")
     assert np.allclose(bryson_scales(c)[0], x, rtol=1e-5)
+
+
+def test_a_candidate_whose_header_loop_is_unstable_scores_no_basin(minitaur):
+    """The search builds each candidate's header; a loop the build refuses (here every candidate
+    with the paper's capped derivative gains) is a row with no basin, not a crash; when no
+    candidate is left the search says so in one line."""
+    import dataclasses
+    from modelgen.design.search import weight_search
+    from modelgen.errors import UnstableLoopError
+    from modelgen.simulation import program
+    from modelgen.studies import StudyOptions
+    model, cfg = minitaur
+    capped = dataclasses.replace(cfg, apply_cap=True)
+    with pytest.raises(UnstableLoopError):
+        program(model, capped)
+    with pytest.raises(InputError, match="no candidate of the design search"):
+        weight_search(model, capped, StudyOptions(), n=2, seed=0, estimator="differences", refine=0)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from modelgen.errors import InputError
+from modelgen.errors import InputError, UnstableLoopError
 
 
 @dataclass(frozen=True)
@@ -102,7 +102,7 @@ def design_schedule(model, config) -> GainSchedule:
     out = dataclasses.replace(table, checks=tuple(checks))
     v, rho, grid = out.worst
     if not rho < 1 and not config.allow_unstable:
-        raise InputError(f"{config.source}: the gain schedule over {sch.parameter} is unstable "
+        raise UnstableLoopError(f"{config.source}: the gain schedule over {sch.parameter} is unstable "
                          f"{'at' if grid else 'between grid values, at'} {sch.parameter} = {v:.6g} "
                          f"(sampled closed loop with the {config.estimator.kind} estimator: spectral radius "
                          f"{rho:.6f}): refine schedule.values")

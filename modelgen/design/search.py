@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from modelgen.errors import InputError
+from modelgen.errors import InputError, UnstableLoopError
 
 
 @dataclass(frozen=True)
@@ -152,16 +152,19 @@ def weight_search(model, cfg, opts, cond: Conditions = Conditions(), n: int = 16
         d = design_from(cfg, f, estimator, label)
         try:
             lqr.design(*_ab(model, d), d.Q, d.R, d.dt)
-        except lqr.DesignError:
+            r = score(model, d, opts, cond)
+        except (lqr.DesignError, UnstableLoopError):  # no LQR, or its header's loop is unstable: no basin
             rows.append((label, f, 0.0, 0.0, False))
             return
-        r = score(model, d, opts, cond)
         rows.append((label, f, r.radius_min, r.radius_paper_line, r.linearly_stable))
         if r.radius_min > best_r:
             best, best_f, best_r = d, f, r.radius_min
 
     for k, f in enumerate(candidates(cfg, n, seed, kalman=estimator == "kalman")):
         try_one(f, f"{estimator} {seed}:{k}")
+    if best is None:
+        raise InputError(f"{cfg.source}: no candidate of the design search has an LQR whose header's loop is stable "
+                         f"({len(rows)} tried, estimator {estimator})")
     for rnd in range(refine):
         center = dict(best_f)
         for g in center:
