@@ -481,8 +481,8 @@ static inline int minitaur_safe_stop(minitaur_estimator *est, minitaur_real out[
  * tau = legs (tau1 + tau2) (minitaur_virtual_inputs; k(l) = dtheta1/dl > 0, 9.03696 1/m at l = 0.2 m),
  * clipping tau1 by d (tau1 -> tau1 - d) delivers F + legs k d and tau - legs d: the leg force
  * grows as the hip torque shrinks; clipping tau2 by d delivers F - legs k d and tau - legs d.
- * Returns the STATUS bits: SATURATED, and for a rejected sample (INPUT_NONFINITE, OUT_OF_REACH,
- * GLITCH_REJECTED) the command from the held state, or after MINITAUR_HOLD_TICKS such ticks (or
+ * Returns the STATUS bits: SATURATED, and for a rejected sample (INPUT_NONFINITE, IMPLAUSIBLE,
+ * OUT_OF_REACH, GLITCH_REJECTED) the command from the held state, or after MINITAUR_HOLD_TICKS such ticks (or
  * before any sample was accepted) SAFE_OUTPUT with motor_tau = minitaur_safe_output. */
 static inline int minitaur_controller_step(minitaur_estimator *est, minitaur_real theta1, minitaur_real theta2, minitaur_real phi,
                                     minitaur_real motor_tau[2])

@@ -956,8 +956,9 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
           + ("" if met else f" (short by {target - best_r.radius_min:.2f} deg)"),
           "- the paper: under 3 deg (its Fig. 5 and section 3.1.3)",
           "- the best searched design is written as a config: designs_best.toml (its LQR weights and its Kalman filter)",
-          "- every design runs as its generated header does: the Kalman filter, the gyro's pitch filter and the LQR "
-          "law are the header's C functions, in the firmware's precision (float)", "", *_claims_md(claims)]
+          "- every design runs as its generated header does: each tick the simulator calls the header's "
+          "controller_step (gate, hold, estimator, law, clamp) on raw readings, in the firmware's precision (float)",
+          "", *_claims_md(claims)]
     (out / f"{name}.md").write_text("\n".join(md) + "\n")
     return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", "results.json", "designs_best.toml"])
 
