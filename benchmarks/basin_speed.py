@@ -30,12 +30,12 @@ from pathlib import Path
 import numpy as np
 import sympy as sp
 
-from modelgen import models
+from modelgen.symbolic import models
 from modelgen.build import build_outputs
 from modelgen.config import builtin
-from modelgen.mechanics import derive
-from modelgen.simulation import SimSettings, program, run_many
-from modelgen.studies import seeds_for, x0_grid
+from modelgen.symbolic.mechanics import derive
+from modelgen.sim import SimSettings, program, run_many
+from modelgen.studies.basin import seeds_for, x0_grid
 
 GRID = 100
 CALLS_PER_STEP = 8

@@ -11,10 +11,10 @@ import sys
 MODELGEN = r"""
 import time
 import sympy as sp
-import modelgen.models.minitaur as mt, modelgen.models.lemma_acrobot
-from modelgen.mechanics import derive
-from modelgen.reduction import lemma_2_1
-from modelgen.linearization import linearize
+import modelgen.symbolic.models.minitaur as mt, modelgen.symbolic.models.lemma_acrobot
+from modelgen.symbolic.mechanics import derive
+from modelgen.symbolic.reduction import lemma_2_1
+from modelgen.symbolic.linearization import linearize
 t = time.perf_counter()
 derive(mt.MODEL); assert lemma_2_1().passed; lin = linearize(mt.MODEL)
 print(time.perf_counter() - t)

@@ -12,7 +12,7 @@ independent calls (inputs from a table) and dependent calls (each output nudges 
 as RK4 stages do), at gcc -O2 and at -O3 -march=native. Then the same three generators in
 single precision on the firmware target (Cortex-M4F, arm-none-eabi-gcc -O2, newlib's sinf/cosf for
 CasADi and sympy, modelgen's inline sincos), cycles per call under the emulator's cycle model
-(modelgen.firmware.CYCLE_MODEL), min / median / max over 16 states. Issue 13's targets: modelgen
+(modelgen.codegen.emulator.CYCLE_MODEL), min / median / max over 16 states. Issue 13's targets: modelgen
 at least 1.5x faster than CasADi in time for dependent calls at -O2 and in M4F cycles.
 """
 import re
@@ -26,10 +26,10 @@ from pathlib import Path
 import casadi as ca
 import sympy as sp
 
-from modelgen import models
+from modelgen.symbolic import models
 from modelgen.build import build_outputs
 from modelgen.config import builtin
-from modelgen.mechanics import derive
+from modelgen.symbolic.mechanics import derive
 
 N_CALLS = 1000
 N_TIMED = 2_000_000
@@ -170,7 +170,7 @@ def m4f_cycles(model, cfg, d: Path) -> dict | None:
     the cross toolchain or the emulator."""
     import dataclasses
     import numpy as np
-    from modelgen import firmware
+    from modelgen.codegen import firmware
     if firmware.toolchain_missing():
         return None
     import importlib.util
@@ -197,7 +197,7 @@ def m4f_cycles(model, cfg, d: Path) -> dict | None:
     if doubles:
         raise RuntimeError(f"double precision left in the M4F image: {doubles[:3]}")
     cpu = firmware.CortexM4(elf)
-    from modelgen.linearization import equilibrium_values
+    from modelgen.symbolic.linearization import equilibrium_values
     x_eq, u_eq = equilibrium_values(model, cfg.parameters)
     rng = np.random.default_rng(0)
     out = {"casadi": [], "sympy": [], "mg": []}

@@ -72,10 +72,10 @@ def modelgen_derivation(n):
     code = f"""
 import time
 t = time.perf_counter()
-from modelgen import models
+from modelgen.symbolic import models
 from modelgen.config import builtin
-from modelgen.linearization import linearize_numeric
-from modelgen.mechanics import derive
+from modelgen.symbolic.linearization import linearize_numeric
+from modelgen.symbolic.mechanics import derive
 m = models.get("cart_pendulum_{n}")
 t0 = time.perf_counter()
 derive(m)
@@ -150,7 +150,7 @@ def casadi_source(n, d: Path):
 
 
 def ns_per_call(n, d: Path):
-    from modelgen import models
+    from modelgen.symbolic import models
     from modelgen.build import build_outputs
     from modelgen.config import builtin
     model = models.get(f"cart_pendulum_{n}")

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 import modelgen as mg
-from modelgen.lqr import lqr  # K, S, E = lqr(A, B, Q, R), as MATLAB's
+from modelgen.design.lqr import lqr  # K, S, E = lqr(A, B, Q, R), as MATLAB's
 
 here = Path(__file__).resolve().parent
 model = mg.load_model(here / "reaction_wheel.py")

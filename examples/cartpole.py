@@ -6,7 +6,7 @@ distance l from the pivot. Input: horizontal force F on the cart.
 """
 import sympy as sp
 
-from modelgen.model import Model, Parameter, dot, time_derivative
+from modelgen.symbolic.model import Model, Parameter, dot, time_derivative
 
 x, theta = sp.symbols("x theta", real=True)
 M, m, b, I, l, g = sp.symbols("M m b I l g", positive=True)

@@ -7,7 +7,7 @@ psi itself has no potential (any psi is an equilibrium), its rate is what the mo
 """
 import sympy as sp
 
-from modelgen.model import Model, Parameter, dot
+from modelgen.symbolic.model import Model, Parameter, dot
 
 theta, psi = sp.symbols("theta psi", real=True)
 m_p, l_p, I_p, m_w, l_w, I_w, g = sp.symbols("m_p l_p I_p m_w l_w I_w g", positive=True)

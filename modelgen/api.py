@@ -5,7 +5,7 @@
     cfg = mg.load_config(model)                       # its built-in config, a TOML path/text, or a dict
     eom = mg.derive(model)                            # M(q) q'' + h = Q(q, u)
     lin = mg.linearize(model)                         # symbolic A, B at the declared equilibrium
-    K, S, E = mg.lqr.lqr(A, B, Q, R)                  # MATLAB's convention (module modelgen.lqr)
+    K, S, E = mg.lqr.lqr(A, B, Q, R)                  # MATLAB's convention (module modelgen.design.lqr)
     files, report = mg.build_files(model, cfg)        # {filename: text} of a build, and report.json's dict
     tr = mg.simulate(model, cfg, x0={"gamma": "3 deg"})   # the generated C in the loop
 
@@ -19,21 +19,28 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from modelgen import config
+from modelgen import sim as simulation
+from modelgen.build import build_outputs
 from modelgen.errors import InputError
-from modelgen.model import Model
+from modelgen.output import write_atomically
+from modelgen.sim import initial_state as _initial
+from modelgen.symbolic import models
+from modelgen.symbolic.linearization import linearize as _linearize
+from modelgen.symbolic.mechanics import derive as _derive
+from modelgen.symbolic.model import Model
+from modelgen.verify import run_checks
 
 
 def load_model(name_or_path: str | Path) -> Model:
     """A built-in model by name (``minitaur``, ``minitaur_legs``, ``acrobot``, ``lemma_acrobot``)
     or a model file (a ``.py`` defining ``MODEL = Model(...)``)."""
-    from modelgen import models
     return models.resolve(str(name_or_path))
 
 
 def load_config(model: Model, source: str | Path | Mapping[str, Any] | None = None):
     """The config for ``model``: None (its built-in config), a path to a TOML file, TOML text,
     or a dict with the TOML's tables (``{"parameters": {...}, "lqr": {...}, "firmware": {...}}``)."""
-    from modelgen import config
     if source is None:
         path = config.builtin_path(model.name)
         if not path.is_file():
@@ -50,19 +57,16 @@ def load_config(model: Model, source: str | Path | Mapping[str, Any] | None = No
 
 def derive(model: Model):
     """The Euler-Lagrange equations: ``.M``, ``.h``, ``.Q`` (sympy), ``.residual``."""
-    from modelgen.mechanics import derive as _derive
     return _derive(model)
 
 
 def linearize(model: Model):
     """Symbolic ``.A``, ``.B`` at the declared equilibrium; ``.numeric(values)`` gives floats."""
-    from modelgen.linearization import linearize as _linearize
     return _linearize(model)
 
 
 def build_files(model: Model, config) -> tuple[dict, dict]:
     """What ``modelgen build`` writes, without writing: ({filename: text}, the report dict)."""
-    from modelgen.build import build_outputs
     return build_outputs(model, config)
 
 
@@ -73,7 +77,6 @@ def header(model: Model, config) -> str:
 
 def write(model: Model, config, out: str | Path) -> list[str]:
     """Build and write the header and report.json into ``out`` atomically; the file names."""
-    from modelgen.build import write_atomically
     files, _ = build_files(model, config)
     write_atomically(Path(out), files)
     return sorted(files)
@@ -81,7 +84,6 @@ def write(model: Model, config, out: str | Path) -> list[str]:
 
 def initial_state(model: Model, config, x0: Mapping[str, float | str] | None = None) -> np.ndarray:
     """Equilibrium + the config's simulation.x0 + ``x0`` offsets by state name (SI, or "5 deg")."""
-    from modelgen.simulation import initial_state as _initial
     return _initial(model, config, dict(x0 or {}))
 
 
@@ -90,8 +92,7 @@ def simulate(model: Model, config, x0: Mapping[str, float | str] | None = None, 
     """One closed-loop run with the generated C controller in the loop; a ``Trajectory`` with
     ``.t``, ``.x``, ``.u``, ``.outcome`` ("converged", "fell", ...) and ``.metrics``.
     ``plant``: true parameter values differing from the config's; ``sensors``: a
-    ``modelgen.simulation.Sensors`` (default ideal)."""
-    from modelgen import simulation
+    ``modelgen.sim.Sensors`` (default ideal)."""
     st = simulation.SimSettings.from_config(config, t_final=t_final, sensors=sensors)
     prog = simulation.program(model, config, dict(plant or {}), st)
     return simulation.simulate(prog, initial_state(model, config, x0), seed)
@@ -101,10 +102,9 @@ def checks(model: Model, config=None) -> list[tuple[str, bool | None, str]]:
     """The checks of ``modelgen verify``: (name, passed, detail) each; passed is None for a
     check that does not apply (detail says why). ``config``: for the numeric and C checks
     (default: the model's built-in config, if it has one)."""
-    from modelgen.verify import run_checks
     return run_checks(model, cfg=config)
 
 
-# Not named build, verify or lqr: those are modules of the package (modelgen.lqr.lqr is the LQR).
+# Not named build, verify or lqr: those are modules of the package (modelgen.design.lqr.lqr is the LQR).
 __all__ = ["InputError", "Model", "build_files", "checks", "derive", "header", "initial_state", "linearize",
            "load_config", "load_model", "simulate", "write"]

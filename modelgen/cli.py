@@ -2,10 +2,33 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import dataclasses
 import json
+import math
 import sys
+import tempfile
+import traceback
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
+import sympy as sp
+
+from modelgen import studies
+from modelgen.about import __version__
+from modelgen.build import run_build
+from modelgen.config import load_for
 from modelgen.errors import InputError
+from modelgen.output import check_out_dir
+from modelgen.progress import Progress
+from modelgen.sim import (SUBSTEP_TOL, Sensors, SimSettings, choose_substeps, estimator_sensors, initial_state,
+                          paper_sensors, program, simulate, with_substeps)
+from modelgen.studies import StudyOptions
+from modelgen.studies.plots import write_trajectory
+from modelgen.symbolic import models
+from modelgen.symbolic.linearization import linearize
+from modelgen.symbolic.mechanics import derive
+from modelgen.verify import run_checks
 
 
 class _Parser(argparse.ArgumentParser):
@@ -14,7 +37,6 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _parser() -> argparse.ArgumentParser:
-    from modelgen import __version__
     p = _Parser(prog="modelgen", description="From a Lagrangian to a verified controller header.")
     p.add_argument("--version", action="version", version=f"modelgen {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -88,9 +110,7 @@ def _seed(text: str) -> int:
 def _out_path(text: str, what: str):
     """An output path: not empty, its directory writable, not an existing directory for a
     file stem (nor a file for a directory)."""
-    from pathlib import Path
 
-    from modelgen.build import check_out_dir
     if not text or not text.strip():
         raise InputError(f"--out: an empty path ({what})")
     p = Path(text)
@@ -113,11 +133,8 @@ def scale_options(q):
 
 
 def cmd_verify(args) -> int:
-    from modelgen import models
-    from modelgen.verify import run_checks
 
     if args.config is not None:
-        from modelgen.config import load_for
         model_file = args.model if args.model and (args.model.endswith(".py") or "/" in args.model) else None
         model, cfg = load_for(args.config, model_file)
         if args.model and model_file is None and model.name != args.model:
@@ -138,10 +155,7 @@ def cmd_verify(args) -> int:
 
 
 def derivation_dict(model) -> dict:
-    import sympy as sp
 
-    from modelgen.linearization import linearize
-    from modelgen.mechanics import derive
 
     eom = derive(model)
     lin = linearize(model)
@@ -159,11 +173,7 @@ def derivation_dict(model) -> dict:
 
 
 def cmd_derive(args) -> int:
-    import sympy as sp
 
-    from modelgen import models
-    from modelgen.linearization import linearize
-    from modelgen.mechanics import derive
 
     model = models.resolve(args.model)
     if args.json:
@@ -196,14 +206,11 @@ def cmd_derive(args) -> int:
 
 
 def cmd_build(args) -> int:
-    from modelgen.build import run_build
     return run_build(args.config, args.model_file, args.out, args.check, args.report)
 
 
 def _settings(args, config):
-    import math
 
-    from modelgen.simulation import SimSettings, paper_sensors, Sensors
     st = SimSettings.from_config(config, t_final=args.t_final,
                                  sensors=paper_sensors() if args.sensors == "paper" else Sensors(),
                                  strict_contact=args.strict_contact)
@@ -229,9 +236,6 @@ def _x0_items(items) -> dict:
 
 
 def cmd_simulate(args) -> int:
-    from modelgen.config import load_for
-    from modelgen.simulation import program, simulate
-    from modelgen.plots import write_trajectory
 
     model, config = load_for(args.config, args.model_file)
     plant = {}
@@ -255,13 +259,10 @@ def cmd_simulate(args) -> int:
         if not plant[name] > 0 and model.parameter(name).symbol.is_positive:
             raise InputError(f"--plant {item!r}: {name} must be positive")
     _out_path(args.out, "file stem")
-    from modelgen.simulation import initial_state
     x0 = initial_state(model, config, _x0_items(args.x0), {"gamma0": args.gamma0, "phi0": args.phi0, "l0": args.l0})
     settings = _settings(args, config)
     if config.estimator.kind != "differences":  # the config's firmware estimator reads the sensors
-        import dataclasses
 
-        from modelgen.simulation import estimator_sensors
         settings = dataclasses.replace(settings, sensors=estimator_sensors(settings.sensors, config.estimator))
     n_trace = 4 * len(model.states) + len(model.inputs) + 2
     trace_bytes = settings.t_final * config.rate_hz * n_trace * 8
@@ -271,7 +272,6 @@ def cmd_simulate(args) -> int:
     prog = program(model, config, plant, settings, "reduced" if args.reduced_gains else None)
     note = ""
     if config.simulation.substeps == "auto":
-        from modelgen.simulation import SUBSTEP_TOL, choose_substeps, with_substeps
         tol = config.simulation.substep_tol or SUBSTEP_TOL
         s, err = choose_substeps(prog, x0, tol, args.seed)
         prog = with_substeps(prog, s)
@@ -289,7 +289,6 @@ def cmd_simulate(args) -> int:
 
 
 def _executor(args):
-    import contextlib
     if args.scheduler:
         try:
             from distributed import Client
@@ -302,21 +301,16 @@ def _executor(args):
         return contextlib.closing(client), client.get_executor()
     if args.workers is not None and args.workers < 1:
         raise InputError(f"--workers must be at least 1, got {args.workers}")
-    from concurrent.futures import ProcessPoolExecutor
     ex = ProcessPoolExecutor(max_workers=args.workers)
     return ex, ex
 
 
 def _study_options(args, progress, config):
-    from modelgen.studies import StudyOptions
     return StudyOptions(grid=args.grid, span=args.span, seed=args.seed, settings=_settings(args, config),
                         progress=progress)
 
 
 def cmd_study(args, names=None) -> int:
-    from modelgen import studies
-    from modelgen.config import load_for
-    from modelgen.progress import Progress
 
     if names is None and args.name not in studies.STUDIES:
         raise InputError(f"unknown study {args.name!r} (studies: {', '.join(studies.STUDIES)})")
@@ -373,8 +367,6 @@ def main(argv=None) -> int:
     except SystemExit:
         raise
     except Exception as exc:  # a bug of ours: one line, the full traceback in a log, exit 3
-        import tempfile
-        import traceback
         fd, log = tempfile.mkstemp(prefix="modelgen-crash-", suffix=".log")
         with open(fd, "w") as fh:
             fh.write(traceback.format_exc())

@@ -16,3 +16,8 @@ class UnstableLoopError(InputError):
 
 class VerificationError(Exception):
     """A check that the tool performs on a model failed (e.g. not an equilibrium)."""
+
+
+class LQRRefusedError(InputError):
+    """The LQR problem of a config has no solution (not stabilizable, Q or R not definite, ...);
+    a design search scores such a candidate as no basin."""

@@ -1,14 +1,25 @@
 """The checks behind `modelgen verify`: each returns (name, passed, detail)."""
 from __future__ import annotations
 
+import ctypes
+import shutil
+
 import numpy as np
 import sympy as sp
 
-from modelgen import paper
+from modelgen import config
+from modelgen.build import build_outputs
 from modelgen.errors import InputError, VerificationError
-from modelgen.linearization import check_equilibrium, linearize
-from modelgen.mechanics import derive, is_zero
-from modelgen.model import Model
+from modelgen.sim import load_library
+from modelgen.symbolic import models, paper
+from modelgen.symbolic.kinematics import FiveBarLeg
+from modelgen.symbolic.linearization import check_equilibrium, linearize, linearize_numeric
+from modelgen.symbolic.mechanics import derive, derive_implicit, is_zero
+from modelgen.symbolic.model import Model
+from modelgen.symbolic.models import lemma_acrobot, minitaur
+from modelgen.symbolic.models import minitaur_legs as ml
+from modelgen.symbolic.numerics import casadi_model
+from modelgen.symbolic.reduction import lemma_2_1
 
 
 def el_matches_paper(model: Model):
@@ -44,7 +55,6 @@ def _sample_range(model, values, symbol):
 
 
 def lemma():
-    from modelgen.reduction import lemma_2_1
     r = lemma_2_1()
     return "Lemma 2.1: minitaur with l locked = lemma_acrobot, F drops out", \
         r.passed and r.dropped_inputs == ("F",), "; ".join(s.strip() for s in r.lines()[1:])
@@ -70,7 +80,6 @@ def ab_match_paper(model: Model):
 def decoupling(model: Model):
     """The l subsystem (states 0, 3; input F) decouples from (gamma, phi); that block is
     the linearized lemma_acrobot with r = delta."""
-    from modelgen.models import lemma_acrobot, minitaur
     lin = linearize(model)
     l_idx, a_idx = [0, 3], [1, 2, 4, 5]
     cross = [lin.A[i, j] for i in l_idx for j in a_idx] + [lin.A[i, j] for i in a_idx for j in l_idx]
@@ -85,9 +94,7 @@ def decoupling(model: Model):
 
 
 def casadi_jacobians(model: Model, values: dict, tol: float = 1e-9):
-    from modelgen.numerics import casadi_model
     cm = casadi_model(model)
-    from modelgen.linearization import linearize_numeric
     A, B, x_eq, u_eq = linearize_numeric(model, values)
     Ac, Bc = cm.jacobians(x_eq, u_eq, [values[n] for n in cm.parameter_names])
     err = max(np.abs(A - Ac).max(), np.abs(B - Bc).max())
@@ -95,7 +102,6 @@ def casadi_jacobians(model: Model, values: dict, tol: float = 1e-9):
 
 
 def kinematics_round_trip(model: Model, values: dict, samples: int = 2000, tol: float = 1e-12):
-    from modelgen.kinematics import FiveBarLeg
     L1, L2 = (values[n] for n in model.extras["leg"])
     leg = FiveBarLeg(L1, L2)
     rng = np.random.default_rng(1)
@@ -111,7 +117,6 @@ def kinematics_round_trip(model: Model, values: dict, samples: int = 2000, tol: 
 
 def massless_limit(model: Model):
     """minitaur_legs with m_u = m_l = 0 is the paper's model: M, h, Q and the equilibrium."""
-    from modelgen.models import minitaur, minitaur_legs as ml
     zero = {ml.m_u: 0, ml.m_l: 0}
     a, b = derive(model), derive(minitaur.MODEL)
     bad = [f"{name}[{i}]" for name, X, Y in (("M", a.M, b.M), ("h", a.h, b.h), ("Q", a.Q, b.Q))
@@ -123,11 +128,9 @@ def massless_limit(model: Model):
 
 
 def link_geometry(model: Model, values: dict, samples: int = 500, tol: float = 1e-12):
-    """The links' positions follow the 5-bar's own kinematics (modelgen.kinematics, eq. 3-4):
+    """The links' positions follow the 5-bar's own kinematics (modelgen.symbolic.kinematics, eq. 3-4):
     from the motor angles, the knees are at L1 from the hip and L2 from the toe, and each link's
     middle is where the model puts its mass."""
-    from modelgen.kinematics import FiveBarLeg
-    from modelgen.models import minitaur_legs as ml
     vals = {model.symbol(k): v for k, v in values.items()}
     coords = model.coordinates
     pos = sp.lambdify(coords, [model.explicit(sp.Matrix.hstack(*ml.upper, *ml.lower)).subs(vals)], "numpy")
@@ -154,7 +157,6 @@ def energy_balance(model: Model):
     """d(T + U)/dt = P - 2D along the equations of motion, symbolically, for any model:
     with M q'' = Q - h, d(T+U)/dt = dE/dq q' + q'^T (Q - h). It fails when h misses or
     mangles a term of T, U or D. Named functions stay opaque (the identity holds for any a(q))."""
-    from modelgen.mechanics import derive_implicit
     eom = derive_implicit(model)
     q, qd = sp.Matrix(model.coordinates), sp.Matrix(model.velocities)
     E = sp.sympify(model.kinetic) + sp.sympify(model.potential)
@@ -172,16 +174,11 @@ def c_checks(model: Model, cfg):
     """The generated C itself, compiled on this machine: A, B by central differences of the
     double header's forward dynamics against the symbolic linearization, and the header's
     self-test (known answers from the Python references) in float and double."""
-    import ctypes
-    import shutil
 
-    from modelgen.build import build_outputs
-    from modelgen.linearization import linearize_numeric
     name_fd = f"A, B = central differences of the generated C forward dynamics (double, h {FD_STEP:g}, tol {FD_TOL:g})"
     name_st = "generated C header's self-test = the Python references (float and double)"
     if shutil.which("gcc") is None:
         return [(name_fd, None, "no gcc on PATH"), (name_st, None, "no gcc on PATH")]
-    from modelgen.simulation import load_library
     failed, fd = [], None
     for scalar in ("double", "float"):
         c = cfg.with_scalar(scalar)
@@ -216,7 +213,6 @@ def c_checks(model: Model, cfg):
 
 def default_values(model: Model) -> dict | None:
     """Numeric parameter values for the numeric checks: the built-in model's config."""
-    from modelgen import config
     cfg = default_config(model)
     if cfg is not None:
         return cfg.parameters
@@ -228,7 +224,6 @@ def default_values(model: Model) -> dict | None:
 
 def default_config(model: Model):
     """A built-in model's built-in config (a user model's numbers come from its CONFIG)."""
-    from modelgen import config, models
     if not models.is_builtin(model.name) or models.get(model.name) is not model:
         return None
     try:

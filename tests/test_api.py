@@ -19,7 +19,8 @@ def test_import_is_light_and_names_are_documented():
             obj = getattr(mg, name)
             assert obj.__doc__, name
     import importlib
-    for module in ("build", "verify", "lqr", "simulation"):  # API names never shadow a submodule
+    for module in ("build", "verify", "lqr", "model", "sim", "studies", "config", "design", "codegen", "symbolic",
+                   "report", "output"):  # API names never shadow a submodule
         assert importlib.import_module(f"modelgen.{module}").__name__ == f"modelgen.{module}"
 
 
@@ -55,8 +56,8 @@ def test_bad_dict_is_one_line():
 
 
 def test_design_matches_scipy_riccati():
-    """The API's linearization with modelgen.lqr.lqr against scipy's CARE directly."""
-    from modelgen.lqr import lqr
+    """The API's linearization with modelgen.design.lqr.lqr against scipy's CARE directly."""
+    from modelgen.design.lqr import lqr
     model = mg.load_model("acrobot")
     cfg = mg.load_config(model)
     A, B, _, _ = mg.linearize(model).numeric(cfg.parameters)

@@ -89,7 +89,7 @@ CASES = {
 
 UNSTABILIZABLE_MODEL = '''
 import sympy as sp
-from modelgen.model import Model, Parameter, dot
+from modelgen.symbolic.model import Model, Parameter, dot
 x, y = sp.symbols("x y", real=True)
 k = sp.Symbol("k", positive=True)
 F = sp.Symbol("F", real=True)

@@ -8,7 +8,8 @@ import sys
 import numpy as np
 import scipy.linalg as la
 
-from modelgen import ROOT, paper
+from modelgen import ROOT
+from modelgen.symbolic import paper
 from modelgen.cli import main
 
 DEFAULTS = dict(m=5.0, I_b=0.131, L=0.40, g=9.81, L1=0.1, L2=0.2, delta=0.20)
@@ -185,11 +186,13 @@ def test_kalman_noise_model_from_the_config():
 
     import numpy as np
 
-    from modelgen import ROOT, models
-    from modelgen.build import build_outputs, design_for
+    from modelgen import ROOT
+    from modelgen.symbolic import models
+    from modelgen.build import build_outputs
+    from modelgen.design.gains import linear_design
     from modelgen.config import load
     from modelgen.design.estimator import kalman
-    from modelgen.simulation import Sensors
+    from modelgen.sim import Sensors
     model = models.get("minitaur")
     base = (ROOT / "examples" / "minitaur.toml").read_text() + '\n[estimator]\nkind = "kalman"\nprocess_noise = [3.0, 3.0, 3.0]\n'
     L = {}
@@ -198,7 +201,7 @@ def test_kalman_noise_model_from_the_config():
         _, report = build_outputs(model, cfg)
         L[extra] = np.array(report["estimator"]["L"])
     cfg = load(model, base, "kf.toml")
-    d, _, _ = design_for(model, cfg)
+    d, _, _ = linear_design(model, cfg)
     d = dataclasses.replace(d, K_discrete=np.array(report["K_discrete"]))
     sen = Sensors(encoder_bits=12, encoder_useful_bits=10, imu_noise_rms=0.02)
     want = kalman(model, cfg, d, sen, cfg.estimator.gyro_noise_density, (3.0, 3.0, 3.0)).L

@@ -9,12 +9,13 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from modelgen import ROOT, models
+from modelgen import ROOT
+from modelgen.symbolic import models
 from modelgen.build import build_outputs
 from modelgen.config import load, read_text
-from modelgen.kinematics import FiveBarLeg
-from modelgen.model import time_derivative
-from modelgen.numerics import casadi_model
+from modelgen.symbolic.kinematics import FiveBarLeg
+from modelgen.symbolic.model import time_derivative
+from modelgen.symbolic.numerics import casadi_model
 from modelgen.codegen.selftest import SELF_TEST_BOUND
 from c_harness import STRICT, CLib, compile_library
 
@@ -289,8 +290,7 @@ def test_error_bounds_are_measured(measured, scalar):
 
 def test_constants_rounded_to_4_digits_fail(tmp_path, monkeypatch):
     """Power: a header whose constants are printed to 4 significant digits fails the float bound."""
-    from modelgen.codegen import c_printer
-    import modelgen.codegen as cg
+    from modelgen.codegen import c_printer, functions, header
 
     model, config = load_case("minitaur", "float")
     original = c_printer.c_literal
@@ -299,8 +299,8 @@ def test_constants_rounded_to_4_digits_fail(tmp_path, monkeypatch):
         v = float(value)
         return original(float(f"{v:.3e}") if np.isfinite(v) and v != 0 else v, scalar)
 
-    monkeypatch.setattr(c_printer, "c_literal", rounded)
-    monkeypatch.setattr(cg, "c_literal", rounded)
+    for module in (c_printer, functions, header):  # the header's constants (each binds c_literal)
+        monkeypatch.setattr(module, "c_literal", rounded)
     files, report = build_outputs(model, config)
     header = tmp_path / "minitaur.h"
     header.write_text(files["minitaur.h"])
@@ -472,12 +472,12 @@ def test_minitaur_forward_dynamics_critical_path_shortened():
     """The latency model's critical path of the Minitaur forward dynamics printed in chain order
     is shorter than printed in sympy's order (measured: ~0.95x -> ~0.8x CasADi's time for
     dependent calls, benchmarks/dynamics_codegen.py)."""
-    from modelgen.codegen import _forward_dynamics_kernel, _sincos_pairs
+    from modelgen.codegen.functions import forward_dynamics_kernel, sincos_pairs
     from modelgen.config import builtin
     from modelgen.codegen.c_printer import LATENCY, CPrinter
     model, cfg = models.get("minitaur"), builtin("minitaur")
-    fd = _forward_dynamics_kernel(model, {model.symbol(k): v for k, v in cfg.parameters.items()})
-    pairs = _sincos_pairs(fd)
+    fd = forward_dynamics_kernel(model, {model.symbol(k): v for k, v in cfg.parameters.items()})
+    pairs = sincos_pairs(fd)
 
     def path(ordered: bool) -> int:
         p = CPrinter("double", {})

@@ -5,7 +5,7 @@ import sys
 
 import sympy as sp
 
-from modelgen import paper
+from modelgen.symbolic import paper
 from modelgen.cli import main
 
 

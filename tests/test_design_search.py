@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from modelgen import models
+from modelgen.symbolic import models
 from modelgen.config import builtin, load
-from modelgen.design.search import GROUPS, bryson_scales, candidates, config_text, design_from
+from modelgen.studies.search import GROUPS, bryson_scales, candidates, config_text, design_from
 from modelgen.errors import InputError
 
 
@@ -94,10 +94,10 @@ def test_a_candidate_whose_header_loop_is_unstable_scores_no_basin(minitaur):
     with the paper's capped derivative gains) is a row with no basin, not a crash; when no
     candidate is left the search says so in one line."""
     import dataclasses
-    from modelgen.design.search import weight_search
+    from modelgen.studies.search import weight_search
     from modelgen.errors import UnstableLoopError
-    from modelgen.simulation import program
-    from modelgen.studies import StudyOptions
+    from modelgen.sim import program
+    from modelgen.studies.basin import StudyOptions
     model, cfg = minitaur
     capped = dataclasses.replace(cfg, apply_cap=True)
     with pytest.raises(UnstableLoopError):

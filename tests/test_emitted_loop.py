@@ -10,14 +10,16 @@ import dataclasses
 import numpy as np
 import pytest
 
-from modelgen import models
-from modelgen.build import build_outputs, design_for, header_gains
+from modelgen.symbolic import models
+from modelgen.build import build_outputs
+from modelgen.design.controller import design_controller
+from modelgen.design.gains import linear_design
 from modelgen.codegen.reference import ControllerStep, StepDesign
 from modelgen.config import builtin, load, load_for
 from modelgen.design.estimator import header_filter
 from modelgen.design.loop import check_loop, loop_matrix
 from modelgen.errors import InputError
-from modelgen.simulation import SimSettings, initial_state, program, simulate
+from modelgen.sim import SimSettings, initial_state, program, simulate
 
 
 def with_kind(cfg, kind):
@@ -30,10 +32,8 @@ def with_kind(cfg, kind):
 
 
 def step_design(model, cfg):
-    d, x_eq, u_eq = design_for(model, cfg)
-    K = header_gains(model, cfg, d)
-    kf = header_filter(model, cfg, d.Ad, d.Bd, K) if cfg.estimator.kind == "kalman" else None
-    return d, StepDesign.from_config(model, cfg, K, x_eq, u_eq, kalman=kf)
+    design = design_controller(model, cfg)
+    return design.lqr, StepDesign.from_design(design)
 
 
 # every shipped config (the user-model examples with their model files), every estimator kind
@@ -216,9 +216,9 @@ def test_gyro_kind_from_equilibrium_with_perfect_sensors_stays():
     9e-4 rad remains at 3 s; not investigated)."""
     model = models.get("minitaur")
     cfg = load(model, gyro_config_text(builtin("minitaur").text), "gyro")
-    from modelgen.linearization import equilibrium_values
+    from modelgen.symbolic.linearization import equilibrium_values
     x_eq, _ = equilibrium_values(model, cfg.parameters)
-    from modelgen.simulation import Sensors, gyro_sensors
+    from modelgen.sim import Sensors, gyro_sensors
     sen = gyro_sensors(Sensors(), 1.0, 0.0, 0.0)
     tr = simulate(program(model, cfg, settings=SimSettings(t_final=3.0, sensors=sen)), x_eq)
     # what is left after 3 s: 9e-4 rad of a slow lean (measured; bound 2e-3), not a fall
@@ -236,7 +236,7 @@ def test_schedule_setpoint_ramps_and_a_step_would_fall():
     for label, text in (("ramp", base), ("step", base.replace('values = [0.14', 'max_rate = 1000.0\nvalues = [0.14'))):
         cfg = load(model, text, label)
         prog = program(model, cfg, settings=SimSettings(t_final=4.0, setpoint=0.14))
-        from modelgen.linearization import equilibrium_values
+        from modelgen.symbolic.linearization import equilibrium_values
         x_eq, _ = equilibrium_values(model, cfg.parameters)
         tr = simulate(prog, x_eq)
         outcomes[label] = (tr.outcome, tr.x[-1, 0])
@@ -257,7 +257,7 @@ def test_kalman_after_a_sensor_freeze_the_driver_resets():
     (measured: no reset survives <= 50 ms, falls at 100 and 150 ms; with the reset it survives
     up to 150 ms; 200 ms falls either way). The differences design survives 200 ms."""
     from modelgen import ROOT
-    from modelgen.simulation import Sensors, estimator_sensors
+    from modelgen.sim import Sensors, estimator_sensors
     model, cfg = load_for(str(ROOT / "examples/minitaur_robust.toml"), None)
     sen = estimator_sensors(Sensors(), cfg.estimator)
     x0 = initial_state(model, cfg, {"gamma": 0.0, "phi": 0.0})

@@ -4,19 +4,19 @@ import dataclasses
 import numpy as np
 import pytest
 
-from modelgen import models
-from modelgen.build import design_for
+from modelgen.symbolic import models
+from modelgen.design.gains import linear_design
 from modelgen.config import builtin
 from modelgen.design.estimator import _check_detectable, kalman, stance_measurement_matrix
 from modelgen.errors import InputError
-from modelgen.simulation import Sensors, SimSettings, gyro_sensors, paper_sensors, program, simulate
-from modelgen.studies import x0_grid
+from modelgen.sim import Sensors, SimSettings, gyro_sensors, paper_sensors, program, simulate
+from modelgen.studies.basin import x0_grid
 
 
 @pytest.fixture(scope="module")
 def minitaur():
     model, cfg = models.get("minitaur"), builtin("minitaur")
-    d, _, _ = design_for(model, cfg)
+    d, _, _ = linear_design(model, cfg)
     return model, cfg, d
 
 
@@ -90,7 +90,7 @@ def test_lqg_estimate_error_matches_its_predicted_covariance(minitaur):
     prog = program(model, cfg, settings=SimSettings(t_final=1.05, sensors=sen))
     # the filter the header runs (designed for the paper's sensors, here run on these)
     from modelgen.design.estimator import header_filter
-    from modelgen.simulation import controller_config
+    from modelgen.sim import controller_config
     kf = header_filter(model, controller_config(cfg, sen), d.Ad, d.Bd, d.K_discrete)
     F = (np.eye(len(kf.Ad)) - kf.L @ kf.C) @ kf.Ad
     V = np.diag([0.0, 0.0, sen.imu_noise_rms ** 2, sen.gyro_noise_density ** 2 / cfg.dt])
@@ -113,18 +113,18 @@ def test_rate_noise_formula_against_the_header_estimator(minitaur, kind):
     simulator's encoder noise (9 useful bits: +-4 counts uniform, quantised), the IMU pitch with
     0.0723 rad white noise, the gyro with the MPU-6000 density. The rate estimates' std within 5 %
     (sampling error of the correlated sequence: about 1.5 % for the slowest, tau = 5 ms)."""
+    from modelgen.design.controller import design_controller
     from modelgen.codegen.reference import ControllerStep, StepDesign
     from modelgen.config import load
     from modelgen.design.estimator import rate_noise
-    from modelgen.kinematics import FiveBarLeg
-    from modelgen.simulation import GYRO_NOISE_DENSITY
+    from modelgen.symbolic.kinematics import FiveBarLeg
+    from modelgen.sim import GYRO_NOISE_DENSITY
     model, cfg, _ = minitaur
     if kind == "gyro":  # the IMU pitch only through a slow complementary filter
         cfg = load(model, cfg.text + '\n[estimator]\nkind = "gyro"\npitch_filter_tau = 1.0\n', "gyro.toml")
     from modelgen.build import build_outputs
     _, report = build_outputs(model, cfg)
-    d = StepDesign.from_config(model, cfg, np.array(report["K_discrete"]), report["equilibrium"]["x_eq"],
-                               report["equilibrium"]["u_eq"])
+    d = StepDesign.from_design(design_controller(model, cfg))
     d = dataclasses.replace(d, max_step=None)  # white IMU noise at 1 kHz would trip the gate
     sen = paper_sensors(9)
     x_eq = d.x_eq

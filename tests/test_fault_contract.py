@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from modelgen.build import build_outputs
+from modelgen.design.controller import design_controller
 from modelgen.codegen.reference import S, ControllerStep, StepDesign, motor_map
 from c_harness import CLib, compile_library
 from test_c_header import STEP_CASES, functions_of, load_case
@@ -36,8 +37,7 @@ def _build(name, scalar, tmp_path, edit=None):
     header = tmp_path / f"{config.prefix}.h"
     header.write_text(files[f"{config.prefix}.h"])
     lib = CLib(compile_library(header, config.prefix, functions_of(model, config), tmp_path), scalar)
-    gains = np.array(report["K_discrete"])
-    design = StepDesign.from_config(model, config, gains, report["equilibrium"]["x_eq"], report["equilibrium"]["u_eq"])
+    design = StepDesign.from_design(design_controller(model, config))
     return model, config, report, lib, design
 
 
@@ -348,7 +348,7 @@ def test_encoder_angle_unwraps_across_the_seam(tmp_path):
 def test_seam_crossing_through_the_step_is_smooth(tmp_path):
     """Motor 2's encoder mounted so that its 4095 / 0 seam lies at its upright-stance angle: the
     motor turning through it gives no rejection and the command of the continuous angle."""
-    from modelgen.kinematics import FiveBarLeg
+    from modelgen.symbolic.kinematics import FiveBarLeg
     th2 = float(np.ravel(FiveBarLeg(0.1, 0.2).inverse_numeric(0.2, 0.0, np.pi / 2))[1])
     z = int(round(-(th2 - np.pi) / (2 * np.pi) * 4096)) % 4096  # count 0 reads th2
     mount = lambda t: t.replace("zero_count = [2048, 2048, 2048, 2048]", f"zero_count = [2048, {z}, 2048, {z}]")
@@ -483,8 +483,7 @@ def test_step_comparison_has_power(tmp_path, mutation):
     header = tmp_path / "minitaur.h"
     header.write_text(text.replace(old, new))
     lib = CLib(compile_library(header, "minitaur", functions_of(model, config), tmp_path), "float")
-    d = StepDesign.from_config(model, config, np.array(report["K_discrete"]), report["equilibrium"]["x_eq"],
-                               report["equilibrium"]["u_eq"])
+    d = StepDesign.from_design(design_controller(model, config))
     rng = np.random.default_rng(5)
     worst = 0.0
     for x0 in step_states(d, rng, 20, (0.0, 1.0)):

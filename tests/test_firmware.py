@@ -6,11 +6,14 @@ import sys
 import numpy as np
 import pytest
 
-from modelgen import ROOT, models
+from modelgen import ROOT
+from modelgen.symbolic import models
 from modelgen.build import build_outputs
 from modelgen.config import builtin
-from modelgen.firmware import CortexM4, cross_build, double_precision_uses, resource_report, toolchain_missing
-from modelgen.numerics import casadi_model
+from modelgen.codegen.emulator import CortexM4
+from modelgen.codegen.firmware import cross_build, double_precision_uses, resource_report, toolchain_missing
+from modelgen.symbolic.numerics import casadi_model
+from modelgen.design.controller import design_controller
 from modelgen.codegen.reference import S, ControllerStep, StepDesign
 from test_c_header import BOUNDS, unclamped_states
 from test_fault_contract import STEP_BOUND, bound, measurement, rel_err, step_states
@@ -95,8 +98,7 @@ def test_emulated_controller_step_sequence(image):
     """The cross-compiled controller_step over 20 unclamped sequences of 20 ticks against the
     Python reference, within the host bound (tests/test_fault_contract.py)."""
     model, cfg, report, cb, cpu = image
-    d = StepDesign.from_config(model, cfg, np.array(report["K_discrete"]), report["equilibrium"]["x_eq"],
-                               report["equilibrium"]["u_eq"])
+    d = StepDesign.from_design(design_controller(model, cfg))
     rng = np.random.default_rng(4)
     unclamped = total = 0
     for x0 in step_states(d, rng, 20, (0.0, 1.0)):
@@ -157,7 +159,7 @@ def test_example_firmware_cmake_interface_library(tmp_path):
 
 def test_cycle_model_follows_the_m4_timings():
     """instruction_cycles against the Cortex-M4 TRM numbers the model states."""
-    from modelgen.firmware import instruction_cycles as c
+    from modelgen.codegen.emulator import instruction_cycles as c
     assert c("vdiv.f32", "s0, s1, s2") == c("vsqrt.f32", "s0, s1") == 14
     assert c("vfma.f32", "s0, s1, s2") == c("vmla.f32", "s0, s1, s2") == 3
     assert c("vadd.f32", "s0, s1, s2") == c("vmul.f32", "s0, s1, s2") == 1

@@ -7,11 +7,14 @@ import subprocess
 import numpy as np
 import pytest
 
-from modelgen import EXAMPLES, models
+from modelgen import EXAMPLES
+from modelgen.symbolic import models
 from modelgen.build import build_outputs
+from modelgen.design.controller import design_controller
 from modelgen.codegen.reference import S, ControllerStep, StepDesign
 from modelgen.config import builtin, load
-from modelgen.firmware import Firmware, build_example_firmware, toolchain_missing
+from modelgen.codegen.emulator import Firmware
+from modelgen.codegen.firmware import build_example_firmware, toolchain_missing
 from test_fault_contract import STEP_BOUND, bound, rel_err
 
 F32 = np.float32
@@ -86,7 +89,7 @@ def stream(cfg, report):
     +inf, 700 a one-count glitch, 900 IMU FLT_MAX (outside the plausibility window), 950 IMU subnormal, 1000-1049 the IMU stuck
     at one value, 1100-1101 motor 1 reading motor 2's counts (out of reach). The gyro reads phi'
     (float), NaN at 800 and 40 rad/s (beyond its range) at 850."""
-    from modelgen.kinematics import FiveBarLeg
+    from modelgen.symbolic.kinematics import FiveBarLeg
     leg = FiveBarLeg(cfg.parameters["L1"], cfg.parameters["L2"])
     x_eq = np.array(report["equilibrium"]["x_eq"])
     ticks = []
@@ -147,8 +150,7 @@ def test_1200_ticks_with_faults_match_the_host_reference(firmware):
     model, cfg, report, elf = firmware
     fw = Firmware(elf)
     assert fw.boot()["self_test"] == 0
-    d = StepDesign.from_config(model, cfg, np.array(report["K_discrete"]), report["equilibrium"]["x_eq"],
-                               report["equilibrium"]["u_eq"])
+    d = StepDesign.from_design(design_controller(model, cfg))
     ref = ControllerStep(d)
     seen, cycles, unclamped = 0, [], 0
     expected = {**EXPECTED, **(EXPECTED_GYRO if d.gyro else {})}
@@ -226,15 +228,14 @@ def test_gnu99_and_fma_contraction_on_target(tmp_path, std):
 def test_encoder_seam_in_the_travel_under_emulation(tmp_path):
     """Motor 2's encoders mounted with their 4095 / 0 seam at the upright-stance angle; the
     leg swings through it for 300 ticks: no rejection, torques as the host reference's."""
-    from modelgen.kinematics import FiveBarLeg
+    from modelgen.symbolic.kinematics import FiveBarLeg
     th2 = float(np.ravel(FiveBarLeg(0.1, 0.2).inverse_numeric(0.2, 0.0, np.pi / 2))[1])
     z = int(round(-(th2 - np.pi) / (2 * np.pi) * 4096)) % 4096
     model, cfg, report, gen = _header(tmp_path, lambda t: t.replace("zero_count = [2048, 2048, 2048, 2048]",
                                                                     f"zero_count = [2048, {z}, 2048, {z}]"))
     fw = Firmware(build_example_firmware(gen, tmp_path / "build"))
     assert fw.boot()["self_test"] == 0
-    d = StepDesign.from_config(model, cfg, np.array(report["K_discrete"]), report["equilibrium"]["x_eq"],
-                               report["equilibrium"]["u_eq"])
+    d = StepDesign.from_design(design_controller(model, cfg))
     ref = ControllerStep(d)
     leg = FiveBarLeg(0.1, 0.2)
     crossed = set()

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from modelgen import paper
-from modelgen.kinematics import FiveBarLeg, KinematicsError
+from modelgen.symbolic import paper
+from modelgen.symbolic.kinematics import FiveBarLeg, KinematicsError
 
 leg = FiveBarLeg(paper.L1, paper.L2)
 num = FiveBarLeg(0.1, 0.2)

@@ -4,7 +4,7 @@ import pytest
 import scipy.integrate as si
 import scipy.linalg as la
 
-from modelgen import lqr
+from modelgen.design import lqr
 
 A2 = np.array([[0.0, 1.0], [0.0, 0.0]])  # double integrator
 B2 = np.array([[0.0], [1.0]])

@@ -3,11 +3,11 @@ import numpy as np
 import sympy as sp
 from hypothesis import given, settings, strategies as st
 
-from modelgen import paper
-from modelgen.mechanics import derive
-from modelgen.model import Model, Parameter, dot
-from modelgen.models import acrobot, lemma_acrobot, minitaur
-from modelgen.reduction import pullback
+from modelgen.symbolic import paper
+from modelgen.symbolic.mechanics import derive
+from modelgen.symbolic.model import Model, Parameter, dot
+from modelgen.symbolic.models import acrobot, lemma_acrobot, minitaur
+from modelgen.symbolic.reduction import pullback
 
 
 def test_minitaur_equations_equal_paper_eq_14_to_16():
@@ -110,7 +110,7 @@ def _euler_lagrange_by_time_functions(model):
 
 
 def test_derivation_equals_time_function_euler_lagrange():
-    from modelgen.models import get
+    from modelgen.symbolic.models import get
     x, y, theta = (sp.Symbol(s, real=True) for s in ("x", "y", "theta"))
     Bz, m, k = (sp.Symbol(s, positive=True) for s in ("B_z", "m", "k"))
     ux = sp.Symbol("u_x", real=True)

@@ -1,6 +1,6 @@
 """minitaur_legs (the stance model with massive 5-bar links) and the legmass study.
 
-References independent of the model file: the 5-bar's own kinematics (modelgen.kinematics,
+References independent of the model file: the 5-bar's own kinematics (modelgen.symbolic.kinematics,
 eq. 3-4), the massless model minitaur.py, energy conservation of the derived equations, and
 virtual work by finite differences of the link heights."""
 import dataclasses
@@ -12,11 +12,12 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from modelgen import ROOT, models, verify
+from modelgen import ROOT, verify
+from modelgen.symbolic import models
 from modelgen.config import builtin
 from modelgen.errors import InputError
-from modelgen.kinematics import FiveBarLeg
-from modelgen.models import minitaur_legs as ml
+from modelgen.symbolic.kinematics import FiveBarLeg
+from modelgen.symbolic.models import minitaur_legs as ml
 
 VALUES = builtin("minitaur_legs").parameters
 
@@ -53,7 +54,7 @@ def test_link_geometry_check_has_power(monkeypatch, which):
 
 
 def _rk4_energy_drift(model, energy_model, values, x0, dt=2e-4, t=0.1):
-    from modelgen.numerics import casadi_model
+    from modelgen.symbolic.numerics import casadi_model
     cm, ce = casadi_model(model), casadi_model(energy_model)
     p = [values[k] for k in cm.parameter_names]
     u = np.zeros(2)
@@ -110,8 +111,8 @@ def test_plant_model_with_massless_links_is_the_massless_plant():
     differenced rates amplify by 1/dt the 8e-14 by which the two plant headers round
     differently; a double controller, since a float one turns 1e-16 into float roundings);
     8 % leg mass changes both."""
-    from modelgen.simulation import program, simulate
-    from modelgen.studies import x0_grid
+    from modelgen.sim import program, simulate
+    from modelgen.studies.basin import x0_grid
     model, cfg, pm = models.get("minitaur"), builtin("minitaur").with_scalar("double"), models.get("minitaur_legs")
     x0 = x0_grid(model, cfg, [1.0], [-0.8])[0]
     base = program(model, cfg)
@@ -126,7 +127,7 @@ def test_plant_model_with_massless_links_is_the_massless_plant():
 
 
 def test_plant_parameters_are_checked():
-    from modelgen.simulation import program
+    from modelgen.sim import program
     model, cfg, pm = models.get("minitaur"), builtin("minitaur"), models.get("minitaur_legs")
     with pytest.raises(InputError, match="no value for parameter 'm_u'"):
         program(model, cfg, plant_model=pm)
@@ -140,7 +141,8 @@ def test_legmass_study(tmp_path):
     """The study's zero-mass case is the massless plant's radius (computed here on minitaur
     itself); the loss fraction sits between the last stable and the first unstable row; the
     verdict follows the stated criterion."""
-    from modelgen.studies import RESOLUTION_DEG, StudyOptions, radii, run_study
+    from modelgen.studies.basin import RESOLUTION_DEG, StudyOptions, radii
+    from modelgen.studies import run_study
     model, cfg = models.get("minitaur"), builtin("minitaur")
     opts = StudyOptions(grid=3)
     res = run_study("legmass", model, cfg, opts, tmp_path)
@@ -169,7 +171,8 @@ def test_legmass_study(tmp_path):
 
 
 def test_legmass_needs_the_massless_minitaur(tmp_path):
-    from modelgen.studies import StudyOptions, run_study
+    from modelgen.studies.basin import StudyOptions
+    from modelgen.studies import run_study
     with pytest.raises(InputError, match="legmass"):
         run_study("legmass", models.get("minitaur_legs"), builtin("minitaur_legs"), StudyOptions(), tmp_path / "x")
     assert not (tmp_path / "x").exists()

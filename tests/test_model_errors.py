@@ -8,7 +8,7 @@ import pytest
 from modelgen import ROOT
 
 HEAD = '''import sympy as sp
-from modelgen.model import Model, Parameter, dot
+from modelgen.symbolic.model import Model, Parameter, dot
 th, x = sp.symbols("theta x", real=True)
 m, l, g = sp.symbols("m l g", positive=True)
 u = sp.Symbol("u", real=True)
@@ -117,7 +117,8 @@ def test_mass_error_needs_a_mass_parameter(tmp_path):
 
 
 def test_report_without_the_emulator_names_the_extra(monkeypatch):
-    from modelgen import firmware, models
+    from modelgen.codegen import firmware
+    from modelgen.symbolic import models
     from modelgen.config import builtin
     from modelgen.errors import InputError
     monkeypatch.setitem(sys.modules, "unicorn", None)  # import unicorn -> ImportError

@@ -9,7 +9,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from c_harness import STRICT
-from modelgen import ROOT, models
+from modelgen import ROOT
+from modelgen.symbolic import models
 from modelgen.build import build_outputs
 from modelgen.config import load
 from modelgen.errors import InputError

@@ -5,9 +5,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from modelgen import models
+from modelgen.symbolic import models
 from modelgen.config import builtin
-from modelgen.design.recoverable import RecoveryProblem, check_recovery
+from modelgen.studies.recoverable import RecoveryProblem, check_recovery
 
 
 @pytest.fixture(scope="module")

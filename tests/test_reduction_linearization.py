@@ -5,13 +5,13 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from modelgen import paper
+from modelgen.symbolic import paper
 from modelgen.errors import VerificationError
-from modelgen.linearization import check_equilibrium, linearize
-from modelgen.mechanics import derive
-from modelgen.models import lemma_acrobot, minitaur
-from modelgen.numerics import casadi_model
-from modelgen.reduction import check_lock_reduction, lemma_2_1
+from modelgen.symbolic.linearization import check_equilibrium, linearize
+from modelgen.symbolic.mechanics import derive
+from modelgen.symbolic.models import lemma_acrobot, minitaur
+from modelgen.symbolic.numerics import casadi_model
+from modelgen.symbolic.reduction import check_lock_reduction, lemma_2_1
 
 
 def test_lemma_2_1_passes_and_F_drops_out():

@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from modelgen import models
+from modelgen.symbolic import models
 from modelgen.build import build_outputs
 from modelgen.codegen import selftest
 from modelgen.config import builtin
 from modelgen.errors import VerificationError
-from modelgen.linearization import linearize, numeric_linearization
-from modelgen.mechanics import derive
-from modelgen.numerics import casadi_model
-from modelgen.simulation import load_library
+from modelgen.symbolic.linearization import linearize, numeric_linearization
+from modelgen.symbolic.mechanics import derive
+from modelgen.symbolic.numerics import casadi_model
+from modelgen.sim import load_library
 
 
 def c_forward_dynamics(model, cfg):
@@ -56,16 +56,16 @@ def test_generated_dynamics_match_casadi(n_links):
 def test_numeric_ldl_agrees_with_the_symbolic_one(monkeypatch):
     """cart_pendulum_2 (3 coordinates) takes the symbolic LDL^T; forced numeric, the two
     headers' forward dynamics agree to 1e-12 relative (measured 4e-15)."""
-    import modelgen.codegen as cg
+    from modelgen.codegen import functions as cg
     model = models.get("cart_pendulum_2")
     cfg = builtin(model.name).with_scalar("double")
     f_sym, _ = c_forward_dynamics(model, cfg)
     monkeypatch.setattr(cg, "SYMBOLIC_LDL_MAX", 1)
-    cg._ldl.cache_clear()
+    cg.model_ldl.cache_clear()
     try:
         f_num, _ = c_forward_dynamics(model, cfg)
     finally:
-        cg._ldl.cache_clear()
+        cg.model_ldl.cache_clear()
     rng = np.random.default_rng(3)
     for _ in range(100):
         x, u = np.r_[rng.uniform(-1, 1, 3), rng.normal(0, 1, 3)], rng.uniform(-50, 50, 1)

@@ -8,11 +8,14 @@ import sys
 import numpy as np
 import pytest
 
-from modelgen import ROOT, lqr, models
+from modelgen import ROOT
+from modelgen.design import lqr
+from modelgen.symbolic import models
 from modelgen.build import build_outputs
+from modelgen.design.controller import design_controller
 from modelgen.codegen.reference import S, ControllerStep, StepDesign
 from modelgen.config import load
-from modelgen.linearization import linearize_numeric
+from modelgen.symbolic.linearization import linearize_numeric
 from c_harness import CLib, compile_library
 from test_c_header import SCHEDULE_TABLE, functions_of
 from test_fault_contract import STEP_BOUND, measurement, rel_err
@@ -31,8 +34,7 @@ def sched(tmp_path_factory):
     (d / "minitaur.h").write_text(files["minitaur.h"])
     lib = CLib(compile_library(d / "minitaur.h", "minitaur", functions_of(model, cfg)
                                + ["schedule_at", "lqr_control_at", "set_delta"], d), "double")
-    design = StepDesign.from_config(model, cfg, np.array(report["K_discrete"]), report["equilibrium"]["x_eq"],
-                                    report["equilibrium"]["u_eq"])
+    design = StepDesign.from_design(design_controller(model, cfg))
     return model, cfg, report, lib, design
 
 

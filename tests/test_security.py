@@ -50,7 +50,7 @@ def test_a_cache_owned_by_another_user_is_refused(tmp_path):
 
 
 def test_the_default_cache_is_private_and_per_user(tmp_path):
-    from modelgen import simulation
+    from modelgen.sim import cache as simulation
     env = {"XDG_CACHE_HOME": str(tmp_path / "xdg")}
     old = {k: os.environ.get(k) for k in ("XDG_CACHE_HOME", "MODELGEN_CACHE")}
     try:
@@ -86,7 +86,7 @@ def test_a_planted_library_is_not_loaded(tmp_path):
 
 
 def test_the_cache_key_covers_the_compiler(tmp_path, monkeypatch):
-    from modelgen import simulation
+    from modelgen.sim import cache as simulation
     monkeypatch.setenv("MODELGEN_CACHE", str(tmp_path / "c"))
     src = {"sim.c": "int mg_x(void);\nint mg_x(void) { return 1; }\n"}
     a = simulation.compile_sources(src)
@@ -158,14 +158,14 @@ def test_reserved_prefixes_are_refused(prefix, why, tmp_path):
 
 KILL_MIDWAY = r"""
 import os, sys
-import modelgen.build as b
+import modelgen.output as o
 real, count = os.replace, [0]
 def dying_replace(src, dst):
     real(src, dst)
     count[0] += 1
     if count[0] == 1:
         os._exit(9)  # killed between the renames of the set
-b.os.replace = dying_replace
+o.os.replace = dying_replace
 from modelgen.cli import main
 main(["build", sys.argv[1], "--out", sys.argv[2]])
 """
@@ -183,7 +183,7 @@ def test_a_build_killed_between_renames_is_detected_and_cleaned(tmp_path):
     for args in ([], [str(cfg)]):
         chk = run("build", *args, "--check", "--out", str(out))
         assert chk.returncode == 1 and "stray temporary" in chk.stderr, chk.stderr
-    from modelgen.build import MANIFEST
+    from modelgen.output import MANIFEST
     import hashlib
     import json
     manifest = json.loads((out / MANIFEST).read_text())["files"]
@@ -198,7 +198,7 @@ def test_concurrent_builds_into_one_directory_leave_a_consistent_set(tmp_path):
     set one build's, and the manifest matches every file."""
     import hashlib
     import json
-    from modelgen.build import MANIFEST
+    from modelgen.output import MANIFEST
     out = tmp_path / "out"
     cfg = tmp_path / "c.toml"
     cfg.write_text((ROOT / "examples" / "minitaur.toml").read_text().replace("u_max = [30.0, 10.0]",

@@ -6,7 +6,8 @@ import sys
 import numpy as np
 import pytest
 
-from modelgen import ROOT, models
+from modelgen import ROOT
+from modelgen.symbolic import models
 from modelgen.config import FALL_MULTIPLE, HOLD_FRACTION, load
 
 EX = ROOT / "examples"
@@ -134,7 +135,7 @@ def test_auto_substeps_meet_their_tolerance_and_no_fewer_would():
     has not. With a double controller RK4's error falls about 16x per halving (order 4):
     measured 16.1x and 15.3x from 1 to 2 to 4 substeps on the reaction wheel from 20 deg."""
     import modelgen as mg
-    from modelgen import simulation as S
+    from modelgen import sim as S
     model, cfg = _rw_double()
     prog = S.program(model, cfg, {}, S.SimSettings.from_config(cfg))
     x0 = mg.initial_state(model, cfg, {"theta": "20 deg"})

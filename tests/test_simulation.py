@@ -6,12 +6,13 @@ import pytest
 import scipy.integrate as si
 import sympy as sp
 
-from modelgen import ROOT, models
+from modelgen.symbolic import models
 from modelgen.build import build_outputs
+from modelgen.design.controller import design_controller
 from modelgen.config import builtin
-from modelgen.numerics import casadi_model
-from modelgen.simulation import Sensors, SimSettings, initial_state, program, run_many, simulate
-from modelgen.studies import x0_grid
+from modelgen.symbolic.numerics import casadi_model
+from modelgen.sim import Sensors, SimSettings, initial_state, program, run_many, simulate
+from modelgen.studies.basin import x0_grid
 
 
 @pytest.fixture(scope="module")
@@ -109,7 +110,7 @@ def test_ground_reaction_force_and_liftoff(minitaur):
     values = {model.symbol(k): v for k, v in cfg.parameters.items()}
     cm = casadi_model(model)
     p = [cfg.parameters[k] for k in cm.parameter_names]
-    from modelgen.model import time_derivative
+    from modelgen.symbolic.model import time_derivative
     acc = [time_derivative(c, model.coordinates, 2).subs(values) for c in model.com]
     f = sp.lambdify(list(model.states) + list(model.accelerations), acc, "numpy")
     m, g = cfg.parameters["m"], cfg.parameters["g"]
@@ -193,15 +194,14 @@ def test_dask_local_cluster_bit_for_bit(minitaur):
 def test_convergence_certificate_is_what_it_says():
     """P solves the sampled loop's Lyapunov equation; on the level set c/0.25 the linear law
     stays inside the input and motor limits (checked at 2000 boundary points)."""
-    import json
-    from modelgen import lqr
-    from modelgen.kinematics import FiveBarLeg
-    from modelgen.simulation import CONVERGED_LEVEL, certificate
-    from modelgen.linearization import linearize
+    from modelgen.design import lqr
+    from modelgen.symbolic.kinematics import FiveBarLeg
+    from modelgen.sim import CONVERGED_LEVEL, certificate
+    from modelgen.symbolic.linearization import linearize
     model, cfg = models.get("minitaur"), builtin("minitaur")
-    report = json.loads((ROOT / "generated" / "report.json").read_text())
-    cert = certificate(model, cfg, report, cfg.parameters)
-    K = np.array(report["K_discrete"])
+    design = design_controller(model, cfg)
+    cert = certificate(model, design, cfg.parameters)
+    K = design.gains
     A, B, x_eq, u_eq = linearize(model).numeric(cfg.parameters)
     Ad, Bd = lqr.c2d(A, B, cfg.dt)
     Acl = Ad - Bd @ K
@@ -229,8 +229,8 @@ def test_unstable_loop_never_converges_and_stable_one_does():
     """From (1, -1) deg the capped loop (linearly unstable) looks settled after 2 s under the old
     tolerance test; now it is never 'converged', even over 10 s. The nominal loop converges
     inside the certified set, and a 5 % mass error converges to its own offset equilibrium."""
-    from modelgen.simulation import certificate
-    from modelgen.studies import x0_grid
+    from modelgen.sim import certificate
+    from modelgen.studies.basin import x0_grid
     model, cfg = models.get("minitaur"), builtin("minitaur")
     x0 = x0_grid(model, cfg, [1.0], [-1.0])[0]
     for t_final in (2.0, 10.0):
@@ -241,10 +241,9 @@ def test_unstable_loop_never_converges_and_stable_one_does():
     prog = program(model, cfg, {"m": 5.25})
     tr = simulate(prog, x0)
     assert tr.outcome == "converged"
-    import json
-    report = json.loads((ROOT / "generated" / "report.json").read_text())
-    cert = certificate(model, cfg, report, dict(cfg.parameters, m=5.25))
-    K_l = report["K_discrete"][0][0]
+    design = design_controller(model, cfg)
+    cert = certificate(model, design, dict(cfg.parameters, m=5.25))
+    K_l = design.gains[0][0]
     # a heavier body compresses the leg until K_l (delta - l) makes up the missing 0.25 kg x g
     assert cert.x_ss[0] - 0.2 == pytest.approx(-0.25 * 9.81 / K_l, rel=0.05)
     assert tr.x[-1][0] == pytest.approx(cert.x_ss[0], abs=2e-4)
@@ -275,8 +274,8 @@ def test_batched_kernel_bit_for_bit_with_the_scalar_loop(name):
     """mg_simulate_batched (LANES runs at once, plant vectorised) against mg_simulate: the same
     outcomes, metrics and traces to the bit, with sensor noise (per-run random streams), runs of
     every length (early falls refill lane slots) and a run count that does not fill the last batch."""
-    from modelgen.linearization import equilibrium_values
-    from modelgen.simulation import LANES
+    from modelgen.symbolic.linearization import equilibrium_values
+    from modelgen.sim import LANES
     model, cfg = models.get(name), builtin(name)
     sensors = Sensors(imu_noise_rms=0.01, velocity_filter_tau=0.005) if name == "minitaur" else Sensors()
     prog = program(model, cfg, settings=SimSettings(t_final=0.6, sensors=sensors))
@@ -304,11 +303,12 @@ def test_lane_forward_dynamics_equals_scalar_including_redone_lanes(tmp_path):
     loop over lanes is vectorised at -O2 (gcc's report)."""
     import subprocess
     from modelgen.codegen import c_header
-    from modelgen.linearization import equilibrium_values
+    from modelgen.design.controller import plant_design
+    from modelgen.symbolic.linearization import equilibrium_values
     model, cfg = models.get("minitaur"), builtin("minitaur")
     pc = dataclasses.replace(cfg, scalar="double", prefix="lp")
     x_eq, u_eq = equilibrium_values(model, cfg.parameters)
-    header, _ = c_header(model, pc, np.zeros((2, 6)), x_eq, u_eq, lanes=8)
+    header, _ = c_header(plant_design(model, pc, x_eq, u_eq), lanes=8)
     (tmp_path / "lp.h").write_text(header)
     (tmp_path / "t.c").write_text(r"""
 #include <stdio.h>
@@ -369,7 +369,7 @@ def test_gyro_kind_with_exact_sensors_tracks_the_differences_kind(minitaur):
     low-passed) and its rates (the same filtered differences) give the differences kind's
     estimate up to the trapezoid's error, so the two closed loops run alike (measured: states
     within 0.0087, estimates within 0.0078 from the config's start; bound 0.02)."""
-    from modelgen.simulation import gyro_sensors
+    from modelgen.sim import gyro_sensors
     model, cfg = minitaur
     x0 = initial_state(model, cfg)
     runs = [simulate(program(model, cfg, settings=SimSettings(t_final=2.0, sensors=sen)), x0, 5)
@@ -383,7 +383,7 @@ def test_complementary_pitch_filter_spread_and_bias_offset(minitaur):
     """With IMU pitch noise sigma (white) and the complementary filter b = tau / (tau + dt):
     the pitch estimate's error is stationary with std sigma sqrt((1 - b) / (1 + b)), already
     at the release (the warm-up ran it while held), and a gyro bias leaves the offset tau * bias."""
-    from modelgen.simulation import gyro_sensors
+    from modelgen.sim import gyro_sensors
     model, cfg = minitaur
     sigma, tau, bias = 0.005, 0.01, 0.05   # tick-to-tick IMU changes well inside phi's gate
     base = dataclasses.replace(Sensors(), imu_noise_rms=sigma)

@@ -6,9 +6,11 @@ import sys
 import numpy as np
 import pytest
 
-from modelgen import ROOT, models
+from modelgen import ROOT
+from modelgen.symbolic import models
 from modelgen.config import builtin
-from modelgen.studies import Basin, StudyOptions, run_study
+from modelgen.studies.basin import Basin, StudyOptions
+from modelgen.studies import run_study
 
 
 def run(*args):
@@ -104,7 +106,7 @@ def test_reproduce_refuses_before_writing(tmp_path):
 
 def test_impossible_tolerances_refused():
     from modelgen.errors import InputError
-    from modelgen.simulation import SimSettings
+    from modelgen.sim import SimSettings
     model = models.get("minitaur")
     with pytest.raises(InputError, match="impossible tolerances"):
         SimSettings(tol_q=(0.5, 2.0, 2.0)).criteria(model, builtin("minitaur"))
@@ -116,7 +118,7 @@ def test_linearly_unstable_loop_has_radius_zero():
     """The capped ("reduced") gains destabilise the default design (report.json: eigenvalues
     outside the unit circle); a 2 s simulation from 1 deg still looks converged, the radius
     must not: it is 0."""
-    from modelgen.studies import closed_loop_spectral_radius, radii
+    from modelgen.studies.basin import closed_loop_spectral_radius, radii
     model, cfg = models.get("minitaur"), builtin("minitaur")
     rho = closed_loop_spectral_radius(model, cfg, gains="reduced")
     import json
@@ -130,7 +132,8 @@ def test_linearly_unstable_loop_has_radius_zero():
 def test_bisection_radius_agrees_with_a_fine_scan():
     """Along the worst ray the bisection radius is within its resolution below the first
     failure of a 0.02 deg scan."""
-    from modelgen.studies import RESOLUTION_DEG, radii, run_many, seeds_for, x0_grid
+    from modelgen.studies.basin import RESOLUTION_DEG, radii, seeds_for, x0_grid
+    from modelgen.sim import run_many
     model, cfg = models.get("minitaur"), builtin("minitaur")
     opts = StudyOptions()
     r = radii(model, cfg, opts)
@@ -164,7 +167,7 @@ def test_every_study_judges_its_claims(tmp_path):
     """Each study's results.json lists claims with a verdict and a reason; Table 1's 5 % claim
     ("nothing converges") is judged from our radius, not copied."""
     import json
-    from modelgen.studies import VERDICTS
+    from modelgen.studies.pages import VERDICTS
     model, cfg = models.get("minitaur"), builtin("minitaur")
     opts = StudyOptions(grid=3, diagonal_max=3)
     for name in ("table1", "gains", "fig7"):
@@ -184,7 +187,7 @@ def test_every_study_judges_its_claims(tmp_path):
 def test_weights_cannot_reach_the_cap_by_scaling_R():
     """As R grows the LQR gains tend to the minimum-energy stabilizer: for the Minitaur its
     gamma', phi' gains stay above 10, each design stays stable, and the gains decrease."""
-    from modelgen.studies import weights_for_the_cap
+    from modelgen.studies.paper import weights_for_the_cap
     model, cfg = models.get("minitaur"), builtin("minitaur")
     rows = weights_for_the_cap(model, cfg, scales=(1.0, 1e3, 1e6, 1e8))
     gains = [g for _, g, _ in rows]
@@ -195,7 +198,7 @@ def test_weights_cannot_reach_the_cap_by_scaling_R():
 
 def test_wilson_interval_matches_scipy():
     from scipy.stats import binomtest
-    from modelgen.studies import wilson
+    from modelgen.studies.sensors import wilson
     for k, n in ((0, 40), (3, 40), (20, 40), (40, 40), (7, 13)):
         ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
         assert wilson(k, n) == pytest.approx((ci.low, ci.high), abs=2e-4)
@@ -205,9 +208,9 @@ def test_noisy_ensemble_reports_probabilities():
     """Quantized encoders (9 useful bits), the paper's idealised loop (true rates): the robot
     holds from small errors for every seed and falls from large ones; the probabilities come
     from 40 seeds per initial error."""
-    from modelgen.simulation import SimSettings, paper_sensors
+    from modelgen.sim import SimSettings, paper_sensors
     import dataclasses
-    from modelgen.studies import ensemble
+    from modelgen.studies.sensors import ensemble
     model, cfg = models.get("minitaur"), builtin("minitaur")
     st = SimSettings(sensors=dataclasses.replace(paper_sensors(9), imu_noise_rms=0.0, idealised=True,
                                                      velocity_filter_tau=-1.0))  # true rates
@@ -222,7 +225,7 @@ def _linear_stance(u_lim):
     with its own input. No 5-bar, no ground contact."""
     import sympy as sp
     from modelgen import config
-    from modelgen.model import Model, Parameter, dot
+    from modelgen.symbolic.model import Model, Parameter, dot
     l, gamma, phi = sp.symbols("l gamma phi", real=True)
     a, k, delta = sp.symbols("a k delta", positive=True)
     F, tau, w = sp.symbols("F tau w", real=True)
@@ -257,7 +260,7 @@ u_max = [{u_lim}, {u_lim}, {u_lim}]
 def test_unsaturated_linear_plant_has_a_global_basin():
     """Linear plant, inputs never saturating: the basin is the whole space, so every ray's
     radius is the search limit (45 deg) exactly."""
-    from modelgen.studies import radii
+    from modelgen.studies.basin import radii
     model, cfg = _linear_stance(1e6)
     r = radii(model, cfg, StudyOptions())
     assert r.linearly_stable and r.radius_deg == [r.r_max_deg] * 16
@@ -267,7 +270,7 @@ def test_saturated_linear_plant_respects_the_static_limit():
     """With |tau| <= 0.5 and gamma'' = a gamma + tau (a = 4), no input can stop gamma from
     rest beyond 0.5 / a rad = 7.16 deg: the radius along the gamma axis (ray 0 deg) is below
     that physical bound (to the resolution) and well above zero."""
-    from modelgen.studies import RESOLUTION_DEG, radii
+    from modelgen.studies.basin import RESOLUTION_DEG, radii
     model, cfg = _linear_stance(0.5)
     r = radii(model, cfg, StudyOptions())
     bound = np.degrees(0.5 / 4.0)

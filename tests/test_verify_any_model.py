@@ -6,7 +6,8 @@ import sys
 import numpy as np
 import pytest
 
-from modelgen import ROOT, models, verify
+from modelgen import ROOT, verify
+from modelgen.symbolic import models
 from modelgen.config import load
 
 EX = ROOT / "examples"
@@ -47,20 +48,20 @@ def test_energy_balance_catches_a_wrong_h(monkeypatch):
 
     import sympy as sp
 
-    from modelgen import mechanics
+    from modelgen.symbolic import mechanics
     model = models.get("acrobot")
     good = mechanics.derive_implicit(model)
     assert verify.energy_balance(model)[1]
     g = model.symbol("g")
     bad = dataclasses.replace(good, h=sp.ImmutableMatrix(good.h.subs(g, g * sp.Rational(99, 100))))
-    monkeypatch.setattr(mechanics, "derive_implicit", lambda m: bad)
+    monkeypatch.setattr(verify, "derive_implicit", lambda m: bad)
     ok, detail = verify.energy_balance(model)[1:]
     assert not ok and "residual" in detail
 
 
 def test_c_checks_catch_a_wrong_linearization(monkeypatch):
     """The finite-difference check compares the C with the symbolic A, B: 1 % on A fails it."""
-    from modelgen import linearization
+    from modelgen.symbolic import linearization
     model = models.get("acrobot")
     cfg = load(model, (EX / "acrobot.toml").read_text(), "acrobot.toml")
     fd, st = verify.c_checks(model, cfg)

@@ -17,6 +17,8 @@ import numpy as np
 import sympy as sp
 from sympy.printing.c import C99CodePrinter
 
+from modelgen.errors import InputError
+
 MATH_FUNCTIONS = {"sin": "sin", "cos": "cos", "tan": "tan", "asin": "asin", "acos": "acos",
                   "atan": "atan", "atan2": "atan2", "exp": "exp", "log": "log", "sqrt": "sqrt",
                   "Abs": "fabs", "sinh": "sinh", "cosh": "cosh", "tanh": "tanh"}
@@ -31,7 +33,6 @@ def c_literal(value: float, scalar: str) -> str:
         with np.errstate(over="ignore"):
             f = np.float32(v)
         if not np.isfinite(f):
-            from modelgen.errors import InputError
             raise InputError(f"a constant of the design, {v:g}, overflows float: use firmware.scalar = \"double\" "
                              "or smaller values")
         if f == 0:

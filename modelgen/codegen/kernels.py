@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import sympy as sp
 
+from modelgen.symbolic.mechanics import tidy
+
 OP_NAMES = {"ADD": "add", "SUB": "add", "MUL": "mul", "DIV": "div", "NEG": "neg", "POW": "pow",
             "SIN": "sin", "COS": "cos", "TAN": "tan", "SQRT": "sqrt", "ACOS": "acos", "ASIN": "asin",
             "ATAN": "atan", "ATAN2": "atan2", "EXP": "exp", "LOG": "log", "ABS": "fabs"}
@@ -195,7 +197,6 @@ def symbolic_ldl(M: sp.Matrix, simplify=None):
     Done on the symbolic mass matrix before numbers are folded in, so identities such as
     cos^2 + sin^2 = 1 can make pivots constant (for the Minitaur the last pivot is I_b):
     a structured closed-form solve instead of a generic one."""
-    from modelgen.mechanics import tidy
 
     simplify = simplify or (lambda e: sp.factor_terms(sp.cancel(tidy(sp.together(e)))))
     n = M.rows

@@ -12,9 +12,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from modelgen.design.loop import estimator_dynamics
-from modelgen.design.window import window_bounds
-
 STATUS = {"OK": 0x00, "SATURATED": 0x01, "SLEW_LIMITED": 0x02, "INPUT_NONFINITE": 0x04, "OUT_OF_REACH": 0x08,
           "GLITCH_REJECTED": 0x10, "ESTIMATOR_RESET": 0x20, "SAFE_OUTPUT": 0x40, "NUMERIC_FAULT": 0x80,
           "IMPLAUSIBLE": 0x100}
@@ -57,44 +54,27 @@ class StepDesign:
         return self.estimator != "differences"
 
     @classmethod
-    def from_config(cls, model, config, gains, x_eq, u_eq, kalman=None, schedule=None) -> "StepDesign":
-        """``kalman``, ``schedule``: the header's filter (design.estimator.header_filter) and gain
-        schedule (design.schedule.design_schedule); designed here from the config when it asks
-        for them and none is given."""
-        from modelgen.config import Safety
-        from modelgen.kinematics import FiveBarLeg
-
+    def from_design(cls, design) -> "StepDesign":
+        """What ``design`` (design.controller.ControllerDesign) bakes into the step."""
+        model, config, safety, dyn = design.model, design.config, design.safety, design.estimator
         nu = len(model.inputs)
         is_leg = bool(model.extras.get("leg"))
-        safety = config.safety or Safety(None, 0, np.zeros(2 if is_leg else nu), None)
-        leg = FiveBarLeg(*(config.parameters[k] for k in model.extras["leg"])) if is_leg else None
         dt = config.dt
         est = config.estimator
-        if est.kind == "kalman" and kalman is None:
-            from modelgen.build import design_for
-            from modelgen.design.estimator import header_filter
-            d, _, _ = design_for(model, config)
-            kalman = header_filter(model, config, d.Ad, d.Bd, gains)
-        if config.schedule is not None and schedule is None:
-            from modelgen.design.schedule import design_schedule
-            schedule = design_schedule(model, config)
+        extra = dict(window=design.window)
         if config.schedule is not None:
-            extra_s = dict(schedule=schedule, nominal=float(config.parameters[config.schedule.parameter]))
-        else:
-            extra_s = {}
-        extra_s["window"] = window_bounds(model, config, np.asarray(x_eq, float), safety)
-        dyn = estimator_dynamics(model, config, gains, x_eq, u_eq, kalman)
-        extra = dict(estimator=est.kind, kf=kalman if est.kind == "kalman" else None, **extra_s, pitch_b=dyn.pitch_b,
-                     gyro_max=None if safety.max_rate is None or est.kind == "differences"
-                     else float(safety.max_rate[2]))
-        return cls(np.asarray(gains, float), np.asarray(x_eq, float), np.asarray(u_eq, float),
+            extra.update(schedule=design.schedule, nominal=float(config.parameters[config.schedule.parameter]))
+        return cls(np.asarray(design.gains, float), design.x_eq, design.u_eq,
                    np.asarray(config.u_min, float), np.asarray(config.u_max, float),
                    np.zeros(nu) if is_leg else np.asarray(safety.safe_output, float),
-                   dyn.alpha, dyn.rate, leg, config.legs or 1,
+                   dyn.alpha, dyn.rate, dyn.leg, config.legs or 1,
                    config.motor_torque_limit or np.inf,
                    None if safety.max_rate is None else np.asarray(safety.max_rate) * dt, safety.hold_ticks,
                    np.asarray(safety.safe_output, float),
-                   None if safety.slew_rate is None else np.asarray(safety.slew_rate) * dt, **extra)
+                   None if safety.slew_rate is None else np.asarray(safety.slew_rate) * dt,
+                   estimator=est.kind, kf=design.kalman, pitch_b=dyn.pitch_b,
+                   gyro_max=None if safety.max_rate is None or est.kind == "differences"
+                   else float(safety.max_rate[2]), **extra)
 
 
 def lqr_control(d: StepDesign, x, value: float | None = None) -> tuple[np.ndarray, int]:

@@ -8,7 +8,9 @@ import numpy as np
 import sympy as sp
 
 from modelgen.codegen.c_printer import c_literal
-from modelgen.codegen.reference import S, ControllerStep, StepDesign, lqr_control, motor_map, output_scale
+from modelgen.codegen.functions import model_ldl
+from modelgen.codegen.reference import STATUS, ControllerStep, S, StepDesign, lqr_control, motor_map, output_scale
+from modelgen.symbolic.mechanics import derive
 
 # Agreement bound of the self-test and of the header tests, relative to the size of the summed
 # terms (see each check). Measured (tests/test_c_header.py::test_float_error_bound_is_measured):
@@ -40,7 +42,6 @@ class _Emitter:
         return self.check
 
     def status(self, bits: int) -> str:
-        from modelgen.codegen.reference import STATUS
         names = [f"{self.P.upper()}_STATUS_{k}" for k, v in STATUS.items() if v and bits & v]
         return " | ".join(names) or f"{self.P.upper()}_STATUS_OK"
 
@@ -59,13 +60,15 @@ def _rounded(v, scalar):
     return v.astype(np.float32).astype(float) if scalar == "float" else v
 
 
-def self_test_source(model, config, gains, x_eq, u_eq, kalman=None, schedule=None) -> str:
+def self_test_source(design) -> str:
+    """The body of <prefix>_self_test for ``design`` (design.controller.ControllerDesign)."""
+    model, config, x_eq, u_eq, schedule = design.model, design.config, design.x_eq, design.u_eq, design.schedule
     P, scalar = config.prefix, config.scalar
     real, PU = f"{P}_real", P.upper()
     n = len(model.coordinates)
     nx = 2 * n
     is_leg = bool(model.extras.get("leg"))
-    d = StepDesign.from_config(model, config, gains, x_eq, u_eq, kalman, schedule)
+    d = StepDesign.from_design(design)
     rnd = lambda v: _rounded(v, scalar)
     e = _Emitter(P, real, scalar)
     rng = np.random.default_rng(20160417)  # fixed: the vectors are part of the generated file
@@ -81,14 +84,12 @@ def self_test_source(model, config, gains, x_eq, u_eq, kalman=None, schedule=Non
         return rnd(x)
 
     # the reference: sympy's M, Q - h, T and U as numpy code, q'' by LAPACK (not the C's LDL^T)
-    from modelgen.mechanics import derive
     eom = derive(model)
     pvals = [config.parameters[q.name] for q in model.parameters]
     ref_of = sp.lambdify([list(model.states), list(model.inputs), list(model.parameter_symbols)],
                          [eom.M, eom.Q - eom.h, model.explicit(model.kinetic), model.explicit(model.potential)],
                          "numpy", cse=True)
-    from modelgen.codegen import _ldl
-    numeric_ldl = _ldl(model) is None
+    numeric_ldl = model_ldl(model) is None
     for k in range(2):
         x = state(0.3, 1.0)
         u = rnd(rng.uniform(config.u_min, config.u_max))

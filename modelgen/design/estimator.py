@@ -23,10 +23,17 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
+from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
 
+from modelgen.config import PITCH_FILTER_TAU
+from modelgen.design.gains import round_sig
 from modelgen.errors import InputError
+from modelgen.spec import paper_sensors
+from modelgen.symbolic.kinematics import FiveBarLeg
+from modelgen.symbolic.linearization import equilibrium_values
 
 MEASUREMENTS = ("l", "beta = gamma - phi", "phi (IMU)", "phi' (gyro)")
 
@@ -74,10 +81,8 @@ def encoder_noise_std(sensors) -> float:
 def measurement_noise(model, cfg, sensors, gyro_noise_density: float) -> np.ndarray:
     """R_n of y = (l, beta, phi, phi') at the loop rate (a floor of 1e-12 in each unit keeps it
     positive definite for ideal sensors)."""
-    from modelgen.kinematics import FiveBarLeg
     L1, L2 = (cfg.parameters[k] for k in model.extras["leg"])
     leg = FiveBarLeg(L1, L2)
-    from modelgen.linearization import equilibrium_values
     x_eq, _ = equilibrium_values(model, cfg.parameters)
     names = [q.name for q in model.coordinates]
     l0 = float(x_eq[names.index(model.extras["leg_length"])])
@@ -118,7 +123,6 @@ def kalman(model, cfg, design, sensors, gyro_noise_density: float | None, sigma_
     gyro (``gyro_noise_density`` None) the measurements are (l, gamma - phi, phi). With a gyro the
     state is augmented by the gyro's bias b (y_4 = phi' + b, b a random walk); the controller uses
     the first 2n entries."""
-    from scipy.linalg import solve_discrete_are
     if not model.extras.get("leg"):
         raise InputError(f"{cfg.source}: the Kalman filter is defined for the stance model's sensors "
                          f"(model {model.name} has no 5-bar leg)")
@@ -163,7 +167,6 @@ def noise_sensors(cfg):
     """The sensors the config's [estimator] assumes (simulation.Sensors): the encoders'
     counts_per_rev bits ([encoder], else 12) with estimator.encoder_useful_bits useful, the IMU
     pitch error estimator.imu_noise_rms."""
-    from modelgen.simulation import paper_sensors
     bits = int(round(np.log2(cfg.encoder.counts_per_rev))) if cfg.encoder is not None else 12
     est = cfg.estimator
     return dataclasses.replace(paper_sensors(est.encoder_useful_bits), encoder_bits=bits,
@@ -175,13 +178,10 @@ def header_filter(model, cfg, Ad, Bd, gains) -> KalmanDesign:
     sampled model (Ad, Bd as report.json rounds them) for the config's sensor noise (IMU pitch
     error, encoders' useful bits, gyro density; defaults the paper's), its matrices rounded like
     the gains (so the header's bytes do not depend on LAPACK's last bits); C is exact."""
-    from types import SimpleNamespace
-
-    from modelgen.build import _round
     est = cfg.estimator
-    d = SimpleNamespace(Ad=_round(Ad), Bd=_round(Bd), K_discrete=np.asarray(gains, float))
+    d = SimpleNamespace(Ad=round_sig(Ad), Bd=round_sig(Bd), K_discrete=np.asarray(gains, float))
     kf = kalman(model, cfg, d, noise_sensors(cfg), est.gyro_noise_density, est.process_noise)
-    return dataclasses.replace(kf, Ad=_round(kf.Ad), Bd=_round(kf.Bd), L=_round(kf.L))
+    return dataclasses.replace(kf, Ad=round_sig(kf.Ad), Bd=round_sig(kf.Bd), L=round_sig(kf.L))
 
 
 def differenced_rate_noise(sigma: float, tau: float, dt: float) -> float:
@@ -198,7 +198,6 @@ def pitch_rate_noise(imu_sigma: float, gyro_sigma: float, pitch_b: float, tau: f
     complementary filter's pitch phi_est <- b (phi_est + (g + g_prev) dt / 2) + (1 - b) phi_imu,
     with white IMU error imu_sigma and white gyro noise gyro_sigma per sample: the stationary
     covariance of the linear recursion (a discrete Lyapunov equation), exact for white inputs."""
-    from scipy.linalg import solve_discrete_lyapunov
     a, b = dt / (tau + dt), pitch_b
 
     def step(s, w):  # state (phi_est, g_prev, v), inputs (imu error, gyro noise)
@@ -225,7 +224,6 @@ def rate_noise(model, cfg, sensors, tau: float, gyro_noise_density: float | None
     if gyro_noise_density is None:
         phi_dot = differenced_rate_noise(sensors.imu_noise_rms, tau, dt)
         return {"phi_dot": phi_dot, "gamma_dot": float(np.hypot(phi_dot, beta_dot))}
-    from modelgen.config import PITCH_FILTER_TAU
     ptau = cfg.estimator.pitch_filter_tau if pitch_filter_tau is None else pitch_filter_tau
     ptau = ptau if ptau > 0 else PITCH_FILTER_TAU  # a config without the gyro kind: its default filter
     phi_dot = pitch_rate_noise(sensors.imu_noise_rms, gyro_noise_density / np.sqrt(dt), ptau / (ptau + dt), tau, dt)

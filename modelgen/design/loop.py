@@ -25,6 +25,9 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+import sympy as sp
+
+from modelgen.symbolic.kinematics import FiveBarLeg
 
 
 @dataclass(frozen=True)
@@ -51,7 +54,6 @@ def estimator_dynamics(model, config, K, x_eq, u_eq, kf=None) -> EstimatorDynami
     """The estimator ``config``'s header runs, with gains ``K`` at (x_eq, u_eq)."""
     leg = None
     if model.extras.get("leg"):
-        from modelgen.kinematics import FiveBarLeg
         leg = FiveBarLeg(*(config.parameters[k] for k in model.extras["leg"]))
     est = config.estimator
     dt = config.dt
@@ -77,8 +79,6 @@ class LoopCheck:
 def _dV_dl(L1: float, L2: float, legs: int):
     """d(F, tau)/dl at fixed motor torques, (tau1, tau2, l) -> 2 numbers: the 5-bar's eq. 5-6
     differentiated once per geometry (sympy, then numpy)."""
-    import sympy as sp
-    from modelgen.kinematics import FiveBarLeg
     leg = FiveBarLeg(sp.Float(L1, 53), sp.Float(L2, 53))
     t1, t2, l = sp.symbols("tau1 tau2 l", real=True)
     V = sp.Matrix([legs * e for e in leg.virtual_inputs(t1, t2, l)])

@@ -16,6 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from modelgen.config import FLOAT_SAFE
+from modelgen.design.gains import header_gains, linear_design
+from modelgen.design.loop import check_loop, estimator_dynamics
 from modelgen.errors import InputError, UnstableLoopError
 
 
@@ -57,16 +60,14 @@ def at_value(config, value: float):
 
 
 def _design_at(model, config, value):
-    from modelgen.build import design_for
     try:
-        return design_for(model, at_value(config, value))
+        return linear_design(model, at_value(config, value))
     except InputError as exc:
         raise InputError(f"{exc} (schedule: at {config.schedule.parameter} = {value:.6g})") from None
 
 
 def design_schedule(model, config) -> GainSchedule:
     """The LQR design at each grid value and the stability check at and between them."""
-    from modelgen.build import header_gains
     sch = config.schedule
     values = np.array(sch.values, float)
     Ks, xs, us, at_grid = [], [], [], {}
@@ -79,7 +80,6 @@ def design_schedule(model, config) -> GainSchedule:
     max_rate = sch.max_rate if sch.max_rate is not None else SETPOINT_LAG * slowest * float(values[-1] - values[0])
     table = GainSchedule(sch.parameter, values, np.array(Ks), np.array(xs), np.array(us), (), float(max_rate))
     if config.scalar == "float":
-        from modelgen.config import FLOAT_SAFE
         big = max(np.abs(values).max(), np.abs(table.K).max(), np.abs(table.x_eq).max(), np.abs(table.u_eq).max())
         if big > FLOAT_SAFE:
             raise InputError(f"{config.source}: the gain schedule holds {big:g}, which does not fit the float header "
@@ -90,7 +90,6 @@ def design_schedule(model, config) -> GainSchedule:
         for k in range(1, sch.checks_between + 1):
             points.append((values[i] + k / (sch.checks_between + 1) * (values[i + 1] - values[i]), False))
     points.append((values[-1], True))
-    from modelgen.design.loop import check_loop, estimator_dynamics
     checks = []
     for v, grid in points:
         # the true linearization there (between grid values its LQR is unused), closed through

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from modelgen.symbolic.kinematics import FiveBarLeg
+
 
 def window_bounds(model, config, x_eq, safety):
     """(lo, hi) of the plausibility window per measured input, or None: the safety.window
@@ -13,7 +15,6 @@ def window_bounds(model, config, x_eq, safety):
         return None
     n = len(model.coordinates)
     if model.extras.get("leg"):
-        from modelgen.kinematics import FiveBarLeg
         leg = FiveBarLeg(*(config.parameters[k] for k in model.extras["leg"]))
         th = np.ravel(leg.inverse_numeric(x_eq[0], x_eq[1], x_eq[2]))
         center = np.r_[th, np.asarray(x_eq[2:n], float)]

@@ -5,7 +5,7 @@ Minitaur body; coordinates (gamma, phi) as in the Minitaur model, input tau.
 """
 import sympy as sp
 
-from modelgen.model import Model, Parameter, dot, time_derivative
+from modelgen.symbolic.model import Model, Parameter, dot, time_derivative
 
 gamma, phi = sp.symbols("gamma phi", real=True)
 m, I_b, L, g, r = sp.symbols("m I_b L g r", positive=True)

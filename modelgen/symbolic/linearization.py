@@ -9,11 +9,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
+import numpy as np
 import sympy as sp
 
 from modelgen.errors import VerificationError
-from modelgen.mechanics import EquationsOfMotion, derive, is_zero
-from modelgen.model import Model
+from modelgen.symbolic.mechanics import EquationsOfMotion, derive, is_zero
+from modelgen.symbolic.model import Model
 
 
 @dataclass(frozen=True)
@@ -26,7 +27,6 @@ class Linearization:
 
     def numeric(self, values: dict):
         """(A, B, x_eq, u_eq) as float numpy arrays for parameter values {name or symbol: float}."""
-        import numpy as np
 
         subs = {(self.model.symbol(k) if isinstance(k, str) else k): v for k, v in values.items()}
         f = lambda mat: np.array(sp.Matrix(mat).subs(subs).evalf(), dtype=float)
@@ -36,7 +36,6 @@ class Linearization:
 def equilibrium_values(model: Model, values: dict):
     """The declared operating point as numbers: (x_eq, u_eq) for parameter values {name: float}.
     No linearization or design needed, just the model's declaration."""
-    import numpy as np
 
     model.require_equilibrium()
     subs = {model.symbol(k): v for k, v in values.items()}
@@ -110,7 +109,6 @@ def numeric_linearization(model: Model, values: dict, tol: float = 1e-9):
     the equilibrium are evaluated with the parameter values, then M0 is solved numerically.
     The equilibrium is checked numerically: |h - Q| <= tol (relative to the largest
     generalized force at the point), else VerificationError."""
-    import numpy as np
 
     eom = derive(model)
     x_eq, u_eq = equilibrium_values(model, values)

@@ -12,8 +12,9 @@ from dataclasses import dataclass, field
 
 import sympy as sp
 
-from modelgen.mechanics import EquationsOfMotion, derive, is_zero, tidy
-from modelgen.model import Model, ddot, dot
+from modelgen.symbolic.mechanics import EquationsOfMotion, derive, is_zero, tidy
+from modelgen.symbolic.model import Model, ddot, dot, time_derivative
+from modelgen.symbolic.models import lemma_acrobot, minitaur
 
 
 @dataclass(frozen=True)
@@ -90,7 +91,6 @@ def pullback(eom: EquationsOfMotion, mapping: dict, new_coordinates) -> sp.Matri
     new coordinates (J = dq_old/dq_new): Euler-Lagrange equations transform
     covariantly, so these equal the EL equations of the transformed Lagrangian.
     """
-    from modelgen.model import time_derivative
 
     old = eom.model.coordinates
     f = sp.Matrix([mapping[q] for q in old])
@@ -105,7 +105,6 @@ def pullback(eom: EquationsOfMotion, mapping: dict, new_coordinates) -> sp.Matri
 
 def lemma_2_1() -> ReductionReport:
     """The paper's Lemma 2.1: minitaur with l locked at r is lemma_acrobot."""
-    from modelgen.models import lemma_acrobot, minitaur
 
     return check_lock_reduction(minitaur.MODEL, minitaur.l, lemma_acrobot.r, lemma_acrobot.MODEL,
                                 locked_input=minitaur.F)

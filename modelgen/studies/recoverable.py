@@ -25,10 +25,20 @@ caveat, no controller with these actuators recovers from farther out.
 """
 from __future__ import annotations
 
+import hashlib
+import pickle
 from dataclasses import dataclass, field
 
 import numpy as np
 import sympy as sp
+from scipy.integrate import solve_ivp
+
+from modelgen.design.controller import design_controller
+from modelgen.errors import InputError
+from modelgen.sim import SimSettings, certificate, program, simulate
+from modelgen.symbolic.kinematics import FiveBarLeg
+from modelgen.symbolic.model import ddot, time_derivative
+from modelgen.symbolic.numerics import casadi_model, to_casadi
 
 SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
@@ -68,14 +78,8 @@ class RecoveryProblem:
                  ground: GroundModel = GroundModel(), ipopt: dict | None = None):
         import casadi as ca
 
-        from modelgen.build import build_outputs
-        from modelgen.kinematics import FiveBarLeg
-        from modelgen.model import ddot, time_derivative
-        from modelgen.numerics import casadi_model, to_casadi
-        from modelgen.simulation import certificate
 
         if not model.extras.get("leg") or cfg.motor_torque_limit is None:
-            from modelgen.errors import InputError
             raise InputError(f"the recovery problem needs a stance model with a 5-bar leg and "
                              f"'firmware.motor_torque_limit' (model {model.name})")
         self.model, self.cfg, self.ground = model, cfg, ground
@@ -109,10 +113,9 @@ class RecoveryProblem:
         self.grf = ca.Function("grf", [x, tq], [ca.substitute(grf, a_sx, xdot[n:])])
         L1, L2, L = values["L1"], values["L2"], values["L"]
         # certified neighbourhood of the LQR (the simulator's "converged" set)
-        report = build_outputs(model, cfg)[1]
-        cert = certificate(model, cfg, report, values)
+        design = design_controller(model, cfg)
+        cert = certificate(model, design, values)
         if cert.level <= 0:
-            from modelgen.errors import InputError
             raise InputError(f"{cfg.source}: the design's sampled loop is not linearly stable: no neighbourhood "
                              "the LQR holds, no recovery target")
         self.certificate = cert
@@ -160,7 +163,7 @@ class RecoveryProblem:
         # NaN at trial points (the 5-bar's acos outside its reach) is IPOPT's to back off from
         opti.solver("ipopt", {"print_time": False, "ipopt.sb": "yes", "show_eval_warnings": False}, opts)
         self.opti, self.X, self.T, self.X0 = opti, X, T, X0
-        self.x_eq, self.u_eq = np.array(report["equilibrium"]["x_eq"]), np.array(report["equilibrium"]["u_eq"])
+        self.x_eq, self.u_eq = design.x_eq, design.u_eq
         th_eq = np.ravel(FiveBarLeg(L1, L2).motor_torques_numeric(self.u_eq[0], self.u_eq[1], self.x_eq[il], legs=legs))
         self.torque_eq = th_eq
 
@@ -245,9 +248,7 @@ def ray_limit(problem: RecoveryProblem, direction_deg: float, r_start: float = 2
 _PROBLEMS: dict = {}  # per process: problems built by ray tasks, keyed by what defines them
 
 
-def _problem(model, cfg, problem_kw: dict) -> RecoveryProblem:
-    import hashlib
-    import pickle
+def problem_for(model, cfg, problem_kw: dict) -> RecoveryProblem:
     key = hashlib.sha256(pickle.dumps((model, cfg, sorted(problem_kw.items())))).hexdigest()
     if key not in _PROBLEMS:
         _PROBLEMS[key] = RecoveryProblem(model, cfg, **problem_kw)
@@ -255,7 +256,7 @@ def _problem(model, cfg, problem_kw: dict) -> RecoveryProblem:
 
 
 def _ray_task(model, cfg, problem_kw: dict, direction_deg: float, ray_kw: dict) -> RayLimit:
-    return ray_limit(_problem(model, cfg, problem_kw), direction_deg, **ray_kw)
+    return ray_limit(problem_for(model, cfg, problem_kw), direction_deg, **ray_kw)
 
 
 def ray_limits(model, cfg, directions_deg, executor=None, problem_kw: dict | None = None,
@@ -288,9 +289,7 @@ def check_recovery(problem: RecoveryProblem, rec: Recovery, rtol: float = 1e-10)
     sensors) started where the recovery ends: it must converge. (3) The whole input replayed
     open loop from the start: on this open-loop unstable plant the replay leaves the plan
     (reported, with its end error; a plan is followed only under feedback)."""
-    from scipy.integrate import solve_ivp
 
-    from modelgen.simulation import SimSettings, program, simulate
     f, grf = problem.f, problem.grf
     dt = problem.horizon / problem.intervals
     rhs = lambda tq: (lambda t, y: np.array(f(y, tq)).ravel())

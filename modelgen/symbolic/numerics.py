@@ -11,8 +11,8 @@ from functools import lru_cache
 import casadi as ca
 import sympy as sp
 
-from modelgen.mechanics import EquationsOfMotion, derive
-from modelgen.model import Model
+from modelgen.symbolic.mechanics import EquationsOfMotion, derive
+from modelgen.symbolic.model import Model
 
 _CASADI_FUNCS = {
     "sin": ca.sin, "cos": ca.cos, "tan": ca.tan, "asin": ca.asin, "acos": ca.acos, "atan": ca.atan,

@@ -6,7 +6,7 @@ at its middle). q = (l, gamma, phi); inputs F (along the leg) and tau (hip).
 """
 import sympy as sp
 
-from modelgen.model import Model, Parameter, dot, time_derivative
+from modelgen.symbolic.model import Model, Parameter, dot, time_derivative
 
 l, gamma, phi = sp.symbols("l gamma phi", real=True)
 m, I_b, L, g = sp.symbols("m I_b L g", positive=True)

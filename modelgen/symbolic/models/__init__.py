@@ -7,8 +7,8 @@ import re
 from pathlib import Path
 
 from modelgen.errors import InputError
-from modelgen.model import Model
-from modelgen.models import cart_pendulum
+from modelgen.symbolic.model import Model
+from modelgen.symbolic.models import cart_pendulum
 
 BUILTIN = ("minitaur", "minitaur_legs", "acrobot", "lemma_acrobot")
 FAMILY = re.compile(r"cart_pendulum_([1-9][0-9]?)")  # cart_pendulum_N: N links on a cart (scale)
@@ -27,7 +27,7 @@ def get(name: str) -> Model:
     m = FAMILY.fullmatch(name)
     if m:
         return cart_pendulum.model(int(m.group(1)))
-    return importlib.import_module(f"modelgen.models.{name}").MODEL
+    return importlib.import_module(f"modelgen.symbolic.models.{name}").MODEL
 
 
 def load_file(path: str | Path) -> Model:
@@ -48,7 +48,7 @@ def load_file(path: str | Path) -> Model:
         raise InputError(f"{path}: cannot load model file: {type(exc).__name__}: {msg}") from None
     model = getattr(module, "MODEL", None)
     if not isinstance(model, Model):
-        raise InputError(f"{path}: model file must define MODEL = modelgen.model.Model(...)")
+        raise InputError(f"{path}: model file must define MODEL = modelgen.symbolic.model.Model(...)")
     return model
 
 

@@ -5,7 +5,7 @@ single input torque acts at joint 2. Joint damping b1, b2 is viscous.
 """
 import sympy as sp
 
-from modelgen.model import Model, Parameter, dot, time_derivative
+from modelgen.symbolic.model import Model, Parameter, dot, time_derivative
 
 theta1, theta2 = sp.symbols("theta1 theta2", real=True)
 m1, m2, l1, l2, lc1, lc2, I1, I2, b1, b2, g = sp.symbols(

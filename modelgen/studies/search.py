@@ -12,11 +12,16 @@ run. The simulations go through the generated C law and run on the study's execu
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.stats import qmc
 
-from modelgen.errors import InputError, UnstableLoopError
+from modelgen.config import Estimator
+from modelgen.errors import InputError, LQRRefusedError, UnstableLoopError
+from modelgen.sim import GYRO_BIAS, GYRO_NOISE_DENSITY, estimator_sensors, paper_sensors
+from modelgen.studies.basin import radii
 
 
 @dataclass(frozen=True)
@@ -38,7 +43,6 @@ class Conditions:
 
     def sensors(self, cfg):
         """The paper's sensors, read through ``cfg``'s [estimator]."""
-        from modelgen.simulation import estimator_sensors, paper_sensors
         return estimator_sensors(dataclasses.replace(paper_sensors(self.useful_bits), imu_tau=self.imu_tau),
                                  cfg.estimator)
 
@@ -46,7 +50,6 @@ class Conditions:
 def score(model, cfg, opts, cond: Conditions = Conditions()):
     """studies.Radii of the design ``cfg`` (its LQR and its [estimator]) under ``cond`` (worst
     direction: .radius_min)."""
-    from modelgen.studies import radii
     settings = dataclasses.replace(opts.settings, sensors=cond.sensors(cfg))
     plant = {"m": cfg.parameters["m"] * (1 + cond.mass_error)}
     return radii(model, cfg, opts, plant=plant, settings=settings, l0_error=cond.l0_error,
@@ -93,7 +96,6 @@ def candidates(cfg, n: int, seed: int, kalman: bool = False):
     then a scrambled Sobol sequence (n - 1 rounded up to a power of two, then cut) over the
     group factors in LOG10_RANGE and, with ``kalman``, the process noise in PROCESS_NOISE_LOG10;
     reproducible from ``seed``."""
-    from scipy.stats import qmc
     bryson_scales(cfg)  # refuses non-diagonal weights before any work
     dims = list(GROUPS) + (["process_noise"] if kalman else [])
     out = [{**{g: 1.0 for g in dims}}]
@@ -113,12 +115,10 @@ def candidates(cfg, n: int, seed: int, kalman: bool = False):
 def design_from(cfg, f: dict, kind: str, name: str):
     """``cfg`` with its Bryson scales times the factors ``f`` and the estimator ``kind`` (kalman:
     process noise f["process_noise"] for every coordinate)."""
-    from modelgen.config import Estimator
     x0, u0 = bryson_scales(cfg)
     x, u = _apply(x0, u0, f)
     n = len(x) // 2
     e = cfg.estimator
-    from modelgen.simulation import GYRO_BIAS, GYRO_NOISE_DENSITY
     density = e.gyro_noise_density if e.kind != "differences" else GYRO_NOISE_DENSITY
     bias = e.gyro_bias if e.kind != "differences" else GYRO_BIAS
     est = {"differences": Estimator(),
@@ -144,16 +144,14 @@ def weight_search(model, cfg, opts, cond: Conditions = Conditions(), n: int = 16
     (candidates()), then ``refine`` rounds of a coordinate search around the best (each factor
     times and over 2; ties keep the earlier design). Every simulation runs on ``opts.executor``;
     the result depends only on the seed and the inputs."""
-    from modelgen import lqr
     rows, best, best_f, best_r = [], None, None, -1.0
 
     def try_one(f, label):
         nonlocal best, best_f, best_r
         d = design_from(cfg, f, estimator, label)
-        try:
-            lqr.design(*_ab(model, d), d.Q, d.R, d.dt)
+        try:  # designed once, by the simulation program of its first run
             r = score(model, d, opts, cond)
-        except (lqr.DesignError, UnstableLoopError):  # no LQR, or its header's loop is unstable: no basin
+        except (LQRRefusedError, UnstableLoopError):  # no LQR, or its header's loop is unstable: no basin
             rows.append((label, f, 0.0, 0.0, False))
             return
         rows.append((label, f, r.radius_min, r.radius_paper_line, r.linearly_stable))
@@ -173,16 +171,9 @@ def weight_search(model, cfg, opts, cond: Conditions = Conditions(), n: int = 16
     return SearchResult(best, best_r, rows)
 
 
-def _ab(model, cfg):
-    from modelgen.linearization import linearize_numeric
-    A, B, _, _ = linearize_numeric(model, cfg.parameters)
-    return A, B
-
-
 def config_text(base_text: str, x_max, u_max, comment: str, where: str = "config") -> str:
     """The base config's TOML with its [lqr] weights replaced by Bryson x_max / u_max and its
     [estimator] table dropped (the rest, comments included, kept)."""
-    import re
     lines = base_text.splitlines()
     out, in_lqr, done, dropped, open_brackets = [], False, False, False, 0
     fmt = lambda v: "[" + ", ".join(f"{float(a):.6g}" for a in v) + "]"

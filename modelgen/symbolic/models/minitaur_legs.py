@@ -15,9 +15,9 @@ import dataclasses
 
 import sympy as sp
 
-from modelgen.model import Model, Parameter, dot, explicit, time_derivative
-from modelgen.models import minitaur
-from modelgen.models.minitaur import F, I_b, L, L1, L2, delta, g, gamma, l, m, phi, tau
+from modelgen.symbolic.model import Model, Parameter, dot, explicit, time_derivative
+from modelgen.symbolic.models import minitaur
+from modelgen.symbolic.models.minitaur import L1, L2, F, I_b, L, delta, g, gamma, l, m, phi, tau
 
 m_u, m_l = sp.symbols("m_u m_l", nonnegative=True)
 LEGS = 2  # both hind legs, in parallel, moving together

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from modelgen.simulation import OUTCOMES
+from modelgen.sim import OUTCOMES
 
 COLORS = {"converged": "#2e8b57", "fell": "#c0392b", "lifted_off": "#e67e22", "not_converged": "#9e9e9e",
           "slipped": "#8e44ad", "holds": "#7fb3d5"}

@@ -13,7 +13,7 @@ import sympy as sp
 from sympy.simplify.fu import TR10i
 
 from modelgen.errors import ModelError
-from modelgen.model import Model
+from modelgen.symbolic.model import Model
 
 
 @dataclass(frozen=True)

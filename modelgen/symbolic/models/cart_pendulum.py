@@ -10,7 +10,7 @@ from functools import lru_cache
 
 import sympy as sp
 
-from modelgen.model import Model, Parameter, dot, time_derivative
+from modelgen.symbolic.model import Model, Parameter, dot, time_derivative
 
 MAX_LINKS = 20
 

@@ -1,0 +1,130 @@
+"""The designs study: the weight search (studies.search) and the shipped designs under the
+paper's conditions.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+
+from modelgen.config import load
+from modelgen.studies import plots
+from modelgen.studies.basin import PAPER_LINE_DEG
+from modelgen.studies.pages import StudyResult, claim, claims_md, criteria_text, markdown_table, write_csv
+from modelgen.studies.physical_limit import study_recoverable
+from modelgen.studies.recoverable import GroundModel
+from modelgen.studies.search import GROUPS, Conditions, bryson_scales, config_text, design_from, score, weight_search
+
+SEARCH_SEED = 12         # the weight search's Sobol scramble (designs study): reproducible
+SEARCH_N = 256           # Sobol candidates, then REFINE rounds of coordinate refinement
+REFINE = 2               # (4 rounds found nothing beyond 2 from the 32-candidate start)
+
+
+def recoverable_min(model, cfg, opts, out) -> tuple[float, str]:
+    """The physical limit's worst direction: from recoverable.json in ``out`` when it was written
+    for this config (reproduce runs that study first), else computed here."""
+    f = out / "recoverable.json"
+    if f.exists():
+        data = json.loads(f.read_text())
+        same = (data.get("config_sha256") == cfg.digest and data.get("resolution_deg") == (4.0 if opts.grid < 11 else 0.5)
+                and data.get("ground_model") == GroundModel(mu=opts.settings.mu).text(cfg))
+        if same:
+            return float(data["recoverable_radius_min_deg"]), "recoverable.json"
+    study_recoverable(model, cfg, opts, out)
+    return float(json.loads(f.read_text())["recoverable_radius_min_deg"]), "recoverable.json (computed here)"
+
+
+def study_designs(model, cfg, opts, out, extra_configs=()):
+    """Issue 12, sections 2-3: designs under the paper's conditions (paper's sensors, 5 % mass,
+    1.2 mm l(0) error, motor limits) against the physical limit: the default, the gyro rate,
+    LQG (Kalman filter with the gyro), the best of a seeded weight and process-noise search on
+    the executor, and any configs given."""
+
+    name, title = "designs", "Designs under the paper's conditions, against the physical limit"
+    cond = Conditions()
+    limit, limit_src = recoverable_min(model, cfg, opts, out)
+    quick = opts.grid < 11
+    n_search, refine = (4, 0) if quick else (SEARCH_N, REFINE)
+    ones = {g: 1.0 for g in GROUPS}
+    search = weight_search(model, cfg, opts, cond, n=n_search, seed=SEARCH_SEED, estimator="kalman", refine=refine)
+    designs = [("default", cfg, "the config as given (rates by filtered differences)"),
+               ("gyro", design_from(cfg, ones, "gyro", "gyro"), "default weights, pitch rate from the gyro, "
+                "complementary pitch filter (1 s)"),
+               ("lqg", design_from(cfg, {**ones, "process_noise": 1.0}, "kalman", "lqg"),
+                "default weights, Kalman filter (encoders, IMU, gyro; process noise 1)"),
+               ("search", search.best, f"best of {len(search.rows)} Kalman designs (Sobol seed {SEARCH_SEED}, "
+                                       f"{n_search} candidates, {refine} refinement rounds)")]
+    designs += [(c.source, c, "given") for c in extra_configs]
+    rows, entries, radii_list = [], [], []
+    for label, c, what in designs:
+        r = score(model, c, opts, cond)
+        radii_list.append((label, r, c))
+        entries.append({"name": label, "config": c.source, "estimator": c.estimator.kind, "description": what,
+                        "weights": c.weights_rule, "radius_min_deg": round(r.radius_min, 3),
+                        "radius_paper_line_deg": round(r.radius_paper_line, 3), **{"radii": r.as_dict()}})
+        rows.append([label, c.estimator.kind, f"{r.radius_min:.1f}", f"{r.radius_paper_line:.1f}",
+                     f"{r.radius_min / limit:.2f}" if limit > 0 else "-", what])
+    best_label, best_r, best_cfg = max(radii_list, key=lambda lr: lr[1].radius_min)
+    # the best of many noisy scores is optimistic (one noise seed per run): the winner again under
+    # other seeds, and the claim judged on the spread
+    reseeded = [score(model, best_cfg, dataclasses.replace(opts, seed=opts.seed + k),
+                      cond).radius_min for k in (1, 2, 3, 4)]
+    spread = [best_r.radius_min] + reseeded
+    entries[[e["name"] for e in entries].index(best_label)]["radius_min_deg_other_seeds"] = [round(v, 3) for v in reseeded]
+    target = max(limit / 2, min(9.0, limit)) if limit >= 18 else limit / 2
+    met = best_r.radius_min >= target
+    # the best searched design as a config: the base TOML with its weights and estimator
+    x, u = bryson_scales(search.best)
+    toml = config_text(cfg.text, x, u, f"weights of the best design of `modelgen study designs` (seed {SEARCH_SEED}): "
+                       f"worst-direction radius {search.best_radius:.2f} deg under the paper's conditions")
+    pn = ", ".join(f"{v:.6g}" for v in search.best.estimator.process_noise)
+    toml += ("\n[estimator]\n# the steady-state Kalman filter (encoders, IMU pitch, gyro rate), as searched\n"
+             f'kind = "kalman"\nprocess_noise = [{pn}]   # white accelerations per coordinate\n')
+    load(model, toml, str(out / "designs_best.toml"))  # the written design must be a valid config
+    (out / "designs_best.toml").write_text(toml)
+    paper_ok = radii_list[0][1].radius_min < 3.0
+    claims = [
+        claim("3.1.3 / 4: under realistic sensing LQR's basin lies below the ~3 deg IMU floor",
+               "< 3 deg (their design)", f"default design {radii_list[0][1].radius_min:.1f} deg worst direction",
+               "reproduced" if paper_ok else "contradicted", f"same criteria as the sensors study; {cond.text()}"),
+        claim("4: no local LQR-based design holds Minitaur upright with these sensors",
+               "LQR abandoned for nonlinear control",
+               f"best generated design ({best_label}): {best_r.radius_min:.2f} deg worst direction "
+               f"({min(spread):.2f}-{max(spread):.2f} over 5 noise seeds), {best_r.radius_paper_line:.1f} deg on the "
+               "paper's line",
+               "contradicted" if min(spread) >= 3.0 else "reproduced" if max(spread) < 3.0 else "not testable",
+               "judged against the paper's 3 deg floor, worst direction, resolution 0.1 deg, over 5 noise seeds "
+               "(contradicted only if every seed reaches 3 deg, reproduced only if none does; straddling it is not "
+               "decidable here); an LQR with a Kalman filter and a gyro is still a local linear design")]
+    results = {"study": name, "conditions": cond.text(), "recoverable_radius_min_deg": round(limit, 4),
+               "recoverable_source": limit_src, "designs": entries,
+               "target": {"radius_min_deg": round(target, 4), "rule": "at least half the physical limit, and 9 deg "
+                          "(3x the IMU floor) if the limit allows it", "best": best_label,
+                          "best_radius_min_deg": round(best_r.radius_min, 3), "met": bool(met),
+                          "best_radius_min_deg_over_seeds": [round(v, 3) for v in spread]},
+               "search": {"seed": SEARCH_SEED, "candidates": [
+                   {"label": lab, "factors": {k: round(v, 6) for k, v in f.items()}, "radius_min_deg": rm,
+                    "radius_paper_line_deg": rl, "linearly_stable": st} for lab, f, rm, rl, st in search.rows]},
+               "claims": claims, "criteria": criteria_text(model, cfg, opts)}
+    (out / "results.json").write_text(json.dumps(results, indent=2, default=float) + "\n")
+    header = ["design", "estimator", "radius, worst direction (deg)", "radius, paper's line (deg)",
+              "worst / physical limit", "what"]
+    write_csv(out / f"{name}.csv", header, rows)
+    dirs = radii_list[0][1].directions_deg
+    plots.radius(dirs, radii_list[0][1].radius_deg, out / f"{name}.png", xlabel="direction in (gamma0, phi0 - 90) (deg)",
+                 extra=[(lab, list(r.radius_deg)) for lab, r, _ in radii_list[1:]], marks=[("paper's line", PAPER_LINE_DEG)],
+                 label="default")
+    md = [f"# {title}", "", f"Conditions: {cond.text()}. A run counts if it converges or holds (angles within "
+          "tol_q of upright over the settle window); radii by bisection along 16 rays (issue 7's criteria).", "",
+          markdown_table(header, rows), "", f"![{name}]({name}.png)", "",
+          f"- physical limit (any controller, ideal knowledge of the state; {limit_src}): {limit:.2f} deg worst direction",
+          f"- target: {target:.2f} deg (half the limit{'; 9 deg allowed' if limit >= 18 else '; the limit is below 18 deg, so 9 deg is out of reach'}): "
+          f"best design {best_label} {best_r.radius_min:.2f} deg ({min(spread):.2f}-{max(spread):.2f} over 5 noise "
+          f"seeds): **{'met' if met else 'not met'}**"
+          + ("" if met else f" (short by {target - best_r.radius_min:.2f} deg)"),
+          "- the paper: under 3 deg (its Fig. 5 and section 3.1.3)",
+          "- the best searched design is written as a config: designs_best.toml (its LQR weights and its Kalman filter)",
+          "- every design runs as its generated header does: each tick the simulator calls the header's "
+          "controller_step (gate, hold, estimator, law, clamp) on raw readings, in the firmware's precision (float)",
+          "", *claims_md(claims)]
+    (out / f"{name}.md").write_text("\n".join(md) + "\n")
+    return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", "results.json", "designs_best.toml"])
