@@ -33,6 +33,11 @@ def wrapper_source(header: Path, prefix: str, functions: list[str]) -> str:
         "self_test": ("int w_self_test(void)", f"return {prefix}_self_test();"),
         "estimator": ("unsigned long w_estimator_size(void)", f"return (unsigned long)sizeof({prefix}_estimator);"),
         "estimator_reset": ("void w_estimator_reset(void *est)", f"{prefix}_estimator_reset(({prefix}_estimator *)est);"),
+        "kalman": (f"void w_kalman_tick({r} *xhat, const {r} *m, const {r} *u)",
+                   f"{{ {r} y[{prefix.upper()}_KF_NY]; {prefix}_kalman_measurement(m[0], m[1], m[2], m[3], y); "
+                   f"{prefix}_kalman_correct(xhat, y); {prefix}_kalman_predict(xhat, u); }}"),
+        "estimator_state": (f"int w_estimator_state(void *est, {r} *x)",
+                            f"return {prefix}_estimator_state((const {prefix}_estimator *)est, x);"),
         "controller_step_leg": (f"int w_controller_step(void *est, const {r} *m, {r} *out)",
                                 f"return {prefix}_controller_step(({prefix}_estimator *)est, m[0], m[1], m[2], out);"),
         "controller_step_gyro": (f"int w_controller_step(void *est, const {r} *m, {r} *out)",
@@ -133,6 +138,19 @@ class CLib:
 
     def estimator_reset(self, est):
         self.lib.w_estimator_reset(est)
+
+    def kalman_tick(self, xhat, m, u):
+        """The header's Kalman filter over one tick: measurement (l, gamma, phi, gyro), corrector,
+        predictor with the delivered absolute u; returns the next a-priori estimate."""
+        xhat = self.arr(xhat).copy()
+        self.lib.w_kalman_tick(self._ptr(xhat), self._ptr(self.arr(m)), self._ptr(self.arr(u)))
+        return xhat.astype(float)
+
+    def estimator_state(self, est, nx):
+        """The state the law acted on at the last tick (NaN before the first accepted sample)."""
+        x = np.full(nx, np.nan, self.dtype)
+        self.lib.w_estimator_state(est, self._ptr(x))
+        return x.astype(float)
 
     def controller_step(self, est, m, n_out):
         m = self.arr(m)

@@ -1,9 +1,8 @@
 """Bad input to `modelgen build`: one line naming problem and place, exit 2, no traceback,
 output directory unchanged."""
-import subprocess
-import sys
 
 import pytest
+from cli_runner import run_cli
 
 from modelgen import ROOT
 
@@ -128,9 +127,7 @@ def snapshot(d):
 
 
 def run_build(*args):
-    r = subprocess.run([sys.executable, "-m", "modelgen.cli", "build", *args], capture_output=True, text=True,
-                       cwd=ROOT)
-    return r
+    return run_cli("build", *args)
 
 
 def assert_one_line_error(r, *fragments):

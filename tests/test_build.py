@@ -9,8 +9,8 @@ import numpy as np
 import scipy.linalg as la
 
 from modelgen import ROOT
-from modelgen.symbolic import paper
 from modelgen.cli import main
+from modelgen.symbolic import paper
 
 DEFAULTS = dict(m=5.0, I_b=0.131, L=0.40, g=9.81, L1=0.1, L2=0.2, delta=0.20)
 
@@ -187,12 +187,12 @@ def test_kalman_noise_model_from_the_config():
     import numpy as np
 
     from modelgen import ROOT
-    from modelgen.symbolic import models
     from modelgen.build import build_outputs
-    from modelgen.design.gains import linear_design
     from modelgen.config import load
     from modelgen.design.estimator import kalman
+    from modelgen.design.gains import linear_design
     from modelgen.sim import Sensors
+    from modelgen.symbolic import models
     model = models.get("minitaur")
     base = (ROOT / "examples" / "minitaur.toml").read_text() + '\n[estimator]\nkind = "kalman"\nprocess_noise = [3.0, 3.0, 3.0]\n'
     L = {}

@@ -8,16 +8,16 @@ import subprocess
 import numpy as np
 import pytest
 import sympy as sp
+from c_harness import STRICT, CLib, compile_library
 
 from modelgen import ROOT
-from modelgen.symbolic import models
 from modelgen.build import build_outputs
+from modelgen.codegen.selftest import SELF_TEST_BOUND
 from modelgen.config import load, read_text
+from modelgen.symbolic import models
 from modelgen.symbolic.kinematics import FiveBarLeg
 from modelgen.symbolic.model import time_derivative
 from modelgen.symbolic.numerics import casadi_model
-from modelgen.codegen.selftest import SELF_TEST_BOUND
-from c_harness import STRICT, CLib, compile_library
 
 CASES = {
     "minitaur": (None, ROOT / "examples" / "minitaur.toml"),
@@ -472,9 +472,9 @@ def test_minitaur_forward_dynamics_critical_path_shortened():
     """The latency model's critical path of the Minitaur forward dynamics printed in chain order
     is shorter than printed in sympy's order (measured: ~0.95x -> ~0.8x CasADi's time for
     dependent calls, benchmarks/dynamics_codegen.py)."""
+    from modelgen.codegen.c_printer import LATENCY, CPrinter
     from modelgen.codegen.functions import forward_dynamics_kernel, sincos_pairs
     from modelgen.config import builtin
-    from modelgen.codegen.c_printer import LATENCY, CPrinter
     model, cfg = models.get("minitaur"), builtin("minitaur")
     fd = forward_dynamics_kernel(model, {model.symbol(k): v for k, v in cfg.parameters.items()})
     pairs = sincos_pairs(fd)

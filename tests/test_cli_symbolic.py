@@ -1,16 +1,15 @@
 """`modelgen verify` and `modelgen derive`: exit codes, JSON that sympify parses back."""
 import json
-import subprocess
-import sys
 
 import sympy as sp
+from cli_runner import run_cli
 
-from modelgen.symbolic import paper
 from modelgen.cli import main
+from modelgen.symbolic import paper
 
 
 def run(*args):
-    return subprocess.run([sys.executable, "-m", "modelgen.cli", *args], capture_output=True, text=True)
+    return run_cli(*args)
 
 
 def test_verify_all_pass_for_every_builtin_model():

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from modelgen.symbolic import models
 from modelgen.config import builtin, load
-from modelgen.studies.search import GROUPS, bryson_scales, candidates, config_text, design_from
 from modelgen.errors import InputError
+from modelgen.studies.search import GROUPS, bryson_scales, candidates, config_text, design_from
+from modelgen.symbolic import models
 
 
 @pytest.fixture(scope="module")
@@ -94,10 +94,11 @@ def test_a_candidate_whose_header_loop_is_unstable_scores_no_basin(minitaur):
     with the paper's capped derivative gains) is a row with no basin, not a crash; when no
     candidate is left the search says so in one line."""
     import dataclasses
-    from modelgen.studies.search import weight_search
+
     from modelgen.errors import UnstableLoopError
     from modelgen.sim import program
     from modelgen.studies.basin import StudyOptions
+    from modelgen.studies.search import weight_search
     model, cfg = minitaur
     capped = dataclasses.replace(cfg, apply_cap=True)
     with pytest.raises(UnstableLoopError):

@@ -10,16 +10,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from modelgen.symbolic import models
-from modelgen.build import build_outputs
-from modelgen.design.controller import design_controller
-from modelgen.design.gains import linear_design
 from modelgen.codegen.reference import ControllerStep, StepDesign
 from modelgen.config import builtin, load, load_for
-from modelgen.design.estimator import header_filter
+from modelgen.design.controller import design_controller
 from modelgen.design.loop import check_loop, loop_matrix
 from modelgen.errors import InputError
 from modelgen.sim import SimSettings, initial_state, program, simulate
+from modelgen.symbolic import models
 
 
 def with_kind(cfg, kind):

@@ -4,13 +4,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from modelgen.symbolic import models
-from modelgen.design.gains import linear_design
 from modelgen.config import builtin
 from modelgen.design.estimator import _check_detectable, kalman, stance_measurement_matrix
+from modelgen.design.gains import linear_design
 from modelgen.errors import InputError
 from modelgen.sim import Sensors, SimSettings, gyro_sensors, paper_sensors, program, simulate
 from modelgen.studies.basin import x0_grid
+from modelgen.symbolic import models
 
 
 @pytest.fixture(scope="module")
@@ -113,12 +113,12 @@ def test_rate_noise_formula_against_the_header_estimator(minitaur, kind):
     simulator's encoder noise (9 useful bits: +-4 counts uniform, quantised), the IMU pitch with
     0.0723 rad white noise, the gyro with the MPU-6000 density. The rate estimates' std within 5 %
     (sampling error of the correlated sequence: about 1.5 % for the slowest, tau = 5 ms)."""
-    from modelgen.design.controller import design_controller
     from modelgen.codegen.reference import ControllerStep, StepDesign
     from modelgen.config import load
+    from modelgen.design.controller import design_controller
     from modelgen.design.estimator import rate_noise
-    from modelgen.symbolic.kinematics import FiveBarLeg
     from modelgen.sim import GYRO_NOISE_DENSITY
+    from modelgen.symbolic.kinematics import FiveBarLeg
     model, cfg, _ = minitaur
     if kind == "gyro":  # the IMU pitch only through a slow complementary filter
         cfg = load(model, cfg.text + '\n[estimator]\nkind = "gyro"\npitch_filter_tau = 1.0\n', "gyro.toml")

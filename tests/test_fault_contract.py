@@ -6,12 +6,12 @@ import ctypes
 
 import numpy as np
 import pytest
-
-from modelgen.build import build_outputs
-from modelgen.design.controller import design_controller
-from modelgen.codegen.reference import S, ControllerStep, StepDesign, motor_map
 from c_harness import CLib, compile_library
 from test_c_header import STEP_CASES, functions_of, load_case
+
+from modelgen.build import build_outputs
+from modelgen.codegen.reference import ControllerStep, S, StepDesign, motor_map
+from modelgen.design.controller import design_controller
 
 # Controller-step agreement with the double reference, relative to step_scale (output_scale plus
 # the estimator's condition). At most 10x the largest error measured over >= 10^4 ticks

@@ -5,19 +5,18 @@ import sys
 
 import numpy as np
 import pytest
+from test_c_header import BOUNDS, unclamped_states
+from test_fault_contract import bound, measurement, rel_err, step_states
 
 from modelgen import ROOT
-from modelgen.symbolic import models
 from modelgen.build import build_outputs
-from modelgen.config import builtin
 from modelgen.codegen.emulator import CortexM4
 from modelgen.codegen.firmware import cross_build, double_precision_uses, resource_report, toolchain_missing
-from modelgen.symbolic.numerics import casadi_model
+from modelgen.codegen.reference import ControllerStep, S, StepDesign
+from modelgen.config import builtin
 from modelgen.design.controller import design_controller
-from modelgen.codegen.reference import S, ControllerStep, StepDesign
-from test_c_header import BOUNDS, unclamped_states
-from test_fault_contract import STEP_BOUND, bound, measurement, rel_err, step_states
-
+from modelgen.symbolic import models
+from modelgen.symbolic.numerics import casadi_model
 
 
 @pytest.fixture(scope="module")

@@ -6,16 +6,16 @@ import subprocess
 
 import numpy as np
 import pytest
+from test_fault_contract import bound, rel_err
 
 from modelgen import EXAMPLES
-from modelgen.symbolic import models
 from modelgen.build import build_outputs
-from modelgen.design.controller import design_controller
-from modelgen.codegen.reference import S, ControllerStep, StepDesign
-from modelgen.config import builtin, load
 from modelgen.codegen.emulator import Firmware
 from modelgen.codegen.firmware import build_example_firmware, toolchain_missing
-from test_fault_contract import STEP_BOUND, bound, rel_err
+from modelgen.codegen.reference import ControllerStep, S, StepDesign
+from modelgen.config import builtin, load
+from modelgen.design.controller import design_controller
+from modelgen.symbolic import models
 
 F32 = np.float32
 N_TICKS = 1200

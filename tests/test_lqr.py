@@ -120,6 +120,7 @@ def test_cap_derivative_gains():
 
 def test_minitaur_cap_leaves_the_leg_length_rate_gain():
     import json
+
     from modelgen import ROOT
     rg = json.loads((ROOT / "generated" / "report.json").read_text())["reduced_gains"]
     K, Kc = json.loads((ROOT / "generated" / "report.json").read_text())["K_discrete"], rg["K_discrete"]

@@ -1,7 +1,8 @@
 """Euler-Lagrange derivation against the paper and against textbook acrobot equations."""
 import numpy as np
 import sympy as sp
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from modelgen.symbolic import paper
 from modelgen.symbolic.mechanics import derive

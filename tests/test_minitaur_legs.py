@@ -13,9 +13,9 @@ import pytest
 import sympy as sp
 
 from modelgen import ROOT, verify
-from modelgen.symbolic import models
 from modelgen.config import builtin
 from modelgen.errors import InputError
+from modelgen.symbolic import models
 from modelgen.symbolic.kinematics import FiveBarLeg
 from modelgen.symbolic.models import minitaur_legs as ml
 
@@ -141,8 +141,8 @@ def test_legmass_study(tmp_path):
     """The study's zero-mass case is the massless plant's radius (computed here on minitaur
     itself); the loss fraction sits between the last stable and the first unstable row; the
     verdict follows the stated criterion."""
-    from modelgen.studies.basin import RESOLUTION_DEG, StudyOptions, radii
     from modelgen.studies import run_study
+    from modelgen.studies.basin import RESOLUTION_DEG, StudyOptions, radii
     model, cfg = models.get("minitaur"), builtin("minitaur")
     opts = StudyOptions(grid=3)
     res = run_study("legmass", model, cfg, opts, tmp_path)
@@ -157,6 +157,19 @@ def test_legmass_study(tmp_path):
     for c in cases:
         assert c["plant_F_eq_N"] >= cfg.parameters["m"] * cfg.parameters["g"] - 1e-9
         assert (c["radius_min_deg"] == 0) or c["linearly_stable"]
+    # each row is measured on its own plant (a study that ignored its fraction passed the rest):
+    # the link masses are the fraction of m over the 8 links, and the row's sampled loop is the
+    # one of a program built here on those masses
+    from modelgen.sim import program
+    pm, m = models.get("minitaur_legs"), cfg.parameters["m"]
+    for c in cases:
+        link = c["leg_mass_fraction_pct"] / 100 * m / 8
+        assert c["plant"] == {"m_u": pytest.approx(link, rel=1e-12), "m_l": pytest.approx(link, rel=1e-12)}
+        if c["leg_mass_fraction_pct"] in (0.0, 10.0, 30.0):
+            rho = program(model, cfg, {"m_u": link, "m_l": link}, plant_model=pm).spectral_radius
+            assert c["spectral_radius"] == pytest.approx(rho, abs=1e-9)
+    rho_of = {c["leg_mass_fraction_pct"]: c["spectral_radius"] for c in cases}
+    assert abs(rho_of[10.0] - rho_of[0.0]) > 1e-4
     claim = data["claims"][0]
     paper = next(c for c in data["cases"] if c["case"].startswith("paper's leg mass"))
     moved = abs(paper["radius_min_deg"] - cases[0]["radius_min_deg"])
@@ -171,8 +184,8 @@ def test_legmass_study(tmp_path):
 
 
 def test_legmass_needs_the_massless_minitaur(tmp_path):
-    from modelgen.studies.basin import StudyOptions
     from modelgen.studies import run_study
+    from modelgen.studies.basin import StudyOptions
     with pytest.raises(InputError, match="legmass"):
         run_study("legmass", models.get("minitaur_legs"), builtin("minitaur_legs"), StudyOptions(), tmp_path / "x")
     assert not (tmp_path / "x").exists()

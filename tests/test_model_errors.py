@@ -1,9 +1,9 @@
 """Model-file mistakes: one line naming the file and the problem, exit status 2, nothing
 written (the README's promise for every bad input)."""
-import subprocess
 import sys
 
 import pytest
+from cli_runner import run_cli
 
 from modelgen import ROOT
 
@@ -57,7 +57,7 @@ CASES = {
 
 
 def run(*args, cwd=ROOT):
-    return subprocess.run([sys.executable, "-m", "modelgen.cli", *args], capture_output=True, text=True, cwd=cwd)
+    return run_cli(*args, cwd=cwd)
 
 
 def one_line(r, *fragments):
@@ -118,9 +118,9 @@ def test_mass_error_needs_a_mass_parameter(tmp_path):
 
 def test_report_without_the_emulator_names_the_extra(monkeypatch):
     from modelgen.codegen import firmware
-    from modelgen.symbolic import models
     from modelgen.config import builtin
     from modelgen.errors import InputError
+    from modelgen.symbolic import models
     monkeypatch.setitem(sys.modules, "unicorn", None)  # import unicorn -> ImportError
     with pytest.raises(InputError, match=r"pip install 'modelgen\[firmware\]'"):
         firmware.resource_report(models.get("minitaur"), builtin("minitaur"), "")

@@ -5,15 +5,15 @@ import subprocess
 import sys
 
 import pytest
+from c_harness import STRICT
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from c_harness import STRICT
 from modelgen import ROOT
-from modelgen.symbolic import models
 from modelgen.build import build_outputs
 from modelgen.config import load
 from modelgen.errors import InputError
+from modelgen.symbolic import models
 
 ACROBOT = models.get("acrobot")
 

@@ -5,9 +5,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from modelgen.symbolic import models
 from modelgen.config import builtin
 from modelgen.studies.recoverable import RecoveryProblem, check_recovery
+from modelgen.symbolic import models
 
 
 @pytest.fixture(scope="module")
@@ -37,6 +37,20 @@ def test_recovery_found_and_every_constraint_holds(problem):
     chk = check_recovery(problem, rec)
     assert chk["max_interval_defect"] < 1e-5, chk
     assert chk["handover_outcome"] == "converged"
+
+
+def test_the_friction_cone_binds_and_holds(problem):
+    """6 deg at 45 deg: the recovery needs all the friction mu = 0.8 gives (a problem without the
+    cone went beyond it): |GRF_x| / GRF_y reaches mu at some node (measured 0.79999991) and
+    exceeds it at none, by the model's Newton force at the nodes. (The cone is imposed at the nodes
+    only: between them the adaptive replay exceeds it by up to 3.6 N here, 12 % of the normal
+    force where it is smallest.)"""
+    rec = problem.solve(problem.initial_state(6.0, 45.0))
+    assert rec.feasible, rec.status
+    g = np.array([np.array(problem.grf(rec.x[k], rec.torques[k])).ravel() for k in range(problem.intervals)])
+    ratio = np.abs(g[:, 0]) / g[:, 1]
+    mu = problem.ground.mu
+    assert np.all(g[:, 1] > 0) and ratio.max() <= mu * (1 + 1e-6) and ratio.max() >= mu * (1 - 1e-4)
 
 
 def test_no_recovery_beyond_what_the_motors_can_do(problem):

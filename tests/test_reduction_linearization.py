@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from modelgen.symbolic import paper
 from modelgen.errors import VerificationError
+from modelgen.symbolic import paper
 from modelgen.symbolic.linearization import check_equilibrium, linearize
 from modelgen.symbolic.mechanics import derive
 from modelgen.symbolic.models import lemma_acrobot, minitaur

@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from modelgen.symbolic import models
 from modelgen.build import build_outputs
 from modelgen.codegen import selftest
 from modelgen.config import builtin
 from modelgen.errors import VerificationError
+from modelgen.sim import load_library
+from modelgen.symbolic import models
 from modelgen.symbolic.linearization import linearize, numeric_linearization
 from modelgen.symbolic.mechanics import derive
 from modelgen.symbolic.numerics import casadi_model
-from modelgen.sim import load_library
 
 
 def c_forward_dynamics(model, cfg):
@@ -113,6 +113,7 @@ def test_cart_pendulum_simulates(tmp_path):
 def test_family_names_out_of_range_are_unknown(name, tmp_path):
     import subprocess
     import sys
+
     from modelgen import ROOT
     r = subprocess.run([sys.executable, "-m", "modelgen.cli", "build", "--model", name, "--out", str(tmp_path / "o")],
                        capture_output=True, text=True, cwd=ROOT)

@@ -7,18 +7,18 @@ import sys
 
 import numpy as np
 import pytest
-
-from modelgen import ROOT
-from modelgen.design import lqr
-from modelgen.symbolic import models
-from modelgen.build import build_outputs
-from modelgen.design.controller import design_controller
-from modelgen.codegen.reference import S, ControllerStep, StepDesign
-from modelgen.config import load
-from modelgen.symbolic.linearization import linearize_numeric
 from c_harness import CLib, compile_library
 from test_c_header import SCHEDULE_TABLE, functions_of
 from test_fault_contract import STEP_BOUND, measurement, rel_err
+
+from modelgen import ROOT
+from modelgen.build import build_outputs
+from modelgen.codegen.reference import ControllerStep, S, StepDesign
+from modelgen.config import load
+from modelgen.design import lqr
+from modelgen.design.controller import design_controller
+from modelgen.symbolic import models
+from modelgen.symbolic.linearization import linearize_numeric
 
 GRID = [0.14, 0.17, 0.2, 0.23, 0.26]
 BASE = (ROOT / "examples" / "minitaur.toml").read_text()

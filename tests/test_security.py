@@ -183,9 +183,10 @@ def test_a_build_killed_between_renames_is_detected_and_cleaned(tmp_path):
     for args in ([], [str(cfg)]):
         chk = run("build", *args, "--check", "--out", str(out))
         assert chk.returncode == 1 and "stray temporary" in chk.stderr, chk.stderr
-    from modelgen.output import MANIFEST
     import hashlib
     import json
+
+    from modelgen.output import MANIFEST
     manifest = json.loads((out / MANIFEST).read_text())["files"]
     assert any(hashlib.sha256((out / n).read_bytes()).hexdigest() != h for n, h in manifest.items())
     r = run("build", str(cfg), "--out", str(out))
@@ -198,6 +199,7 @@ def test_concurrent_builds_into_one_directory_leave_a_consistent_set(tmp_path):
     set one build's, and the manifest matches every file."""
     import hashlib
     import json
+
     from modelgen.output import MANIFEST
     out = tmp_path / "out"
     cfg = tmp_path / "c.toml"

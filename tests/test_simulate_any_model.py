@@ -1,14 +1,13 @@
 """`simulate` for user models: limits from the config's [simulation] table (or from the LQR
 weights' scales), initial states by state name, plots with only the panels a model has."""
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from cli_runner import run_cli
 
 from modelgen import ROOT
-from modelgen.symbolic import models
 from modelgen.config import FALL_MULTIPLE, HOLD_FRACTION, load
+from modelgen.symbolic import models
 
 EX = ROOT / "examples"
 USER_MODELS = {
@@ -19,7 +18,7 @@ USER_MODELS = {
 
 
 def run(*args, cwd=ROOT):
-    return subprocess.run([sys.executable, "-m", "modelgen.cli", *args], capture_output=True, text=True, cwd=cwd)
+    return run_cli(*args, cwd=cwd)
 
 
 @pytest.mark.parametrize("name", sorted(USER_MODELS))

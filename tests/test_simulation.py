@@ -6,13 +6,13 @@ import pytest
 import scipy.integrate as si
 import sympy as sp
 
-from modelgen.symbolic import models
 from modelgen.build import build_outputs
-from modelgen.design.controller import design_controller
 from modelgen.config import builtin
-from modelgen.symbolic.numerics import casadi_model
+from modelgen.design.controller import design_controller
 from modelgen.sim import Sensors, SimSettings, initial_state, program, run_many, simulate
 from modelgen.studies.basin import x0_grid
+from modelgen.symbolic import models
+from modelgen.symbolic.numerics import casadi_model
 
 
 @pytest.fixture(scope="module")
@@ -195,8 +195,8 @@ def test_convergence_certificate_is_what_it_says():
     """P solves the sampled loop's Lyapunov equation; on the level set c/0.25 the linear law
     stays inside the input and motor limits (checked at 2000 boundary points)."""
     from modelgen.design import lqr
-    from modelgen.symbolic.kinematics import FiveBarLeg
     from modelgen.sim import CONVERGED_LEVEL, certificate
+    from modelgen.symbolic.kinematics import FiveBarLeg
     from modelgen.symbolic.linearization import linearize
     model, cfg = models.get("minitaur"), builtin("minitaur")
     design = design_controller(model, cfg)
@@ -274,8 +274,8 @@ def test_batched_kernel_bit_for_bit_with_the_scalar_loop(name):
     """mg_simulate_batched (LANES runs at once, plant vectorised) against mg_simulate: the same
     outcomes, metrics and traces to the bit, with sensor noise (per-run random streams), runs of
     every length (early falls refill lane slots) and a run count that does not fill the last batch."""
-    from modelgen.symbolic.linearization import equilibrium_values
     from modelgen.sim import LANES
+    from modelgen.symbolic.linearization import equilibrium_values
     model, cfg = models.get(name), builtin(name)
     sensors = Sensors(imu_noise_rms=0.01, velocity_filter_tau=0.005) if name == "minitaur" else Sensors()
     prog = program(model, cfg, settings=SimSettings(t_final=0.6, sensors=sensors))
@@ -302,6 +302,7 @@ def test_lane_forward_dynamics_equals_scalar_including_redone_lanes(tmp_path):
     reduction's range (1e7 rad) and NaN: bit for bit; the
     loop over lanes is vectorised at -O2 (gcc's report)."""
     import subprocess
+
     from modelgen.codegen import c_header
     from modelgen.design.controller import plant_design
     from modelgen.symbolic.linearization import equilibrium_values

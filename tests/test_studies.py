@@ -1,20 +1,19 @@
 """Studies and their CLI: outputs written, paper numbers beside ours, bad parameters refused."""
 import csv
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from cli_runner import run_cli
 
 from modelgen import ROOT
-from modelgen.symbolic import models
 from modelgen.config import builtin
-from modelgen.studies.basin import Basin, StudyOptions
 from modelgen.studies import run_study
+from modelgen.studies.basin import Basin, StudyOptions
+from modelgen.symbolic import models
 
 
 def run(*args):
-    return subprocess.run([sys.executable, "-m", "modelgen.cli", *args], capture_output=True, text=True, cwd=ROOT)
+    return run_cli(*args)
 
 
 def test_basin_radius_and_fraction():
@@ -51,6 +50,7 @@ def test_cli_study_and_reproduce(tmp_path):
         assert f"({name}.md)" in index and (tmp_path / "r" / f"{name}.png").is_file()
     # beyond the paper: the physical limit and the designs, with what issue 12 asks results.json to hold
     import json
+
     from modelgen.config import load
     res = json.loads((tmp_path / "r" / "results.json").read_text())
     rec = json.loads((tmp_path / "r" / "recoverable.json").read_text())
@@ -132,8 +132,8 @@ def test_linearly_unstable_loop_has_radius_zero():
 def test_bisection_radius_agrees_with_a_fine_scan():
     """Along the worst ray the bisection radius is within its resolution below the first
     failure of a 0.02 deg scan."""
-    from modelgen.studies.basin import RESOLUTION_DEG, radii, seeds_for, x0_grid
     from modelgen.sim import run_many
+    from modelgen.studies.basin import RESOLUTION_DEG, radii, seeds_for, x0_grid
     model, cfg = models.get("minitaur"), builtin("minitaur")
     opts = StudyOptions()
     r = radii(model, cfg, opts)
@@ -167,6 +167,7 @@ def test_every_study_judges_its_claims(tmp_path):
     """Each study's results.json lists claims with a verdict and a reason; Table 1's 5 % claim
     ("nothing converges") is judged from our radius, not copied."""
     import json
+
     from modelgen.studies.pages import VERDICTS
     model, cfg = models.get("minitaur"), builtin("minitaur")
     opts = StudyOptions(grid=3, diagonal_max=3)
@@ -198,6 +199,7 @@ def test_weights_cannot_reach_the_cap_by_scaling_R():
 
 def test_wilson_interval_matches_scipy():
     from scipy.stats import binomtest
+
     from modelgen.studies.sensors import wilson
     for k, n in ((0, 40), (3, 40), (20, 40), (40, 40), (7, 13)):
         ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
@@ -208,8 +210,9 @@ def test_noisy_ensemble_reports_probabilities():
     """Quantized encoders (9 useful bits), the paper's idealised loop (true rates): the robot
     holds from small errors for every seed and falls from large ones; the probabilities come
     from 40 seeds per initial error."""
-    from modelgen.sim import SimSettings, paper_sensors
     import dataclasses
+
+    from modelgen.sim import SimSettings, paper_sensors
     from modelgen.studies.sensors import ensemble
     model, cfg = models.get("minitaur"), builtin("minitaur")
     st = SimSettings(sensors=dataclasses.replace(paper_sensors(9), imu_noise_rms=0.0, idealised=True,
@@ -224,6 +227,7 @@ def _linear_stance(u_lim):
     about delta, gamma and phi - 90 deg each an unstable mode (rate sqrt(a)), each coordinate
     with its own input. No 5-bar, no ground contact."""
     import sympy as sp
+
     from modelgen import config
     from modelgen.symbolic.model import Model, Parameter, dot
     l, gamma, phi = sp.symbols("l gamma phi", real=True)

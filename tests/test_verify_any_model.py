@@ -1,20 +1,19 @@
 """`modelgen verify` for any model: the generic checks run, the paper's are skipped with the
 reason, and each generic check fails on a broken derivation or header."""
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from cli_runner import run_cli
 
 from modelgen import ROOT, verify
-from modelgen.symbolic import models
 from modelgen.config import load
+from modelgen.symbolic import models
 
 EX = ROOT / "examples"
 
 
 def run(*args, cwd=ROOT):
-    return subprocess.run([sys.executable, "-m", "modelgen.cli", *args], capture_output=True, text=True, cwd=cwd)
+    return run_cli(*args, cwd=cwd)
 
 
 def test_user_model_gets_every_generic_check(tmp_path):
