@@ -24,6 +24,7 @@ def test_import_is_light_and_names_are_documented():
         assert importlib.import_module(f"modelgen.{module}").__name__ == f"modelgen.{module}"
 
 
+@pytest.mark.slow
 def test_the_api_demo_runs(tmp_path):
     r = subprocess.run([sys.executable, str(ROOT / "examples" / "api_demo.py"), str(tmp_path)], capture_output=True,
                        text=True, cwd=tmp_path)

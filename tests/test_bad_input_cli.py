@@ -38,6 +38,7 @@ CONFIGS = {
 
 
 @pytest.mark.parametrize("case", sorted(CONFIGS))
+@pytest.mark.slow
 def test_bad_configs(case, tmp_path):
     text, fragment = CONFIGS[case]
     (tmp_path / "c.toml").write_text(text)
@@ -63,6 +64,7 @@ def test_a_fifo_config_is_refused_without_hanging(tmp_path):
     (["--l0", "0.5"], "outside the leg's reach"),
     (["--out", ""], "empty path"),
 ])
+@pytest.mark.slow
 def test_bad_simulate_options(args, fragment, tmp_path):
     full = args if "--out" in args else [*args, "--out", str(tmp_path / "t")]
     one_line(run("simulate", *full), fragment)
@@ -83,6 +85,7 @@ def test_study_out_is_a_file(tmp_path):
     one_line(run("study", "fig7", "--grid", "3", "--out", str(tmp_path / "f")), "exists and is not a directory")
 
 
+@pytest.mark.slow
 def test_check_reads_non_utf8_outputs_without_a_traceback(tmp_path):
     out = tmp_path / "o"
     assert run("build", "--out", str(out)).returncode == 0

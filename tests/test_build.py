@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 import scipy.linalg as la
 
 from modelgen import ROOT
@@ -71,11 +72,13 @@ def test_provenance_in_header(tmp_path):
     assert not re.search(r"20\d\d-\d\d-\d\d|\d\d:\d\d:\d\d", header)
 
 
+@pytest.mark.slow
 def test_generated_dir_is_current():
     r = run("build", "--check")
     assert r.returncode == 0, r.stderr
 
 
+@pytest.mark.slow
 def test_check_detects_stale_and_writes_nothing(tmp_path):
     assert main(["build", "--out", str(tmp_path)]) == 0
     h = tmp_path / "minitaur.h"
@@ -88,6 +91,7 @@ def test_check_detects_stale_and_writes_nothing(tmp_path):
     assert r.returncode == 1 and not (tmp_path / "empty").exists()
 
 
+@pytest.mark.slow
 def test_byte_identical_across_hash_seeds(tmp_path):
     outs = []
     for seed in ("0", "1", "4242"):
@@ -101,6 +105,7 @@ def test_byte_identical_across_hash_seeds(tmp_path):
     assert outs[0] == outs[1] == outs[2]
 
 
+@pytest.mark.slow
 def test_builds_examples(tmp_path):
     r = run("build", "examples/acrobot.toml", "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr
@@ -136,6 +141,7 @@ def test_reduced_gains_report(tmp_path):
     assert rg["stable"] == bool(np.all(eig.real < 0))
 
 
+@pytest.mark.slow
 def test_kalman_filter_in_report_and_header(tmp_path):
     """A config with a Kalman filter: report.json carries its gain and separation eigenvalues
     (the estimator's and the controller's, both inside the unit circle); the header's controller

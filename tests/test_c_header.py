@@ -86,6 +86,7 @@ FLAG_SETS = [["-std=c99"], ["-std=gnu99"], ["-std=c99", "-ffp-contract=fast", "-
 @pytest.mark.parametrize("compiler", ["gcc", "clang"])
 @pytest.mark.parametrize("scalar", ["float", "double"])
 @pytest.mark.parametrize("name", list(STEP_CASES))
+@pytest.mark.slow
 def test_compiles_warning_free_and_self_test_passes(built, name, scalar, compiler, tmp_path):
     """Strict warnings under every stated flag set, and the self-test passes in each build
     (with FMA contraction on, too: -march=native has FMA here)."""
@@ -267,6 +268,7 @@ def measured(built, tmp_path_factory):
 
 @pytest.mark.parametrize("scalar", ["float", "double"])
 @pytest.mark.parametrize("name", list(CASES))
+@pytest.mark.slow
 def test_c_agrees_with_python_reference(measured, name, scalar):
     errs, unclamped = measured[name, scalar]
     assert unclamped >= 0.8, f"only {unclamped:.0%} of the LQR samples are unclamped"

@@ -138,6 +138,7 @@ def gyro_config_text(base_text):
 
 
 @pytest.mark.parametrize("path,kind", CASES, ids=[f"{p.split('/')[-1][:-5]}-{k}" for p, k in CASES])
+@pytest.mark.slow
 def test_linear_analysis_agrees_with_the_nonlinear_c_step(path, kind):
     """Stable by analysis converges from a small offset in the simulation of the C step (exact
     readings). The same config with the paper's reduced gains (capped derivative gains) is
@@ -222,6 +223,7 @@ def test_gyro_kind_from_equilibrium_with_perfect_sensors_stays():
     assert tr.outcome == "converged" and np.max(np.abs(tr.x[-1] - x_eq)) < 2e-3
 
 
+@pytest.mark.slow
 def test_schedule_setpoint_ramps_and_a_step_would_fall():
     """set_delta(0.14) from 0.20 at the release: at the schedule's default max_rate the robot walks
     down and stands at 0.14; the same request as a step (max_rate 1e3 m/s) falls (the issue

@@ -107,6 +107,7 @@ def test_lqg_estimate_error_matches_its_predicted_covariance(minitaur):
 
 
 @pytest.mark.parametrize("kind", ["differences", "gyro"])
+@pytest.mark.slow
 def test_rate_noise_formula_against_the_header_estimator(minitaur, kind):
     """design.estimator.rate_noise against the header's estimator (its Python reference, which
     the fault-contract tests hold to the C) fed 20000 ticks at rest: motor angles with the

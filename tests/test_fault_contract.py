@@ -128,6 +128,7 @@ def tiny(scalar):
     return float(np.finfo(np.float32 if scalar == "float" else np.float64).smallest_subnormal)
 
 
+@pytest.mark.slow
 def test_step_agrees_with_reference_unclamped_and_saturated(case):
     model, config, report, lib, d = case
     scalar = config.scalar
@@ -155,6 +156,7 @@ def test_step_agrees_with_reference_unclamped_and_saturated(case):
             assert unclamped / total < 0.2  # the saturated set is mostly saturated
 
 
+@pytest.mark.slow
 def test_step_bound_is_measured(tmp_path):
     """STEP_BOUND holds over 10^4 unclamped ticks of each model and is at most 10x the largest
     error measured."""

@@ -127,6 +127,7 @@ def test_resource_targets():
     assert 0 < r["stack_bytes"]["controller_step"] < 256
 
 
+@pytest.mark.slow
 def test_build_report_cli(tmp_path):
     r = subprocess.run([sys.executable, "-m", "modelgen.cli", "build", "--report", "--out",
                         str(tmp_path)], capture_output=True, text=True, cwd=ROOT)

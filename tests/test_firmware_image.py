@@ -146,6 +146,7 @@ def test_hse_failure_falls_back_to_64_mhz_at_the_same_rate(firmware):
     assert b["systick_reload"] + 1 == 64_000
 
 
+@pytest.mark.slow
 def test_1200_ticks_with_faults_match_the_host_reference(firmware):
     model, cfg, report, elf = firmware
     fw = Firmware(elf)

@@ -40,6 +40,7 @@ def _run(target, cwd, *args):
                           env=env)
 
 
+@pytest.mark.slow
 def test_installed_build_from_another_directory(installed, tmp_path):
     _, target = installed
     r = _run(target, tmp_path, "build")

@@ -1,5 +1,6 @@
 """Euler-Lagrange derivation against the paper and against textbook acrobot equations."""
 import numpy as np
+import pytest
 import sympy as sp
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -110,6 +111,7 @@ def _euler_lagrange_by_time_functions(model):
     return sp.Matrix(rows)
 
 
+@pytest.mark.slow
 def test_derivation_equals_time_function_euler_lagrange():
     from modelgen.symbolic.models import get
     x, y, theta = (sp.Symbol(s, real=True) for s in ("x", "y", "theta"))

@@ -22,6 +22,7 @@ from modelgen.symbolic.models import minitaur_legs as ml
 VALUES = builtin("minitaur_legs").parameters
 
 
+@pytest.mark.slow
 def test_verify_passes_every_check():
     r = subprocess.run([sys.executable, "-m", "modelgen.cli", "verify", "--model", "minitaur_legs"],
                        capture_output=True, text=True, cwd=ROOT)
@@ -105,6 +106,7 @@ def test_upright_force_is_the_virtual_work_of_the_link_weights():
     assert got > v["m"] * v["g"] + 1.0  # the links' weight is felt
 
 
+@pytest.mark.slow
 def test_plant_model_with_massless_links_is_the_massless_plant():
     """The massless design on minitaur_legs with m_u = m_l = 0 runs as on minitaur: spectral
     radius to 1e-9, a 2 s trajectory to 3e-11 (measured 2.9e-12 through the controller step, whose
@@ -137,6 +139,7 @@ def test_plant_parameters_are_checked():
         program(model, cfg, plant_model=models.get("acrobot"))
 
 
+@pytest.mark.slow
 def test_legmass_study(tmp_path):
     """The study's zero-mass case is the massless plant's radius (computed here on minitaur
     itself); the loss fraction sits between the last stable and the first unstable row; the

@@ -47,6 +47,7 @@ u_max = [{u!r}]
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(acrobot_configs())
+@pytest.mark.slow
 def test_accepted_configs_give_headers_that_compile_and_self_test(tmp_path_factory, text):
     try:
         cfg = load(ACROBOT, text, "prop.toml")
@@ -92,6 +93,7 @@ def test_refused_configs_are_one_line(key, value):
 
 
 @pytest.mark.parametrize("value", ["1e39", "3e38"])
+@pytest.mark.slow
 def test_float_overflow_is_refused(value, tmp_path):
     text = BASE.replace("u_max = [120.0, 14.0]", f"u_max = [{value}, 14.0]")
     (tmp_path / "c.toml").write_text(text)

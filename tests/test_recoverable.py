@@ -15,6 +15,7 @@ def problem():
     return RecoveryProblem(models.get("minitaur"), builtin("minitaur"))
 
 
+@pytest.mark.slow
 def test_recovery_found_and_every_constraint_holds(problem):
     """4 deg of pure pitch error (the LQR's basin is about 2 deg in its worst directions): a
     recovery exists; torques within the motor limit, normal force >= 0 and friction cone at the
@@ -39,6 +40,7 @@ def test_recovery_found_and_every_constraint_holds(problem):
     assert chk["handover_outcome"] == "converged"
 
 
+@pytest.mark.slow
 def test_the_friction_cone_binds_and_holds(problem):
     """6 deg at 45 deg: the recovery needs all the friction mu = 0.8 gives (a problem without the
     cone went beyond it): |GRF_x| / GRF_y reaches mu at some node (measured 0.79999991) and
@@ -53,6 +55,7 @@ def test_the_friction_cone_binds_and_holds(problem):
     assert np.all(g[:, 1] > 0) and ratio.max() <= mu * (1 + 1e-6) and ratio.max() >= mu * (1 - 1e-4)
 
 
+@pytest.mark.slow
 def test_no_recovery_beyond_what_the_motors_can_do(problem):
     """45 deg of pitch error is beyond the 3.5 N m hip motors (found limit about 11 deg); with
     motors 20x stronger the same start is recoverable: the torque limit is what binds."""

@@ -33,6 +33,7 @@ def c_forward_dynamics(model, cfg):
 
 
 @pytest.mark.parametrize("n_links", [4, 10])
+@pytest.mark.slow
 def test_generated_dynamics_match_casadi(n_links):
     """200 random states: |C - CasADi| <= PER_CONDITION_BOUND * cond(M) * max|ref| (double)."""
     model = models.get(f"cart_pendulum_{n_links}")
@@ -91,6 +92,7 @@ def test_numeric_equilibrium_check():
         numeric_linearization(tilted, cfg.parameters)
 
 
+@pytest.mark.slow
 def test_twelve_links_design_and_verify():
     """cart_pendulum_12 (13 coordinates): controllable, a stable discrete design, every
     generic check of `modelgen verify` passing."""

@@ -38,6 +38,7 @@ def sched(tmp_path_factory):
     return model, cfg, report, lib, design
 
 
+@pytest.mark.slow
 def test_each_entry_is_the_build_at_that_delta(sched):
     """The table's gains and operating point at delta = v are those of a plain build of the
     config with delta = v (no schedule)."""
@@ -167,6 +168,7 @@ def test_closed_loop_through_the_c_settles_between_grid_values(sched):
     assert abs(x[0] - 0.2) < 1e-4  # the nominal law stands at its own delta
 
 
+@pytest.mark.slow
 def test_unstable_or_invalid_schedule_refused(tmp_path):
     """One line, exit 2, nothing written: an interpolation that destabilises between grid values
     (I_b over three decades), the nominal outside the table, values out of the leg's reach, not

@@ -30,6 +30,7 @@ def _plant_everywhere(cache: Path, tmp: Path):
     return so
 
 
+@pytest.mark.slow
 def test_a_world_writable_cache_is_refused(tmp_path):
     cache = tmp_path / "cache"
     cache.mkdir()
@@ -39,6 +40,7 @@ def test_a_world_writable_cache_is_refused(tmp_path):
     assert not (tmp_path / "t.csv").exists()
 
 
+@pytest.mark.slow
 def test_a_cache_owned_by_another_user_is_refused(tmp_path):
     if os.getuid() != 0:
         pytest.skip("needs root to create a directory owned by another user")
@@ -66,6 +68,7 @@ def test_the_default_cache_is_private_and_per_user(tmp_path):
     assert d == tmp_path / "xdg" / "modelgen" and (d.stat().st_mode & 0o777) == 0o700
 
 
+@pytest.mark.slow
 def test_a_planted_library_is_not_loaded(tmp_path):
     """Replace every cached library with one whose constructor leaves a mark: the next
     simulate notices the content does not match its record, rebuilds, and the mark never
@@ -108,6 +111,7 @@ def test_hostile_text_stays_inside_the_comment(text):
     assert (len(s) - len(s.rstrip("\\"))) % 2 == 0  # no lone trailing backslash (a line continuation)
 
 
+@pytest.mark.slow
 def test_a_hostile_config_path_cannot_inject_c(tmp_path):
     """The config's path, pasted into the header's provenance comment, held `*/`, a newline and
     a #define that disabled the reach checks: now the header compiles with the text inert."""
@@ -129,6 +133,7 @@ def test_a_hostile_config_path_cannot_inject_c(tmp_path):
     assert subprocess.run([str(tmp_path / "p")]).returncode == 0
 
 
+@pytest.mark.slow
 def test_hostile_model_text_cannot_inject_c(tmp_path):
     """Model name, description, parameter units and descriptions: all inert in the header."""
     src = (ROOT / "examples" / "cartpole.py").read_text()
@@ -149,6 +154,7 @@ def test_hostile_model_text_cannot_inject_c(tmp_path):
 
 @pytest.mark.parametrize("prefix,why", [("_math", "not a C identifier"), ("class", "keyword"),
                                         ("a__b", "double underscore"), ("math", "standard header")])
+@pytest.mark.slow
 def test_reserved_prefixes_are_refused(prefix, why, tmp_path):
     text = (ROOT / "examples" / "minitaur.toml").read_text().replace('prefix = "minitaur"', f'prefix = "{prefix}"')
     (tmp_path / "c.toml").write_text(text)
@@ -171,6 +177,7 @@ main(["build", sys.argv[1], "--out", sys.argv[2]])
 """
 
 
+@pytest.mark.slow
 def test_a_build_killed_between_renames_is_detected_and_cleaned(tmp_path):
     out = tmp_path / "out"
     assert run("build", "--out", str(out)).returncode == 0
@@ -194,6 +201,7 @@ def test_a_build_killed_between_renames_is_detected_and_cleaned(tmp_path):
     assert run("build", str(cfg), "--check", "--out", str(out)).returncode == 0
 
 
+@pytest.mark.slow
 def test_concurrent_builds_into_one_directory_leave_a_consistent_set(tmp_path):
     """Two configs built into one directory at the same time, four rounds: the lock makes the
     set one build's, and the manifest matches every file."""

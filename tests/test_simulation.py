@@ -177,6 +177,7 @@ def test_parallel_executor_bit_for_bit(minitaur):
     np.testing.assert_array_equal(m1, m2)
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_bit_for_bit(minitaur):
     distributed = pytest.importorskip("distributed")
     model, cfg = minitaur

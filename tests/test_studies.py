@@ -25,6 +25,7 @@ def test_basin_radius_and_fraction():
     assert b.fraction() == pytest.approx(9 / 25)
 
 
+@pytest.mark.slow
 def test_table1_study_outputs(tmp_path):
     model, cfg = models.get("minitaur"), builtin("minitaur")
     res = run_study("table1", model, cfg, StudyOptions(grid=5, diagonal_max=12), tmp_path)
@@ -37,6 +38,7 @@ def test_table1_study_outputs(tmp_path):
     assert "Q = diag(" in md and "seed 2016" in md and "converged =" in md
 
 
+@pytest.mark.slow
 def test_cli_study_and_reproduce(tmp_path):
     r = run("study", "fig7", "--grid", "3", "--out", str(tmp_path / "s"), "--workers", "2")
     assert r.returncode == 0, r.stderr
@@ -147,6 +149,7 @@ def test_bisection_radius_agrees_with_a_fine_scan():
     assert r.radius_deg[j] < first_fail <= r.radius_deg[j] + RESOLUTION_DEG + 0.02
 
 
+@pytest.mark.slow
 def test_table1_results_respond_to_the_mass_error(tmp_path):
     """results.json per case: a study that ignored its parameter would give equal radii."""
     import json
@@ -163,6 +166,7 @@ def test_table1_results_respond_to_the_mass_error(tmp_path):
         assert c["radius_min_deg"] == min(c["radius_by_direction_deg"].values())
 
 
+@pytest.mark.slow
 def test_every_study_judges_its_claims(tmp_path):
     """Each study's results.json lists claims with a verdict and a reason; Table 1's 5 % claim
     ("nothing converges") is judged from our radius, not copied."""
