@@ -8,7 +8,7 @@ import numpy as np
 
 from modelgen.about import __version__
 from modelgen.codegen import model_hash
-from modelgen.design import lqr
+from modelgen.design import lqr, precise
 from modelgen.design.controller import ControllerDesign, loop_text
 from modelgen.design.estimator import MEASUREMENTS, noise_sensors, rate_noise
 from modelgen.design.gains import round_sig
@@ -60,8 +60,8 @@ def build_report(design: ControllerDesign, ops: dict) -> dict:
         cap = config.derivative_gain_cap
         Kc_cap = lqr.cap_derivative_gains(K_c, n, cap, config.derivative_cap_coordinates)
         Kd_cap = lqr.cap_derivative_gains(K_d, n, cap, config.derivative_cap_coordinates)
-        eig_c = np.linalg.eigvals(d.A - d.B @ Kc_cap)
-        eig_d = np.linalg.eigvals(d.Ad - d.Bd @ Kd_cap)
+        eig_c = precise.eigvals(d.A - precise.product(d.B, Kc_cap))
+        eig_d = precise.eigvals(d.Ad - precise.product(d.Bd, Kd_cap))
         report["reduced_gains"] = {
             "derivative_gain_cap": cap,
             "capped_rates": [model.coordinates[i].name + "_dot" for i in

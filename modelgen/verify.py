@@ -17,7 +17,6 @@ from modelgen.symbolic.linearization import check_equilibrium, linearize, linear
 from modelgen.symbolic.mechanics import derive, derive_implicit, is_zero
 from modelgen.symbolic.model import Model
 from modelgen.symbolic.models import lemma_acrobot, minitaur
-from modelgen.symbolic.models import minitaur_legs as ml
 from modelgen.symbolic.numerics import casadi_model
 from modelgen.symbolic.reduction import lemma_2_1
 
@@ -117,6 +116,7 @@ def kinematics_round_trip(model: Model, values: dict, samples: int = 2000, tol: 
 
 def massless_limit(model: Model):
     """minitaur_legs with m_u = m_l = 0 is the paper's model: M, h, Q and the equilibrium."""
+    ml = models.module("minitaur_legs")
     zero = {ml.m_u: 0, ml.m_l: 0}
     a, b = derive(model), derive(minitaur.MODEL)
     bad = [f"{name}[{i}]" for name, X, Y in (("M", a.M, b.M), ("h", a.h, b.h), ("Q", a.Q, b.Q))
@@ -131,6 +131,7 @@ def link_geometry(model: Model, values: dict, samples: int = 500, tol: float = 1
     """The links' positions follow the 5-bar's own kinematics (modelgen.symbolic.kinematics, eq. 3-4):
     from the motor angles, the knees are at L1 from the hip and L2 from the toe, and each link's
     middle is where the model puts its mass."""
+    ml = models.module("minitaur_legs")
     vals = {model.symbol(k): v for k, v in values.items()}
     coords = model.coordinates
     pos = sp.lambdify(coords, [model.explicit(sp.Matrix.hstack(*ml.upper, *ml.lower)).subs(vals)], "numpy")

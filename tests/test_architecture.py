@@ -22,6 +22,8 @@ MAX_LINES = 400
 # Function-level imports allowed, each for its reason (everything else imports at the top).
 DEFERRED = {
     "casadi": "its import costs ~0.3 s and most CLI commands never build a CasADi function",
+    "scipy": "scipy.optimize, .stats and .integrate cost 0.1-0.3 s each to import; only the certificate, the "
+             "design search's sampling and the recovery replay need them (scipy.linalg imports at the top)",
     "matplotlib": "figures only; ~0.5 s to import and a GUI backend to avoid until a study draws",
     "distributed": "optional (the dask extra): only `modelgen study --workers`",
     "dask": "optional (the dask extra)",

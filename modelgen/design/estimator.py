@@ -29,6 +29,7 @@ import numpy as np
 from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
 
 from modelgen.config import PITCH_FILTER_TAU
+from modelgen.design import precise
 from modelgen.design.gains import round_sig
 from modelgen.errors import InputError
 from modelgen.spec import paper_sensors
@@ -108,7 +109,7 @@ def process_noise(model, cfg, Ad, Bd, sigma_a) -> np.ndarray:
     dt = cfg.dt
     # a constant acceleration a over one period moves (q, q') by (a dt^2 / 2, a dt)
     G = np.vstack([np.eye(n) * dt**2 / 2, np.eye(n) * dt])
-    return G @ np.diag(sigma_a**2) @ G.T / dt
+    return precise.product(G, np.diag(sigma_a**2), G.T) / dt
 
 
 # the gyro's bias as a random walk (rad/s per sqrt(s)): our assumption, of the order of the
@@ -142,14 +143,14 @@ def kalman(model, cfg, design, sensors, gyro_noise_density: float | None, sigma_
         P = solve_discrete_are(Ad.T, C.T, W, V)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise InputError(f"{cfg.source}: Kalman filter design failed: {exc}") from None
-    S = C @ P @ C.T + V
-    L = np.linalg.solve(S.T, (P @ C.T).T).T
+    # refined so that the header and report.json do not depend on the host (design.precise)
+    P, _ = precise.refine_dare(Ad.T, C.T, W, V, np.zeros((len(Ad), len(C))), P)
+    L, P_post = precise.filter_gain(P, C, V)
     nx = Ad.shape[0]
-    P_post = (np.eye(nx) - L @ C) @ P
-    eig_e = np.linalg.eigvals((np.eye(nx) - L @ C) @ Ad)
+    eig_e = precise.eigvals(precise.product(np.eye(nx) - precise.product(L, C), Ad))
     K = np.asarray(design.K_discrete, float)
-    eig_c = np.linalg.eigvals(Ad[:nx0, :nx0] - Bd[:nx0] @ K)
-    return KalmanDesign(Ad, Bd, C, W, V, L, P, (P_post + P_post.T) / 2, eig_e, eig_c)
+    eig_c = precise.eigvals(Ad[:nx0, :nx0] - precise.product(Bd[:nx0], K))
+    return KalmanDesign(Ad, Bd, C, W, V, L, P, P_post, eig_e, eig_c)
 
 
 def _check_detectable(Ad, C, cfg):

@@ -27,6 +27,7 @@ from functools import lru_cache
 import numpy as np
 import sympy as sp
 
+from modelgen.design import precise
 from modelgen.symbolic.kinematics import FiveBarLeg
 
 
@@ -153,4 +154,4 @@ def loop_matrix(step, Ad, Bd, K=None, u_eq=None) -> np.ndarray:
 def check_loop(step, Ad, Bd, K=None, u_eq=None) -> LoopCheck:
     A = loop_matrix(step, Ad, Bd, K, u_eq)
     eig = np.linalg.eigvals(A)
-    return LoopCheck(step.estimator, float(np.max(np.abs(eig))), eig, A.shape[0])
+    return LoopCheck(step.estimator, precise.spectral_radius(A), eig, A.shape[0])

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as la
 
+from modelgen.design import precise
+
 
 class DesignError(ValueError):
     """An LQR problem that has no stabilizing solution (reported, never patched)."""
@@ -87,8 +89,8 @@ def lqr(A, B, Q, R, N=None):
     check_problem(A, B, Q, R)
     N = np.zeros((A.shape[0], B.shape[1])) if N is None else np.asarray(N, float)
     S = la.solve_continuous_are(A, B, Q, R, s=N)
-    K = np.linalg.solve(R, B.T @ S + N.T)
-    return K, S, np.linalg.eigvals(A - B @ K)
+    S, K = precise.refine_care(A, B, Q, R, N, S)  # the same bits on every host (design.precise)
+    return K, S, precise.eigvals(A - precise.product(B, K))
 
 
 def dlqr(A, B, Q, R, N=None):
@@ -97,14 +99,14 @@ def dlqr(A, B, Q, R, N=None):
     check_problem(A, B, Q, R, discrete=True)
     N = np.zeros((A.shape[0], B.shape[1])) if N is None else np.asarray(N, float)
     S = la.solve_discrete_are(A, B, Q, R, s=N)
-    K = np.linalg.solve(R + B.T @ S @ B, B.T @ S @ A + N.T)
-    return K, S, np.linalg.eigvals(A - B @ K)
+    S, K = precise.refine_dare(A, B, Q, R, N, S)
+    return K, S, precise.eigvals(A - precise.product(B, K))
 
 
 def c2d(A, B, dt):
     """Exact zero-order-hold discretization."""
     n, k = B.shape
-    E = la.expm(np.block([[A, B], [np.zeros((k, n + k))]]) * dt)
+    E = precise.expm(np.block([[A, B], [np.zeros((k, n + k))]]) * dt)
     return E[:n, :n], E[:n, n:]
 
 
@@ -118,9 +120,9 @@ def c2d_lqr(A, B, Q, R, dt):
     F = np.block([[A, B], [np.zeros((k, n + k))]])
     W = la.block_diag(Q, R)
     m = n + k
-    E = la.expm(np.block([[-F.T, W], [np.zeros((m, m)), F]]) * dt)
+    E = precise.expm(np.block([[-F.T, W], [np.zeros((m, m)), F]]) * dt)
     Phi = E[m:, m:]
-    Wd = Phi.T @ E[:m, m:]
+    Wd = precise.product(Phi.T, E[:m, m:])
     Wd = (Wd + Wd.T) / 2
     return Phi[:n, :n], Phi[:n, n:], Wd[:n, :n], Wd[n:, n:], Wd[:n, n:]
 

@@ -6,7 +6,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import solve_discrete_lyapunov
-from scipy.optimize import fsolve
 
 from modelgen.design import lqr
 from modelgen.errors import InputError
@@ -31,6 +30,8 @@ class Certificate:
 def certificate(model, design, true: dict) -> Certificate:
     """``model``: the plant (its parameters ``true``); ``design``: the controller's
     (design.controller.ControllerDesign): its gains as the header holds them."""
+    from scipy.optimize import fsolve  # 0.2 s to import; a build never needs it
+
     cfg, K, x_eq, u_eq = design.config, design.gains, design.x_eq, design.u_eq
     n, nx = len(model.coordinates), len(x_eq)
     cm = casadi_model(model)

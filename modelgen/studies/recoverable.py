@@ -31,7 +31,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import sympy as sp
-from scipy.integrate import solve_ivp
 
 from modelgen.design.controller import design_controller
 from modelgen.errors import InputError
@@ -289,6 +288,7 @@ def check_recovery(problem: RecoveryProblem, rec: Recovery, rtol: float = 1e-10)
     sensors) started where the recovery ends: it must converge. (3) The whole input replayed
     open loop from the start: on this open-loop unstable plant the replay leaves the plan
     (reported, with its end error; a plan is followed only under feedback)."""
+    from scipy.integrate import solve_ivp  # 0.1 s to import; only this replay integrates adaptively
 
     f, grf = problem.f, problem.grf
     dt = problem.horizon / problem.intervals

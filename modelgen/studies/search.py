@@ -16,7 +16,6 @@ import re
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import qmc
 
 from modelgen.config import Estimator
 from modelgen.errors import InputError, LQRRefusedError, UnstableLoopError
@@ -102,6 +101,8 @@ def candidates(cfg, n: int, seed: int, kalman: bool = False):
     if n <= 1:
         return out[:n]
     m = int(np.ceil(np.log2(n - 1))) if n > 2 else 0
+    from scipy.stats import qmc  # 0.3 s to import; only the search samples
+
     pts = qmc.Sobol(len(dims), scramble=True, seed=seed).random_base2(m)[: n - 1]
     for p in pts:
         f = {}

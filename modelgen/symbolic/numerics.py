@@ -8,34 +8,38 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
-import casadi as ca
 import sympy as sp
 
 from modelgen.symbolic.mechanics import EquationsOfMotion, derive
 from modelgen.symbolic.model import Model
 
-_CASADI_FUNCS = {
-    "sin": ca.sin, "cos": ca.cos, "tan": ca.tan, "asin": ca.asin, "acos": ca.acos, "atan": ca.atan,
-    "atan2": ca.atan2, "exp": ca.exp, "log": ca.log, "sqrt": ca.sqrt, "Abs": ca.fabs,
-    "sinh": ca.sinh, "cosh": ca.cosh, "tanh": ca.tanh, "pi": ca.pi,
-}
+# CasADi is imported where it is used: ~0.3 s, and a build or a verify without CasADi
+# functions never pays it
+
+@lru_cache(maxsize=None)
+def _casadi_funcs() -> dict:
+    import casadi as ca
+    return {"sin": ca.sin, "cos": ca.cos, "tan": ca.tan, "asin": ca.asin, "acos": ca.acos, "atan": ca.atan,
+            "atan2": ca.atan2, "exp": ca.exp, "log": ca.log, "sqrt": ca.sqrt, "Abs": ca.fabs,
+            "sinh": ca.sinh, "cosh": ca.cosh, "tanh": ca.tanh, "pi": ca.pi}
 
 
 def to_casadi(exprs, symbols, sx_symbols):
     """Translate sympy expressions into CasADi expressions of ``sx_symbols``."""
-    f = sp.lambdify(symbols, list(exprs), modules=[_CASADI_FUNCS], cse=True)
+    f = sp.lambdify(symbols, list(exprs), modules=[_casadi_funcs()], cse=True)
     return f(*sx_symbols)
 
 
 @dataclass(frozen=True)
 class CasadiModel:
     model: Model
-    forward_dynamics: ca.Function  # (x, u, p) -> x'
-    energy: ca.Function            # (x, p) -> T + U
+    forward_dynamics: object  # casadi.Function (x, u, p) -> x'
+    energy: object            # casadi.Function (x, p) -> T + U
     parameter_names: tuple[str, ...]
 
     def jacobians(self, x_eq, u_eq, p):
         """A = df/dx, B = df/du by CasADi's AD at (x_eq, u_eq)."""
+        import casadi as ca
         x = ca.SX.sym("x", len(self.model.states))
         u = ca.SX.sym("u", len(self.model.inputs))
         pp = ca.SX.sym("p", len(self.parameter_names))
@@ -47,6 +51,7 @@ class CasadiModel:
 
 @lru_cache(maxsize=None)
 def casadi_model(model: Model) -> CasadiModel:
+    import casadi as ca
     eom: EquationsOfMotion = derive(model)
     n, k, npar = len(model.coordinates), len(model.inputs), len(model.parameters)
     x = ca.SX.sym("x", 2 * n)

@@ -30,6 +30,14 @@ def get(name: str) -> Model:
     return importlib.import_module(f"modelgen.symbolic.models.{name}").MODEL
 
 
+def module(name: str):
+    """The module of a built-in model (its named symbols beside MODEL), loaded on first use as
+    get() loads it: minitaur_legs works out its 5-bar at import (0.2 s)."""
+    if name not in BUILTIN:
+        raise InputError(f"unknown model {name!r} (built-in models: {', '.join(BUILTIN)})")
+    return importlib.import_module(f"modelgen.symbolic.models.{name}")
+
+
 def load_file(path: str | Path) -> Model:
     """A user model: a Python file defining ``MODEL = Model(...)``."""
     path = Path(path)
