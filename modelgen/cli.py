@@ -5,6 +5,7 @@ import argparse
 import contextlib
 import dataclasses
 import json
+import os
 import math
 import sys
 import tempfile
@@ -83,7 +84,7 @@ def _parser() -> argparse.ArgumentParser:
     s_.add_argument("--plant", action="append", default=[], metavar="NAME=VALUE",
                     help="a true plant parameter differing from the config (e.g. I_b=0.156); repeatable")
     s_.add_argument("--reduced-gains", action="store_true", help="cap the derivative gains (lqr.derivative_gain_cap)")
-    s_.add_argument("--out", default="simulation", help="output path stem: writes STEM.png and STEM.csv")
+    s_.add_argument("--out", default="simulation", help="output path stem: writes STEM.png and STEM.csv (default ./simulation.png and ./simulation.csv in the current directory)")
 
     st = sub.add_parser("study", help="run one of the paper's robustness studies")
     st.add_argument("name", help="table1, table2, fig2, gains, fig7, sensors, legmass, recoverable or designs")
@@ -105,6 +106,9 @@ def _seed(text: str) -> int:
     if not 0 <= v < 2**63:
         raise argparse.ArgumentTypeError(f"{v} is outside [0, 2^63)")
     return v
+
+
+MAX_WORKERS_PER_CORE = 4   # more processes than this only queue: each study task is CPU-bound
 
 
 def _out_path(text: str, what: str):
@@ -206,7 +210,8 @@ def cmd_derive(args) -> int:
 
 
 def cmd_build(args) -> int:
-    return run_build(args.config, args.model_file, args.out, args.check, args.report)
+    out = None if args.out is None else _out_path(args.out, "directory")
+    return run_build(args.config, args.model_file, out, args.check, args.report)
 
 
 def _settings(args, config):
@@ -301,6 +306,9 @@ def _executor(args):
         return contextlib.closing(client), client.get_executor()
     if args.workers is not None and args.workers < 1:
         raise InputError(f"--workers must be at least 1, got {args.workers}")
+    most = MAX_WORKERS_PER_CORE * (os.cpu_count() or 1)
+    if args.workers is not None and args.workers > most:
+        raise InputError(f"--workers {args.workers}: at most {most} ({MAX_WORKERS_PER_CORE} per core of this machine)")
     ex = ProcessPoolExecutor(max_workers=args.workers)
     return ex, ex
 
@@ -366,6 +374,9 @@ def main(argv=None) -> int:
         return 2
     except SystemExit:
         raise
+    except BrokenPipeError:  # output piped into head & co.: end quietly (and let the exit flush go nowhere)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except Exception as exc:  # a bug of ours: one line, the full traceback in a log, exit 3
         fd, log = tempfile.mkstemp(prefix="modelgen-crash-", suffix=".log")
         with open(fd, "w") as fh:
@@ -373,8 +384,6 @@ def main(argv=None) -> int:
         print(f"modelgen: internal error: {type(exc).__name__}: {str(exc).splitlines()[0][:200] if str(exc) else ''} "
               f"(full traceback: {log}; please report it)", file=sys.stderr)
         return 3
-    except BrokenPipeError:  # output piped into head & co.
-        return 0
     except KeyboardInterrupt:
         print("modelgen: interrupted", file=sys.stderr)
         return 130

@@ -104,3 +104,13 @@ def test_an_internal_error_is_one_line_with_a_log_and_exit_3(tmp_path):
     log = r.stderr.split("full traceback: ")[1].split(";")[0]
     assert "Traceback" in open(log).read()
     os.unlink(log)
+
+
+def test_a_closed_pipe_ends_quietly():
+    """`modelgen derive | true` (the reader gone before the first write): exit 0, nothing on
+    stderr (it was `internal error: BrokenPipeError`)."""
+    p = subprocess.Popen([sys.executable, "-m", "modelgen.cli", "derive", "--model", "minitaur"], cwd=ROOT,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=120) == 0 and err == "", err

@@ -120,3 +120,19 @@ def test_family_names_out_of_range_are_unknown(name, tmp_path):
     r = subprocess.run([sys.executable, "-m", "modelgen.cli", "build", "--model", name, "--out", str(tmp_path / "o")],
                        capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 2 and f"unknown model '{name}'" in r.stderr and "N = 1 ... 20" in r.stderr
+
+
+@pytest.mark.slow
+def test_an_unsolvable_riccati_is_one_line_not_an_internal_error(tmp_path):
+    """The 12-link cart pendulum with R 1e3 times the built-in's (u_max 20 -> 0.632 N): scipy's
+    Schur method fails balanced ("Failed to find a finite solution") and returns a
+    non-stabilizing S unbalanced; the build refuses in one line naming what to change, exit 2
+    (it was `internal error: LinAlgError`)."""
+    from cli_runner import run_cli
+    from modelgen.config import builtin
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(builtin("cart_pendulum_12").text.replace("u_max = [20.0]", "u_max = [0.632455532]"))
+    r = run_cli("build", str(cfg), "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and r.stdout == "", (r.returncode, r.stderr)
+    assert len(r.stderr.strip().splitlines()) == 1 and "rescale Q and R" in r.stderr, r.stderr
+    assert not (tmp_path / "o").exists()

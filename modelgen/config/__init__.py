@@ -81,6 +81,9 @@ def load_data(model: Model, data: dict, where: str, text: str) -> Config:
     why = identifier_problem(prefix)
     if why:
         raise InputError(f"{where}: 'firmware.prefix' {quoted(prefix)} {why}")
+    if prefix == "mg" or prefix.startswith("mg_"):
+        raise InputError(f"{where}: 'firmware.prefix' {quoted(prefix)} is reserved: the simulator's own C names "
+                         "begin with mg_ (its plant header is mg_plant)")
     if len(prefix) > 40:
         raise InputError(f"{where}: 'firmware.prefix' is {len(prefix)} characters (at most 40)")
     u_min = vector(fw["u_min"], k, where, "firmware.u_min")

@@ -140,8 +140,14 @@ def state_value(model: Model, name: str, value, where: str) -> float:
         m = re.fullmatch(r"\s*([-+0-9.eE]+)\s*(deg|deg/s)\s*", value)
         want = "deg" if i < n else "deg/s"
         if not m or m.group(2) != want or unit != "rad":
-            raise InputError(f"{where}: {name} = {value!r}: give a number in SI units"
-                             + (f" or a string like \"5 {want}\"" if unit == "rad" else f" ({unit or 'SI'})"))
+            if unit == "rad":
+                hint = f" or a string like \"5 {want}\""
+            elif unit:
+                hint = f" ({unit})"
+            else:  # the fix is in the model file
+                hint = (f"; model {model.name} declares no unit for {model.coordinates[i % n].name}: give its "
+                        "coordinate_units ('rad' for an angle) to write degrees")
+            raise InputError(f"{where}: {name} = {value!r}: give a number in SI units{hint}")
         try:
             return math.radians(number(float(m.group(1)), where, name))
         except ValueError:

@@ -88,9 +88,27 @@ def lqr(A, B, Q, R, N=None):
     A, B, Q, R = (np.atleast_2d(np.asarray(M, float)) for M in (A, B, Q, R))
     check_problem(A, B, Q, R)
     N = np.zeros((A.shape[0], B.shape[1])) if N is None else np.asarray(N, float)
-    S = la.solve_continuous_are(A, B, Q, R, s=N)
+    S = _care(A, B, Q, R, N)
     S, K = precise.refine_care(A, B, Q, R, N, S)  # the same bits on every host (design.precise)
     return K, S, precise.eigvals(A - precise.product(B, K))
+
+
+def _care(A, B, Q, R, N):
+    """The CARE's stabilizing solution: scipy's Schur method, balanced and then not, each answer
+    accepted only if its closed loop is stable. It fails on some solvable problems (a 12-link cart
+    pendulum with R scaled by 1e3: "Failed to find a finite solution" balanced, a non-stabilizing
+    S unbalanced); that is refused in one line, with what to change, never an internal error."""
+    for balanced in (True, False):
+        try:
+            S = la.solve_continuous_are(A, B, Q, R, s=N, balanced=balanced)
+        except (np.linalg.LinAlgError, ValueError):
+            continue
+        K = np.linalg.solve(R, B.T @ S + N.T)
+        if np.all(np.isfinite(S)) and np.all(np.linalg.eigvals(A - B @ K).real < 0):
+            return S
+    raise DesignError("the continuous Riccati equation has no numerically stabilizing solution by the Schur "
+                      "method (ill-conditioned weights): rescale Q and R (e.g. Bryson's rule on the states' "
+                      "ranges) so that their entries span fewer orders of magnitude")
 
 
 def dlqr(A, B, Q, R, N=None):

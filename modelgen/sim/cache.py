@@ -59,7 +59,9 @@ def cache_dir() -> Path:
     if env:
         d = Path(env)
     else:
-        base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+        xdg = os.environ.get("XDG_CACHE_HOME", "")
+        # the XDG spec: a relative path is invalid and ignored
+        base = xdg if xdg and os.path.isabs(xdg) else str(Path.home() / ".cache")
         d = Path(base) / "modelgen"
     try:
         d.mkdir(mode=0o700, parents=True, exist_ok=True)
