@@ -118,8 +118,12 @@ def _out_path(text: str, what: str):
     if not text or not text.strip():
         raise InputError(f"--out: an empty path ({what})")
     p = Path(text)
+    try:
+        is_dir = p.is_dir()
+    except OSError as exc:  # a name too long for the file system
+        raise InputError(f"--out {text[:80]}: unusable output path: {exc.strerror or exc}") from None
     if what == "file stem":
-        if p.is_dir():
+        if is_dir:
             raise InputError(f"--out {text}: is a directory; give a path stem such as {text.rstrip('/')}/run")
         check_out_dir(p.parent)  # the stem's directory: a directory, writable (created if missing)
     else:

@@ -13,11 +13,33 @@ from modelgen.errors import InputError
 
 
 def check_out_dir(out: Path) -> None:
+    """An output directory that exists, or can be made: checked before anything is computed or
+    written (a directory created to probe a missing one is removed again)."""
+    try:
+        _check_out_dir(Path(out))
+    except OSError as exc:  # a name too long for the file system, a component that is a file, ...
+        raise InputError(f"{str(out)[:80]}: unusable output path: {exc.strerror or exc}") from None
+
+
+def _check_out_dir(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: output path exists and is not a directory")
     probe = out if out.exists() else next((p for p in out.parents if p.exists()), Path("."))
+    if not probe.is_dir():
+        raise InputError(f"{out}: {probe} is not a directory")
     if not os.access(probe, os.W_OK | os.X_OK):
         raise InputError(f"{out}: output directory is not writable")
+    if not out.exists():
+        first = out.parents[len(out.relative_to(probe).parts) - 2] if len(out.relative_to(probe).parts) > 1 else out
+        try:
+            for part in out.relative_to(probe).parts:  # each name within the file system's limit
+                if len(os.fsencode(part)) > os.pathconf(probe, "PC_NAME_MAX"):
+                    raise InputError(f"{out}: the name {part[:40]}... is longer than this file system allows "
+                                     f"({os.pathconf(probe, 'PC_NAME_MAX')} bytes)")
+            first.mkdir()
+            first.rmdir()
+        except OSError as exc:
+            raise InputError(f"{out}: cannot create the output directory: {exc.strerror or exc}") from None
 
 
 MANIFEST = "modelgen-manifest.json"   # written last: the set of files a build wrote, with their sha256
@@ -56,18 +78,23 @@ def write_atomically(out: Path, files: dict) -> list[str]:
             strays = sorted(p.name for p in out.glob(TMP_PREFIX + "*"))
             for name in strays:
                 (out / name).unlink(missing_ok=True)
+            for name in [*files, MANIFEST]:  # every target checked before the first rename
+                if (out / name).is_dir() or ((out / name).exists() and not (out / name).is_file()):
+                    raise InputError(f"{out / name}: exists and is not a regular file; nothing was written")
             for name, text in [*files.items(), (MANIFEST, manifest_text(files))]:
                 fd, tmp = tempfile.mkstemp(prefix=TMP_PREFIX, dir=out)
+                temps.append((tmp, out / name))  # cleaned up whether or not its write finishes
                 with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
                     fh.write(text)
-                temps.append((tmp, out / name))
             for tmp, final in temps:  # the manifest is the last
                 os.chmod(tmp, 0o644)
                 os.replace(tmp, final)
         return strays
-    except OSError as exc:
+    except (OSError, InputError) as exc:
         for tmp, _ in temps:
             Path(tmp).unlink(missing_ok=True)
+        if isinstance(exc, InputError):
+            raise
         raise InputError(f"{out}: cannot write output: {exc.strerror or exc}") from None
 
 

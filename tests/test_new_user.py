@@ -78,3 +78,49 @@ def test_a_relative_xdg_cache_home_is_ignored(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert cache.cache_dir() == tmp_path / ".cache" / "modelgen"
     assert not (tmp_path / "relative").exists()
+
+
+@pytest.mark.parametrize("cmd", [["build"], ["simulate"], ["study", "table1", "--grid", "3"]])
+def test_unusable_output_paths_are_one_line(cmd, tmp_path):
+    """--out under /proc, with a component that is a file, or with a name longer than the file
+    system allows: one line, exit 2 (they were internal errors for simulate and study)."""
+    (tmp_path / "f").write_text("a file\n")
+    for out in ("/proc/x/y", str(tmp_path / "f" / "x"), str(tmp_path / ("a" * 300) / "x")):
+        r = run_cli(*cmd, "--out", out, cwd=tmp_path)
+        assert r.returncode == 2 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, \
+            (out, r.stderr)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f"]
+
+
+def test_a_tiny_plant_constant_is_refused():
+    """--plant I_b=1e-300 made the plant header's constants infinite (an internal error)."""
+    one_line(run_cli("simulate", "--plant", "I_b=1e-300"), "plant parameter I_b = 1e-300", "[1e-100, 1e+100]")
+
+
+def test_a_target_that_is_a_directory_stops_the_build_before_any_rename(tmp_path):
+    """With OUT/report.json a directory the build replaced minitaur.h before failing; now every
+    target is checked first and nothing changes."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "minitaur.h").write_text("previous header\n")
+    (out / "report.json").mkdir()
+    one_line(run_cli("build", "--out", str(out)), "report.json: exists and is not a regular file")
+    assert (out / "minitaur.h").read_text() == "previous header\n"
+    assert sorted(p.name for p in out.iterdir()) == [".modelgen.lock", "minitaur.h", "report.json"]
+
+
+def test_a_write_cut_short_leaves_no_temporary(tmp_path):
+    """Under `ulimit -f` (RLIMIT_FSIZE 8 KiB: the header is larger) a write fails with EFBIG: one
+    line, exit 2, and no .modelgen-tmp-* left (the temporary whose write failed is removed too)."""
+    import resource
+    import subprocess
+    import sys
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (8192, 8192))
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "modelgen.cli", "build", "--out", str(out)], cwd=ROOT,
+                       capture_output=True, text=True, preexec_fn=limit)
+    assert r.returncode == 2 and "cannot write output" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert [p.name for p in out.iterdir() if p.name.startswith(".modelgen-tmp-")] == []
+    assert not (out / "minitaur.h").exists()

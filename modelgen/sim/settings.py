@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from modelgen.config import Estimator
+from modelgen.config import NUMBER_RANGE, Estimator
 from modelgen.errors import InputError
 from modelgen.spec import Sensors
 
@@ -149,6 +149,9 @@ def plant_values(model, plant, nominal: dict, overrides: dict | None) -> dict:
         v = merged.get(p.name)
         if v is not None and not np.isfinite(v):
             raise InputError(f"plant parameter {p.name} = {v!r} is not finite")
+        if v is not None and v != 0 and not NUMBER_RANGE[0] <= abs(v) <= NUMBER_RANGE[1]:
+            raise InputError(f"plant parameter {p.name} = {v:g}: |value| must be 0 or in [{NUMBER_RANGE[0]:g}, "
+                             f"{NUMBER_RANGE[1]:g}] (beyond, the plant header's constants overflow double)")
         if v is not None and p.symbol.is_positive and not v > 0:
             raise InputError(f"plant parameter {p.name} = {v:g} is not physical: {p.description} must be positive")
         if v is not None and p.symbol.is_nonnegative and not v >= 0:
