@@ -120,7 +120,7 @@ def _build(coretype: str, config: Path | None, out: Path):
     args = [sys.executable, "-m", "modelgen.cli", "build", *([str(config)] if config else []), "--out", str(out)]
     r = subprocess.run(args, capture_output=True, text=True, env=env, cwd=ROOT)
     assert r.returncode == 0, r.stderr
-    return {p.name: p.read_bytes() for p in sorted(out.iterdir())}
+    return {p.name: p.read_bytes() for p in sorted(out.iterdir()) if p.name != ".modelgen.lock"}
 
 
 @pytest.mark.slow
@@ -142,4 +142,5 @@ def test_the_build_is_the_same_under_every_openblas_kernel(tmp_path):
         for k in kernels[1:]:
             assert builds[k] == first, (k, config, [f for f in first if builds[k].get(f) != first[f]])
         if config is None:
-            assert first == {p.name: p.read_bytes() for p in sorted((ROOT / "generated").iterdir())}
+            assert first == {p.name: p.read_bytes() for p in sorted((ROOT / "generated").iterdir())
+                             if p.name != ".modelgen.lock"}

@@ -18,6 +18,7 @@ give four different K), and a generated file printing 12 digits would follow the
 from __future__ import annotations
 
 import math
+import warnings
 
 import mpmath
 import numpy as np
@@ -91,7 +92,9 @@ def refine_care(A, B, Q, R, N, S) -> tuple[np.ndarray, np.ndarray]:
             k = r_inv * (b.T * s + nn.T)
             res = a.T * s + s * a - (s * b + nn) * k + q
             acl = _float(a - b * k)
-            x = la.solve_continuous_lyapunov(acl.T, -_float(res))
+            with warnings.catch_warnings():  # an ill-conditioned correction only converges slower
+                warnings.simplefilter("ignore", la.LinAlgWarning)
+                x = la.solve_continuous_lyapunov(acl.T, -_float(res))
             x = (x + x.T) / 2
             s = s + _mp(x)
             if np.max(np.abs(x)) <= 1e-34 * max(1.0, float(mpmath.mnorm(s, 1))):
@@ -111,7 +114,9 @@ def refine_dare(A, B, Q, R, N, S) -> tuple[np.ndarray, np.ndarray]:
             k = (r + b.T * s * b) ** -1 * (b.T * s * a + nn.T)
             res = a.T * s * a - (a.T * s * b + nn) * k + q - s
             acl = _float(a - b * k)
-            x = la.solve_discrete_lyapunov(acl.T, _float(res))
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", la.LinAlgWarning)
+                x = la.solve_discrete_lyapunov(acl.T, _float(res))
             x = (x + x.T) / 2
             s = s + _mp(x)
             if np.max(np.abs(x)) <= 1e-34 * max(1.0, float(mpmath.mnorm(s, 1))):
