@@ -124,3 +124,19 @@ def test_a_write_cut_short_leaves_no_temporary(tmp_path):
     assert r.returncode == 2 and "cannot write output" in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert [p.name for p in out.iterdir() if p.name.startswith(".modelgen-tmp-")] == []
     assert not (out / "minitaur.h").exists()
+
+
+@pytest.mark.parametrize("args,fragment", [(["--phi0", "1e308"], "outside the supported magnitudes"),
+                                           (["--phi0", "400"], "more than a full turn"),
+                                           (["--x0", "gamma=-361deg"], "more than a full turn")])
+def test_absurd_initial_angles_are_refused(args, fragment, tmp_path):
+    """--phi0 1e308 was accepted ("fell at t = 0")."""
+    one_line(run_cli("simulate", *args, "--out", str(tmp_path / "s")), fragment)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_schedule_values_must_stay_distinct_in_float(tmp_path):
+    """0.2 and 0.2 + 1 ulp (double) gave a float table {0.2f, 0.2f, ...}."""
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(BASE + '\n[schedule]\nparameter = "delta"\nvalues = [0.17, 0.2, 0.20000000000000004]\n')
+    one_line(run_cli("build", str(cfg), "--out", str(tmp_path / "o")), "are not distinct in the float header")

@@ -113,6 +113,11 @@ def load_data(model: Model, data: dict, where: str, text: str) -> Config:
     simulation = read_simulation(data.get("simulation", {}), model, lqr, Q, where)
     estimator = read_estimator(data.get("estimator", {}), model, where, encoder)
     schedule = read_schedule(data["schedule"], model, params, estimator, where) if "schedule" in data else None
+    if schedule is not None:  # the table's values stay distinct in the header's scalar
+        held = np.array(schedule.values, dtype=np.float32 if fw["scalar"] == "float" else np.float64)
+        if not np.all(np.diff(held) > 0):
+            raise InputError(f"{where}: 'schedule.values' are not distinct in the {fw['scalar']} header "
+                             f"(as {fw['scalar']}: {', '.join(f'{float(v):.9g}' for v in held)}); space them further")
     if fw["scalar"] == "float":
         big = [(f"firmware.u_min[{i}]", v) for i, v in enumerate(u_min)] + \
               [(f"firmware.u_max[{i}]", v) for i, v in enumerate(u_max)] + \

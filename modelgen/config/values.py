@@ -149,7 +149,12 @@ def state_value(model: Model, name: str, value, where: str) -> float:
                         "coordinate_units ('rad' for an angle) to write degrees")
             raise InputError(f"{where}: {name} = {value!r}: give a number in SI units{hint}")
         try:
-            return math.radians(number(float(m.group(1)), where, name))
+            v = math.radians(number(float(m.group(1)), where, name))
         except ValueError:
             raise InputError(f"{where}: {name} = {value!r} is not a number of degrees") from None
-    return number(value, where, name)
+    else:
+        v = number(value, where, name)
+    if unit == "rad" and i < n and abs(v) > 2 * math.pi:
+        raise InputError(f"{where}: {name} = {value!r} is more than a full turn from the equilibrium "
+                         "(|offset| <= 360 deg)")
+    return v

@@ -192,7 +192,7 @@ def initial_state(model, config, offsets: dict | None = None, aliases: dict | No
             raise InputError(f"--{flag} must be finite, got {value!r}")
         if name in given:
             raise InputError(f"--{flag} and --x0 {name}=... both set {name}")
-        given[name] = math.radians(value) if unit == "deg" else value
+        given[name] = state_value(model, name, f"{value!r} deg" if unit == "deg" else value, f"--{flag}")
     for name, v in given.items():
         offset[states.index(name)] = v
     x0 = x_eq + offset
