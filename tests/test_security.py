@@ -220,3 +220,16 @@ def test_concurrent_builds_into_one_directory_leave_a_consistent_set(tmp_path):
         manifest = json.loads((out / MANIFEST).read_text())["files"]
         assert all(hashlib.sha256((out / n).read_bytes()).hexdigest() == h for n, h in manifest.items())
         assert not list(out.glob(".modelgen-tmp-*"))
+
+
+def test_a_truncated_library_with_a_matching_record_is_rebuilt(tmp_path, monkeypatch):
+    """A cached library cut short (a full disk) whose record was written for the cut bytes: the
+    loader refuses it, and it is rebuilt and loaded (it was an internal error)."""
+    from modelgen.sim import cache
+    monkeypatch.setenv("MODELGEN_CACHE", str(tmp_path / "c"))
+    src = {"sim.c": "int mg_y(void);\nint mg_y(void) { return 7; }\n"}
+    lib = cache.compile_sources(src)
+    lib.write_bytes(lib.read_bytes()[:100])
+    import hashlib
+    lib.with_suffix(".sha256").write_text(hashlib.sha256(lib.read_bytes()).hexdigest() + "\n")
+    assert cache.load_library(src).mg_y() == 7

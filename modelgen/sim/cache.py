@@ -124,5 +124,13 @@ def compile_sources(sources: dict) -> Path:
 
 def load_library(sources: dict):
     """ctypes handle of the compiled sources (compile_sources verified its content against the
-    key's record; the cache is private to this user, so no one else can swap it after)."""
-    return ctypes.CDLL(str(compile_sources(sources)))
+    key's record; the cache is private to this user, so no one else can swap it after). A
+    library the loader refuses (truncated by a full disk, its record written after it) is
+    removed and built again, once."""
+    lib = compile_sources(sources)
+    try:
+        return ctypes.CDLL(str(lib))
+    except OSError:
+        lib.unlink(missing_ok=True)
+        lib.with_suffix(".sha256").unlink(missing_ok=True)
+        return ctypes.CDLL(str(compile_sources(sources)))
