@@ -21,7 +21,7 @@ cfg = mg.load_config(model, {
 
 eom = mg.derive(model)
 print("M =", eom.M.tolist())
-A, B, x_eq, u_eq = mg.linearize(model).numeric(cfg.parameters)
+A, B, x_eq, u_eq = mg.linearize_numeric(model, cfg.parameters)
 K, S, E = lqr(A, B, cfg.Q, cfg.R)
 print("continuous LQR gain K =", np.round(K, 4).tolist())
 print("closed-loop eigenvalues:", np.round(np.sort_complex(E), 3).tolist())

@@ -7,7 +7,7 @@ from modelgen.about import EXAMPLES, ROOT, TEMPLATES, __version__, in_checkout, 
 
 # API names never shadow a submodule (build, verify, sim, ... are modules)
 _API = ("InputError", "Model", "build_files", "checks", "derive", "header", "initial_state", "linearize",
-        "load_config", "load_model", "simulate", "write")
+        "linearize_numeric", "load_config", "load_model", "simulate", "write")
 __all__ = list(_API) + ["__version__"]
 
 

@@ -5,6 +5,7 @@
     cfg = mg.load_config(model)                       # its built-in config, a TOML path/text, or a dict
     eom = mg.derive(model)                            # M(q) q'' + h = Q(q, u)
     lin = mg.linearize(model)                         # symbolic A, B at the declared equilibrium
+    A, B, x_eq, u_eq = mg.linearize_numeric(model, cfg.parameters)   # floats, as a build makes them
     K, S, E = mg.lqr.lqr(A, B, Q, R)                  # MATLAB's convention (module modelgen.design.lqr)
     files, report = mg.build_files(model, cfg)        # {filename: text} of a build, and report.json's dict
     tr = mg.simulate(model, cfg, x0={"gamma": "3 deg"})   # the generated C in the loop
@@ -27,6 +28,7 @@ from modelgen.output import write_atomically
 from modelgen.sim import initial_state as _initial
 from modelgen.symbolic import models
 from modelgen.symbolic.linearization import linearize as _linearize
+from modelgen.symbolic.linearization import linearize_numeric as _linearize_numeric
 from modelgen.symbolic.mechanics import derive as _derive
 from modelgen.symbolic.model import Model
 from modelgen.verify import run_checks
@@ -61,8 +63,17 @@ def derive(model: Model):
 
 
 def linearize(model: Model):
-    """Symbolic ``.A``, ``.B`` at the declared equilibrium; ``.numeric(values)`` gives floats."""
+    """Symbolic ``.A``, ``.B`` at the declared equilibrium; ``.numeric(values)`` gives floats.
+    For A, B as numbers use linearize_numeric: the symbolic form costs 1.2 s at 3 links and
+    minutes beyond 5 (every entry is factored)."""
     return _linearize(model)
+
+
+def linearize_numeric(model: Model, values: Mapping[str, float]):
+    """(A, B, x_eq, u_eq) as floats at the parameter ``values``, the way a build makes them:
+    exact (from the symbolic form) up to 3 coordinates, numerically (M^-1 of the derivatives
+    at the equilibrium) beyond: milliseconds at any size."""
+    return _linearize_numeric(model, dict(values))
 
 
 def build_files(model: Model, config) -> tuple[dict, dict]:

@@ -82,3 +82,19 @@ def test_simulate_and_checks():
 def test_version_flag():
     r = subprocess.run([sys.executable, "-m", "modelgen.cli", "--version"], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0 and r.stdout.strip() == f"modelgen {mg.__version__}"
+
+
+def test_linearize_numeric_is_the_symbolic_linearization_in_numbers():
+    """mg.linearize_numeric against the symbolic A, B evaluated (3 links: the same path; 5 links:
+    the numeric path, within 1e-9 relative of the symbolic one)."""
+    model = mg.load_model("minitaur")
+    cfg = mg.load_config(model)
+    A, B, x_eq, u_eq = mg.linearize_numeric(model, cfg.parameters)
+    A2, B2, _, _ = mg.linearize(model).numeric(cfg.parameters)
+    assert np.array_equal(A, A2) and np.array_equal(B, B2)
+    from modelgen.config import builtin
+    m4 = mg.load_model("cart_pendulum_4")
+    c4 = builtin("cart_pendulum_4")
+    A, B, _, _ = mg.linearize_numeric(m4, c4.parameters)
+    A2, B2, _, _ = mg.linearize(m4).numeric(c4.parameters)
+    assert np.abs(A - A2).max() <= 1e-9 * np.abs(A2).max() and np.abs(B - B2).max() <= 1e-9 * np.abs(B2).max()

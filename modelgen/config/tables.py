@@ -86,7 +86,7 @@ def read_simulation(table: dict, model: Model, lqr: dict, Q: np.ndarray, where: 
     x0 = [0.0] * (2 * n)
     states = [s.name for s in model.states]
     for k, v in table.get("x0", {}).items():
-        value = state_value(model, k, v, f"{where}: 'simulation.x0'")  # refuses a k that is not a state
+        value = state_value(model, k, v, f"{where}: 'simulation.x0'", offset=True)  # refuses a k that is not a state
         x0[states.index(k)] = value
     substeps = table.get("substeps")
     if substeps is not None and substeps != "auto" and not (isinstance(substeps, int) and not isinstance(substeps, bool)

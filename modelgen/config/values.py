@@ -127,9 +127,10 @@ def quoted(text) -> str:
     return repr(str(text)[:80])
 
 
-def state_value(model: Model, name: str, value, where: str) -> float:
-    """A state offset: a number (SI), or for an angle (unit rad, or rad/s for its rate) a
-    string like "5 deg" ("5 deg/s")."""
+def state_value(model: Model, name: str, value, where: str, offset: bool = False) -> float:
+    """A state value: a number (SI), or for an angle (unit rad, or rad/s for its rate) a
+    string like "5 deg" ("5 deg/s"). ``offset``: an initial offset, at most a full turn for an
+    angle (a tolerance, such as a wheel's, may be any size)."""
     states = [s.name for s in model.states]
     if name not in states:
         raise InputError(f"{where}: {name!r} is not a state of {model.name} (states: {', '.join(states)})")
@@ -154,7 +155,7 @@ def state_value(model: Model, name: str, value, where: str) -> float:
             raise InputError(f"{where}: {name} = {value!r} is not a number of degrees") from None
     else:
         v = number(value, where, name)
-    if unit == "rad" and i < n and abs(v) > 2 * math.pi:
+    if offset and unit == "rad" and i < n and abs(v) > 2 * math.pi:
         raise InputError(f"{where}: {name} = {value!r} is more than a full turn from the equilibrium "
                          "(|offset| <= 360 deg)")
     return v

@@ -178,7 +178,7 @@ def initial_state(model, config, offsets: dict | None = None, aliases: dict | No
     given = {}
     for name, value in (offsets or {}).items():
         value, where = value if isinstance(value, tuple) else (value, f"initial state {name!r}")
-        given[name] = state_value(model, name, value, where)
+        given[name] = state_value(model, name, value, where, offset=True)
     stance = {"gamma0": (model.extras.get("leg_angle"), "deg"), "phi0": (model.extras.get("pitch"), "deg"),
               "l0": (model.extras.get("leg_length"), "m")}
     for flag, value in (aliases or {}).items():
@@ -192,7 +192,8 @@ def initial_state(model, config, offsets: dict | None = None, aliases: dict | No
             raise InputError(f"--{flag} must be finite, got {value!r}")
         if name in given:
             raise InputError(f"--{flag} and --x0 {name}=... both set {name}")
-        given[name] = state_value(model, name, f"{value!r} deg" if unit == "deg" else value, f"--{flag}")
+        given[name] = state_value(model, name, f"{value!r} deg" if unit == "deg" else value, f"--{flag}",
+                                  offset=True)
     for name, v in given.items():
         offset[states.index(name)] = v
     x0 = x_eq + offset
