@@ -5,8 +5,9 @@ import argparse
 import contextlib
 import dataclasses
 import json
-import os
 import math
+import os
+import shutil
 import sys
 import tempfile
 import traceback
@@ -16,7 +17,7 @@ from pathlib import Path
 import sympy as sp
 
 from modelgen import studies
-from modelgen.about import __version__
+from modelgen.about import EXAMPLES, __version__
 from modelgen.build import run_build
 from modelgen.config import load_for
 from modelgen.errors import InputError
@@ -92,6 +93,8 @@ def _parser() -> argparse.ArgumentParser:
     st.add_argument("more", nargs="*", metavar="DESIGN", help="designs only: more TOML configs to compare")
     scale_options(st)
 
+    e = sub.add_parser("examples", help="copy the shipped example models, configs and firmware into DIR")
+    e.add_argument("dir", nargs="?", default="examples", help="a directory that does not exist yet (default examples/)")
     r = sub.add_parser("reproduce", help="run all of the paper's studies into one report directory")
     sim_options(r)
     scale_options(r)
@@ -360,8 +363,26 @@ def cmd_reproduce(args) -> int:
     return cmd_study(args, names="all")
 
 
+def cmd_examples(args) -> int:
+    """The README's `examples/...` paths for an installed modelgen: the shipped models, configs
+    and example firmware, copied into a new directory (renamed into place when complete)."""
+    out = _out_path(args.dir, "directory")
+    if out.exists():
+        raise InputError(f"{out}: exists; `modelgen examples` writes a new directory and never overwrites")
+    tmp = out.parent / f".{out.name}.modelgen-tmp"
+    try:
+        shutil.copytree(EXAMPLES, tmp, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "build"))
+        os.replace(tmp, out)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise InputError(f"{out}: cannot write the examples: {exc.strerror or exc}") from None
+    names = sorted(p.name for p in out.iterdir())
+    print(f"modelgen examples: {len(names)} entries -> {out}/ ({', '.join(names)})")
+    return 0
+
+
 COMMANDS = {"verify": cmd_verify, "derive": cmd_derive, "build": cmd_build, "simulate": cmd_simulate,
-            "study": cmd_study, "reproduce": cmd_reproduce}
+            "study": cmd_study, "reproduce": cmd_reproduce, "examples": cmd_examples}
 
 
 def _one_line(text: str) -> str:

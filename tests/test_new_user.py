@@ -140,3 +140,19 @@ def test_schedule_values_must_stay_distinct_in_float(tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text(BASE + '\n[schedule]\nparameter = "delta"\nvalues = [0.17, 0.2, 0.20000000000000004]\n')
     one_line(run_cli("build", str(cfg), "--out", str(tmp_path / "o")), "are not distinct in the float header")
+
+
+def test_examples_are_copied_for_an_installed_user(tmp_path):
+    """`modelgen examples DIR` gives an installed user the README's examples/ paths: every
+    shipped model, config and the firmware, byte for byte; a build from the copy works; an
+    existing DIR is never overwritten."""
+    from modelgen.about import EXAMPLES
+    r = run_cli("examples", "ex", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    shipped = sorted(p.relative_to(EXAMPLES) for p in EXAMPLES.rglob("*") if p.is_file()
+                     and "__pycache__" not in p.parts and "build" not in p.parts)
+    copied = sorted(p.relative_to(tmp_path / "ex") for p in (tmp_path / "ex").rglob("*") if p.is_file())
+    assert copied == shipped and all((tmp_path / "ex" / f).read_bytes() == (EXAMPLES / f).read_bytes() for f in shipped)
+    r = run_cli("build", "ex/cartpole.toml", "--model", "ex/cartpole.py", "--out", "g", cwd=tmp_path)
+    assert r.returncode == 0 and (tmp_path / "g" / "cartpole.h").is_file(), r.stderr
+    one_line(run_cli("examples", "ex", cwd=tmp_path), "exists", "never overwrites")
