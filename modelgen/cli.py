@@ -23,8 +23,9 @@ from modelgen.config import load_for
 from modelgen.errors import InputError
 from modelgen.output import check_out_dir
 from modelgen.progress import Progress
-from modelgen.sim import (SUBSTEP_TOL, Sensors, SimSettings, choose_substeps, estimator_sensors, initial_state,
-                          paper_sensors, program, simulate, with_substeps)
+from modelgen.sim import (HORIZON_RANGE, HORIZON_TIME_CONSTANTS, SUBSTEP_TOL, Sensors, SimSettings, auto_horizon,
+                          choose_substeps, estimator_sensors, initial_state, paper_sensors, program, simulate,
+                          with_horizon, with_substeps)
 from modelgen.studies import StudyOptions
 from modelgen.studies.plots import write_trajectory
 from modelgen.symbolic import models
@@ -283,11 +284,18 @@ def cmd_simulate(args) -> int:
                          "(at most 2 GB); shorten it")
     prog = program(model, config, plant, settings, "reduced" if args.reduced_gains else None)
     note = ""
+    if args.t_final is None and (config.simulation is None or config.simulation.t_final is None):
+        t = auto_horizon(prog, settings.settle_time)
+        if abs(t - settings.t_final) > 1e-12:
+            prog = with_horizon(prog, t)
+        note = (f", horizon {t:g} s ({HORIZON_TIME_CONSTANTS:g} x the slowest closed-loop time constant "
+                f"{prog.slowest_time_constant:.3g} s + the settle window, within {HORIZON_RANGE[0]:g}-"
+                f"{HORIZON_RANGE[1]:g} s; --t-final sets it)")
     if config.simulation.substeps == "auto":
         tol = config.simulation.substep_tol or SUBSTEP_TOL
         s, err = choose_substeps(prog, x0, tol, args.seed)
         prog = with_substeps(prog, s)
-        note = f", RK4 substeps {s} (estimated error {err:.2g} <= {tol:g})"
+        note += f", RK4 substeps {s} (estimated error {err:.2g} <= {tol:g})"
     tr = simulate(prog, x0, args.seed)
     png, csv_path = write_trajectory(tr, model, args.out)
     m = tr.metrics

@@ -156,3 +156,30 @@ def test_examples_are_copied_for_an_installed_user(tmp_path):
     r = run_cli("build", "ex/cartpole.toml", "--model", "ex/cartpole.py", "--out", "g", cwd=tmp_path)
     assert r.returncode == 0 and (tmp_path / "g" / "cartpole.h").is_file(), r.stderr
     one_line(run_cli("examples", "ex", cwd=tmp_path), "exists", "never overwrites")
+
+
+ROTOR = NO_UNITS.replace("potential=m * g * l * sp.cos(th)", "potential=sp.Integer(0) * g").replace(
+    "(u, sp.Integer(0))))", "(u, sp.Integer(0))), coordinate_units=(\"rad\",))")
+ROTOR_CONFIG = NO_UNITS_CONFIG.replace("Q_diag = [10.0, 1.0]\nR_diag = [1.0]", "Q_diag = [1.0, 1.0]\nR_diag = [100.0]") + \
+    '[simulation]\nx0 = {theta = "5 deg"}\ntol_q = {theta = 0.01}\nfall_q = {theta = 1.0}\n'
+
+
+def test_the_default_horizon_follows_the_closed_loop(tmp_path):
+    """A rotor under light weights (slowest closed-loop pole -0.23 1/s: a 4.4 s time constant) ran
+    the fixed 2 s; without a horizon from the config or --t-final, simulate runs 5 slowest time
+    constants (from scipy's CARE here) plus the settle window, and says so."""
+    import numpy as np
+    import scipy.linalg as la
+    (tmp_path / "rotor.py").write_text(ROTOR)
+    (tmp_path / "rotor.toml").write_text(ROTOR_CONFIG)
+    A = np.array([[0.0, 1.0], [0.0, 0.0]])
+    B = np.array([[0.0], [1.0]])  # m l^2 = 1
+    S = la.solve_continuous_are(A, B, np.eye(2), np.array([[100.0]]))
+    tau = 1 / np.min(np.abs(np.linalg.eigvals(A - B @ (B.T @ S / 100.0)).real))
+    want = 5 * tau + 0.25
+    r = run_cli("simulate", "rotor.toml", "--model", "rotor.py", "--out", "s", cwd=tmp_path)
+    assert r.returncode == 0 and "converged" in r.stdout and f"horizon {want:g} s" in r.stdout, (r.stdout, r.stderr)
+    assert len((tmp_path / "s.csv").read_text().splitlines()) == round(want * 100) + 1
+    short = run_cli("simulate", "rotor.toml", "--model", "rotor.py", "--out", "s2", "--t-final", "2", cwd=tmp_path)
+    assert short.returncode == 0 and "horizon" not in short.stdout  # an explicit horizon is kept
+    assert len((tmp_path / "s2.csv").read_text().splitlines()) == 201

@@ -23,8 +23,9 @@ from modelgen.sim.cache import (COMPILE_FLAGS, NATIVE_FLAGS, cache_dir, compile_
                                 compiler_identity, host_cpu, load_library)
 from modelgen.sim.certificate import Certificate, certificate  # noqa: F401
 from modelgen.sim.program import LANES, PLANT_PREFIX, SimProgram, initial_state, program, settings_layout  # noqa: F401
-from modelgen.sim.runs import (SUBSTEP_CHOICES, SUBSTEP_TOL, Trajectory, choose_substeps, run_many,  # noqa: F401
-                               simulate, with_substeps)
+from modelgen.sim.runs import (HORIZON_RANGE, HORIZON_TIME_CONSTANTS, SUBSTEP_CHOICES, SUBSTEP_TOL,  # noqa: F401
+                               Trajectory, auto_horizon, choose_substeps, run_many, simulate, with_horizon,
+                               with_substeps)
 from modelgen.sim.settings import (CONVERGED_LEVEL, METRICS, OUTCOMES, WARMUP_MAX, WARMUP_TIME_CONSTANTS,  # noqa: F401
                                    SimSettings, controller_config, plant_values, warmup_time)
 from modelgen.spec import (GYRO_BIAS, GYRO_NOISE_DENSITY, Sensors, estimator_sensors, gyro_sensors,  # noqa: F401

@@ -62,6 +62,7 @@ class SimProgram:
     trace_names: tuple
     dt: float
     spectral_radius: float = float("nan")  # of the sampled closed loop (certificate); >= 1: unstable
+    slowest_time_constant: float = float("nan")  # s: 1 / min |Re eig| of the design's continuous closed loop
 
     def run(self, x0: np.ndarray, seeds: np.ndarray, trace: bool = False, batched: bool = True):
         """Outcomes, metrics (and traces) of the runs from x0 with their seeds. ``batched``: the
@@ -161,9 +162,10 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
         elif name in values:
             vec[idx] = values[name]
     sources = ((f"{PLANT_PREFIX}.h", plant_header), (f"{cfg.prefix}.h", ctrl_header), ("sim.c", sim_c))
+    slow = float(np.min(np.abs(np.real(design.lqr.eig)))) if design.lqr is not None else 0.0
     return SimProgram(sources, tuple(float(v) for v in vec), nx, nu, steps, n_metrics,
                       tuple(METRICS) + tuple(f"final_error_{s.name}" for s in model.states), trace_names, dt,
-                      cert.spectral_radius)
+                      cert.spectral_radius, 1.0 / slow if slow > 0 else float("inf"))
 
 
 def initial_state(model, config, offsets: dict | None = None, aliases: dict | None = None) -> np.ndarray:

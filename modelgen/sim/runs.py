@@ -70,6 +70,26 @@ SUBSTEP_TOL = 1e-6      # auto substeps: max |x_s - x_2s| over a run, relative t
 SUBSTEP_CHOICES = (1, 2, 4, 8, 16, 32)
 
 
+HORIZON_TIME_CONSTANTS = 5.0   # auto horizon: the slowest closed-loop mode decays to e^-5 (0.7 %)
+HORIZON_RANGE = (2.0, 60.0)    # s
+
+
+def auto_horizon(prog: SimProgram, settle_time: float) -> float:
+    """A horizon from the closed loop: HORIZON_TIME_CONSTANTS of its slowest time constant plus
+    the settle window, within HORIZON_RANGE."""
+    t = HORIZON_TIME_CONSTANTS * prog.slowest_time_constant + settle_time
+    return float(min(max(t, HORIZON_RANGE[0]), HORIZON_RANGE[1])) if np.isfinite(t) else HORIZON_RANGE[1]
+
+
+def with_horizon(prog: SimProgram, t_final: float) -> SimProgram:
+    """The same program run for ``t_final`` s (a runtime setting: no recompile)."""
+    layout, _ = settings_layout(prog.nx // 2, prog.nu)
+    steps = int(round(t_final / prog.dt))
+    s = list(prog.settings)
+    s[dict(layout)["steps"]] = float(steps)
+    return dataclasses.replace(prog, settings=tuple(s), steps=steps)
+
+
 def with_substeps(prog: SimProgram, substeps: int) -> SimProgram:
     """The same program with another RK4 substep count (a runtime setting: no recompile)."""
     layout, _ = settings_layout(prog.nx // 2, prog.nu)
