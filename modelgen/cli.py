@@ -3,11 +3,13 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import ctypes
 import dataclasses
 import json
 import math
 import os
 import shutil
+import signal
 import sys
 import tempfile
 import traceback
@@ -324,8 +326,20 @@ def _executor(args):
     most = MAX_WORKERS_PER_CORE * (os.cpu_count() or 1)
     if args.workers is not None and args.workers > most:
         raise InputError(f"--workers {args.workers}: at most {most} ({MAX_WORKERS_PER_CORE} per core of this machine)")
-    ex = ProcessPoolExecutor(max_workers=args.workers)
+    ex = ProcessPoolExecutor(max_workers=args.workers, initializer=_die_with_parent)
     return ex, ex
+
+
+def _die_with_parent() -> None:
+    """A worker ends when the command does, even when the command is killed (a timeout's
+    SIGKILL): Linux's PR_SET_PDEATHSIG; elsewhere the pool's own shutdown."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+        if os.getppid() == 1:  # the parent was gone before the call
+            os._exit(1)
+    except (OSError, AttributeError):
+        pass
 
 
 def _study_options(args, progress, config):

@@ -114,3 +114,31 @@ def test_a_closed_pipe_ends_quietly():
     p.stdout.close()
     err = p.stderr.read().decode()
     assert p.wait(timeout=120) == 0 and err == "", err
+
+
+def test_workers_do_not_outlive_a_killed_command(tmp_path):
+    """`study --workers 2` killed with SIGKILL (what a timeout does): its worker processes end
+    with it (they used to outlive it)."""
+    import signal
+    import time
+    p = subprocess.Popen([sys.executable, "-m", "modelgen.cli", "study", "table1", "--grid", "40", "--workers", "2",
+                          "--out", str(tmp_path / "s")], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    def children():
+        out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(p.pid)], capture_output=True, text=True).stdout
+        return [int(x) for x in out.split()]
+    deadline = time.time() + 120
+    while not children() and time.time() < deadline:
+        time.sleep(0.2)
+    kids = children()
+    assert kids, "the study started no workers"
+    time.sleep(1.0)
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    deadline = time.time() + 20
+    alive = kids
+    while alive and time.time() < deadline:
+        time.sleep(0.2)
+        alive = [k for k in kids if os.path.exists(f"/proc/{k}") and "zombie" not in
+                 open(f"/proc/{k}/status").read().lower()]
+    assert alive == [], alive
