@@ -11,18 +11,21 @@ from modelgen.codegen import c_header
 from modelgen.codegen.firmware import resource_report
 from modelgen.config import builtin_path, load_for
 from modelgen.design.controller import design_controller
+from modelgen.matfile import mat_bytes
 from modelgen.output import stale_files, write_atomically
 from modelgen.report import build_report, summary
 from modelgen.symbolic import models
 
 
-def build_outputs(model, config) -> tuple[dict, dict]:
-    """Everything a build writes, as {filename: text}, and the report dict."""
+def build_outputs(model, config, mat: bool = False) -> tuple[dict, dict]:
+    """Everything a build writes, as {filename: text (or bytes: the .mat)}, and the report dict."""
     design = design_controller(model, config)
     header, ops = c_header(design)
     report = build_report(design, ops)
     files = {f"{config.prefix}.h": header,
              "report.json": json.dumps(report, indent=2, sort_keys=False) + "\n"}
+    if mat:
+        files[f"{config.prefix}.mat"] = mat_bytes(design)
     return files, report
 
 
@@ -41,10 +44,10 @@ def model_file_is_builtin(model) -> bool:
     return models.is_builtin(model.name) and models.get(model.name) is model
 
 
-def run_build(config_path, model_file, out, check: bool, resources: bool = False) -> int:
+def run_build(config_path, model_file, out, check: bool, resources: bool = False, mat: bool = False) -> int:
     model, config = load_for(config_path, model_file)
     out = Path(out) if out is not None else default_out(model, config)
-    files, report = build_outputs(model, config)
+    files, report = build_outputs(model, config, mat)
     if resources:
         res = {"model": model.name, "ops": report["ops"],
                **resource_report(model, config, files[f"{config.prefix}.h"])}

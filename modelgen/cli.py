@@ -62,6 +62,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--model", dest="model_file", help="a Python model file defining MODEL")
     b.add_argument("--out", default=None, help="output directory (default generated/)")
     b.add_argument("--check", action="store_true", help="write nothing; exit 1 if DIR is not current")
+    b.add_argument("--mat", action="store_true",
+                   help="also write PREFIX.mat: A, B, Q, R, K, K_discrete, Ad, Bd, x_eq, u_eq (and the Kalman "
+                        "filter's matrices) for MATLAB (scipy.io, MAT 5)")
     b.add_argument("--report", action="store_true",
                    help="also write resources.json: Cortex-M4F flash/RAM, stack, instructions per call (emulated)")
 
@@ -221,7 +224,7 @@ def cmd_derive(args) -> int:
 
 def cmd_build(args) -> int:
     out = None if args.out is None else _out_path(args.out, "directory")
-    return run_build(args.config, args.model_file, out, args.check, args.report)
+    return run_build(args.config, args.model_file, out, args.check, args.report, args.mat)
 
 
 def _settings(args, config):

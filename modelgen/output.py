@@ -47,8 +47,13 @@ LOCK = ".modelgen.lock"                # builds into one directory take it in tu
 TMP_PREFIX = ".modelgen-tmp-"          # temporaries; a build removes strays left by a killed one
 
 
-def _sha(text: str) -> str:
-    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+def _bytes(content: str | bytes) -> bytes:
+    """A file's content: text (UTF-8, LF) or bytes (the .mat export)."""
+    return content if isinstance(content, bytes) else content.encode("utf-8")
+
+
+def _sha(content: str | bytes) -> str:
+    return hashlib.sha256(_bytes(content)).hexdigest()
 
 
 def manifest_text(files: dict) -> str:
@@ -84,8 +89,8 @@ def write_atomically(out: Path, files: dict) -> list[str]:
             for name, text in [*files.items(), (MANIFEST, manifest_text(files))]:
                 fd, tmp = tempfile.mkstemp(prefix=TMP_PREFIX, dir=out)
                 temps.append((tmp, out / name))  # cleaned up whether or not its write finishes
-                with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-                    fh.write(text)
+                with os.fdopen(fd, "wb") as fh:
+                    fh.write(_bytes(text))
             for tmp, final in temps:  # the manifest is the last
                 os.chmod(tmp, 0o644)
                 os.replace(tmp, final)
@@ -104,7 +109,7 @@ def stale_files(out: Path, files: dict) -> list[str]:
     for name, text in [*files.items(), (MANIFEST, manifest_text(files))]:
         path = out / name
         try:
-            if not path.is_file() or path.read_bytes() != text.encode("utf-8"):
+            if not path.is_file() or path.read_bytes() != _bytes(text):
                 stale.append(name)
         except OSError:
             stale.append(name)
