@@ -103,6 +103,23 @@ def write_atomically(out: Path, files: dict) -> list[str]:
         raise InputError(f"{out}: cannot write output: {exc.strerror or exc}") from None
 
 
+def write_file_atomically(path: Path, content: str | bytes) -> None:
+    """One file, whole or not at all: a temporary beside it, renamed over it."""
+    check_out_dir(path.parent)
+    tmp = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=TMP_PREFIX, dir=path.parent)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(_bytes(content))
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except OSError as exc:
+        if tmp:
+            Path(tmp).unlink(missing_ok=True)
+        raise InputError(f"{path}: cannot write: {exc.strerror or exc}") from None
+
+
 def stale_files(out: Path, files: dict) -> list[str]:
     """What differs from a fresh build: files, the manifest, stray temporaries."""
     stale = []
