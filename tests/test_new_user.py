@@ -183,3 +183,31 @@ def test_the_default_horizon_follows_the_closed_loop(tmp_path):
     short = run_cli("simulate", "rotor.toml", "--model", "rotor.py", "--out", "s2", "--t-final", "2", cwd=tmp_path)
     assert short.returncode == 0 and "horizon" not in short.stdout  # an explicit horizon is kept
     assert len((tmp_path / "s2.csv").read_text().splitlines()) == 201
+
+
+def test_progress_on_a_terminal_has_the_total_and_an_eta_and_a_log_gets_lines():
+    """On a terminal: tqdm's bar over the steps with the total and the remaining time; elsewhere
+    one line per finished step with the count so far."""
+    import io
+    from modelgen.progress import Progress
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+    tty = Terminal()
+    p = Progress(stream=tty, label="modelgen reproduce")
+    p.steps(4)
+    p(250)
+    p.step("table1")
+    p.done()
+    text = tty.getvalue()
+    assert "1/4 study" in text and "<" in text and "table1 done" in text  # [elapsed<remaining]
+    log = io.StringIO()
+    p = Progress(stream=log, label="modelgen reproduce")
+    p.steps(2)
+    p(10)
+    p.step("table1")
+    p.step("table2")
+    lines = log.getvalue().splitlines()
+    assert [l.split(" (")[0] for l in lines] == ["modelgen reproduce: table1 done", "modelgen reproduce: table2 done"]
+    assert "(1/2," in lines[0] and "(2/2," in lines[1] and "10 trajectories" in lines[1]

@@ -90,7 +90,7 @@ def cmd_study(args, names=None) -> int:
         if m2.name != model.name:
             raise InputError(f"{path}: model {m2.name} differs from the base config's {model.name}")
         extra.append(c2)
-    progress = Progress()
+    progress = Progress(label="modelgen " + ("reproduce" if names is not None else "study"))
     opts = _study_options(args, progress, config)
     opts.check()
     opts.settings.criteria(model, config)
@@ -99,7 +99,9 @@ def cmd_study(args, names=None) -> int:
         opts.executor = executor
         out = out_path(args.out, "directory")
         if names is None:
+            progress.steps(1)
             results = [studies.run_study(args.name, model, config, opts, out, extra)]
+            progress.step(args.name)
         else:
             results = studies.reproduce(model, config, opts, out)
     progress.done()
