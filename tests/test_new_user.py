@@ -211,3 +211,9 @@ def test_progress_on_a_terminal_has_the_total_and_an_eta_and_a_log_gets_lines():
     lines = log.getvalue().splitlines()
     assert [l.split(" (")[0] for l in lines] == ["modelgen reproduce: table1 done", "modelgen reproduce: table2 done"]
     assert "(1/2," in lines[0] and "(2/2," in lines[1] and "10 trajectories" in lines[1]
+
+
+def test_simulate_says_where_it_writes_by_default():
+    """`simulate` without --out writes ./simulation.png and .csv: its --help says so."""
+    r = run_cli("simulate", "--help")
+    assert r.returncode == 0 and "./simulation.png" in " ".join(r.stdout.split())
