@@ -85,8 +85,9 @@ def test_version_flag():
 
 
 def test_linearize_numeric_is_the_symbolic_linearization_in_numbers():
-    """mg.linearize_numeric against the symbolic A, B evaluated (3 links: the same path; 5 links:
-    the numeric path, within 1e-9 relative of the symbolic one)."""
+    """mg.linearize_numeric against the symbolic A, B evaluated (3 coordinates: the same path) and,
+    for the 4-link cart pendulum (the numeric path), against CasADi's AD of the forward dynamics:
+    within 1e-9 relative (measured 1e-15)."""
     model = mg.load_model("minitaur")
     cfg = mg.load_config(model)
     A, B, x_eq, u_eq = mg.linearize_numeric(model, cfg.parameters)
@@ -95,6 +96,8 @@ def test_linearize_numeric_is_the_symbolic_linearization_in_numbers():
     from modelgen.config import builtin
     m4 = mg.load_model("cart_pendulum_4")
     c4 = builtin("cart_pendulum_4")
-    A, B, _, _ = mg.linearize_numeric(m4, c4.parameters)
-    A2, B2, _, _ = mg.linearize(m4).numeric(c4.parameters)
+    A, B, x_eq, u_eq = mg.linearize_numeric(m4, c4.parameters)
+    from modelgen.symbolic.numerics import casadi_model
+    cm = casadi_model(m4)
+    A2, B2 = cm.jacobians(x_eq, u_eq, [c4.parameters[k] for k in cm.parameter_names])
     assert np.abs(A - A2).max() <= 1e-9 * np.abs(A2).max() and np.abs(B - B2).max() <= 1e-9 * np.abs(B2).max()
