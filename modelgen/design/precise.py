@@ -197,7 +197,7 @@ def eigvals(M) -> np.ndarray:
     w, V = np.linalg.eig(M)
     if not _small(M):
         return w
-    out = np.empty(len(w), dtype=complex)
+    out = np.array(w, dtype=complex)  # an unmatched one keeps numpy's value
     with mpmath.workdps(DPS):
         m = _mp(M)
     done = set()
