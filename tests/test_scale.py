@@ -136,3 +136,27 @@ def test_an_unsolvable_riccati_is_one_line_not_an_internal_error(tmp_path):
     assert r.returncode == 2 and r.stdout == "", (r.returncode, r.stderr)
     assert len(r.stderr.strip().splitlines()) == 1 and "rescale Q and R" in r.stderr, r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_an_ill_scaled_riccati_is_solved_rescaled():
+    """The 12-link cart pendulum with Q 1e4 times the built-in's: scipy's Schur method fails on
+    it as given ("Failed to find a finite solution", an internal error before) and solves it
+    rescaled (states by sqrt(Q_ii), inputs by sqrt(R_ii)); the answer stabilizes and satisfies
+    the CARE to 1e-10 of |A'S| (residual in 40 digits; measured 6e-12: S reaches 1e20)."""
+    import mpmath
+    import scipy.linalg as la
+
+    from modelgen.config import builtin
+    from modelgen.design import lqr
+    from modelgen.symbolic.linearization import linearize_numeric
+    model, cfg = models.get("cart_pendulum_12"), builtin("cart_pendulum_12")
+    A, B, _, _ = linearize_numeric(model, cfg.parameters)
+    Q, R = cfg.Q * 1e4, cfg.R
+    with pytest.raises(np.linalg.LinAlgError):
+        la.solve_continuous_are(A, B, Q, R)
+    K, S, E = lqr.lqr(A, B, Q, R)
+    assert np.all(np.linalg.eigvals(A - B @ K).real < 0)
+    with mpmath.workdps(40):
+        a, b, q, r, s = (mpmath.matrix(M.tolist()) for M in (A, B, Q, R, S))
+        res = float(mpmath.mnorm(a.T * s + s * a - s * b * r ** -1 * b.T * s + q, 1))
+    assert res <= 1e-10 * np.abs(A.T @ S).sum(axis=0).max()

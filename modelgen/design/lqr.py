@@ -94,18 +94,30 @@ def lqr(A, B, Q, R, N=None):
 
 
 def _care(A, B, Q, R, N):
-    """The CARE's stabilizing solution: scipy's Schur method, balanced and then not, each answer
-    accepted only if its closed loop is stable. It fails on some solvable problems (a 12-link cart
-    pendulum with R scaled by 1e3: "Failed to find a finite solution" balanced, a non-stabilizing
-    S unbalanced); that is refused in one line, with what to change, never an internal error."""
-    for balanced in (True, False):
-        try:
-            S = la.solve_continuous_are(A, B, Q, R, s=N, balanced=balanced)
-        except (np.linalg.LinAlgError, ValueError):
-            continue
-        K = np.linalg.solve(R, B.T @ S + N.T)
-        if np.all(np.isfinite(S)) and np.all(np.linalg.eigvals(A - B @ K).real < 0):
-            return S
+    """The CARE's stabilizing solution: scipy's Schur method, balanced and then not, on the
+    problem and then on it rescaled (states by sqrt(Q_ii), inputs by sqrt(R_ii): a diagonal
+    similarity that evens out the Hamiltonian's scales), each answer accepted only if its closed
+    loop is stable; design.precise then polishes it by Newton steps. scipy fails on some solvable
+    problems (the 12-link cart pendulum with Q x 1e4: "Failed to find a finite solution"; the
+    rescaled problem solves). One that fails every way is refused in one line, with what to
+    change, never an internal error."""
+    q, r = np.diag(Q).copy(), np.diag(R).copy()
+    scalings = [(np.ones(len(q)), np.ones(len(r)))]
+    if np.all(q > 0) and np.all(r > 0):
+        scalings.append((1 / np.sqrt(q), 1 / np.sqrt(r)))
+    for t, u in scalings:
+        T, U = np.diag(t), np.diag(u)
+        As, Bs, Qs, Rs, Ns = (A * (1 / t)[:, None]) * t[None, :], (B * (1 / t)[:, None]) * u[None, :], \
+            T @ Q @ T, U @ R @ U, T @ N @ U
+        for balanced in (True, False):
+            try:
+                Ss = la.solve_continuous_are(As, Bs, Qs, Rs, s=Ns, balanced=balanced)
+            except (np.linalg.LinAlgError, ValueError):
+                continue
+            S = (Ss * (1 / t)[:, None]) * (1 / t)[None, :]
+            K = np.linalg.solve(R, B.T @ S + N.T)
+            if np.all(np.isfinite(S)) and np.all(np.linalg.eigvals(A - B @ K).real < 0):
+                return S
     raise DesignError("the continuous Riccati equation has no numerically stabilizing solution by the Schur "
                       "method (ill-conditioned weights): rescale Q and R (e.g. Bryson's rule on the states' "
                       "ranges) so that their entries span fewer orders of magnitude")
