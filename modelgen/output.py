@@ -36,8 +36,14 @@ def _check_out_dir(out: Path) -> None:
                 if len(os.fsencode(part)) > os.pathconf(probe, "PC_NAME_MAX"):
                     raise InputError(f"{out}: the name {part[:40]}... is longer than this file system allows "
                                      f"({os.pathconf(probe, 'PC_NAME_MAX')} bytes)")
-            first.mkdir()
-            first.rmdir()
+            try:
+                first.mkdir()
+            except FileExistsError:  # made meanwhile by a concurrent command: usable
+                return
+            try:
+                first.rmdir()
+            except OSError:  # a concurrent command already writes into it
+                pass
         except OSError as exc:
             raise InputError(f"{out}: cannot create the output directory: {exc.strerror or exc}") from None
 
