@@ -44,15 +44,27 @@ def test_recovery_found_and_every_constraint_holds(problem):
 def test_the_friction_cone_binds_and_holds(problem):
     """6 deg at 45 deg: the recovery needs all the friction mu = 0.8 gives (a problem without the
     cone went beyond it): |GRF_x| / GRF_y reaches mu at some node (measured 0.79999991) and
-    exceeds it at none, by the model's Newton force at the nodes. (The cone is imposed at the nodes
-    only: between them the adaptive replay exceeds it by up to 3.6 N here, 12 % of the normal
-    force where it is smallest.)"""
+    exceeds it at none, by the model's Newton force at the nodes. (The cone is imposed at the
+    start of each interval only: between nodes the adaptive replay exceeds it by up to 3.6 N here,
+    12 % of the normal force where it is smallest; issue 23.)"""
     rec = problem.solve(problem.initial_state(6.0, 45.0))
     assert rec.feasible, rec.status
     g = np.array([np.array(problem.grf(rec.x[k], rec.torques[k])).ravel() for k in range(problem.intervals)])
     ratio = np.abs(g[:, 0]) / g[:, 1]
     mu = problem.ground.mu
     assert np.all(g[:, 1] > 0) and ratio.max() <= mu * (1 + 1e-6) and ratio.max() >= mu * (1 - 1e-4)
+
+
+def test_a_recovery_the_true_dynamics_do_not_follow_is_rejected(problem):
+    """A solve counts only if an adaptive replay of each interval lands on the next node within
+    REPLAY_TOL (one at T = 1.5 s had a defect of 9.2 and was accepted: issue 23). The 4 deg
+    recovery replays within 1e-5; a node moved by 0.05 is a defect the check reports."""
+    from modelgen.studies.recoverable import REPLAY_TOL
+    rec = problem.solve(problem.initial_state(4.0, 90.0))
+    assert rec.feasible and problem.replay_defect(rec.x, rec.torques) < 1e-5
+    bad = rec.x.copy()
+    bad[50, 2] += 0.05
+    assert problem.replay_defect(bad, rec.torques) > REPLAY_TOL
 
 
 @pytest.mark.slow

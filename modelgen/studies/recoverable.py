@@ -40,6 +40,10 @@ from modelgen.symbolic.model import ddot, time_derivative
 from modelgen.symbolic.numerics import casadi_model, to_casadi
 
 SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+# a solve counts only if its adaptive replay stays within this of every node (m, rad, m/s, rad/s):
+# measured 2e-7 at 2 deg and 1.6e-3 at 8 deg; a solve whose true dynamics left the leg's reach
+# inside an interval had 9.2 (issue 23)
+REPLAY_TOL = 1e-2
 
 
 @dataclass(frozen=True)
@@ -142,6 +146,9 @@ class RecoveryProblem:
         # interval: IPOPT's derivative evaluations stay cheap)
         opti.subject_to(X[:, 1:] == step.map(intervals)(X[:, :-1], T))
         opti.subject_to(opti.bounded(-lim, ca.vec(T), lim))
+        # the ground force at the start of every interval (issue 23: inside intervals the cone is
+        # exceeded; imposed at both ends as well, IPOPT ran out of iterations from the straight-line
+        # start at 4 deg of pitch, which the start-only problem solves in 58: that needs better starts)
         G = self.grf.map(intervals)(X[:, :-1], T)
         opti.subject_to(G[1, :] >= 0)
         opti.subject_to(opti.bounded(-ground.mu * G[1, :], G[0, :], ground.mu * G[1, :]))
@@ -197,8 +204,28 @@ class RecoveryProblem:
         status = str(stats.get("return_status", "unknown"))
         xs, ts = np.atleast_2d(np.asarray(xs)).T, np.atleast_2d(np.asarray(ts)).T
         feasible = status in SUCCESS
+        if feasible:  # the optimiser's RK4 is a model of the dynamics: the true ones must agree
+            defect = self.replay_defect(xs, ts)
+            if not defect <= REPLAY_TOL:
+                feasible, status = False, f"Replay_Defect_{defect:.3g}"
         return Recovery(x0, feasible, status, int(stats.get("iter_count", -1)),
                         np.linspace(0, self.horizon, self.intervals + 1), xs, ts, self.V(xs[-1]))
+
+    def replay_defect(self, xs: np.ndarray, ts: np.ndarray, rtol: float = 1e-8) -> float:
+        """Largest gap between each node and its interval replayed from the previous node by an
+        adaptive integrator (scipy's RK45) through the same dynamics; inf if a replay fails (the
+        true dynamics leave the leg's reach inside an interval)."""
+        from scipy.integrate import solve_ivp  # 0.1 s to import; only replays integrate adaptively
+        dt = self.horizon / self.intervals
+        worst = 0.0
+        with np.errstate(all="ignore"):
+            for k in range(self.intervals):
+                tq = ts[k]
+                sol = solve_ivp(lambda t, y: np.array(self.f(y, tq)).ravel(), (0.0, dt), xs[k], rtol=rtol, atol=1e-10)
+                if not sol.success or not np.all(np.isfinite(sol.y[:, -1])):
+                    return float("inf")
+                worst = max(worst, float(np.max(np.abs(sol.y[:, -1] - xs[k + 1]))))
+        return worst
 
     def initial_state(self, r_deg: float, direction_deg: float) -> np.ndarray:
         il, ig, ip = self.index
