@@ -43,18 +43,26 @@ def test_recovery_found_and_every_constraint_holds(problem):
 @pytest.mark.slow
 def test_the_friction_cone_binds_and_holds(problem):
     """6 deg at 45 deg: the recovery needs all the friction mu = 0.8 gives (a problem without the
-    cone went beyond it): |GRF_x| / GRF_y reaches mu at some node (measured 0.79999991) and
-    exceeds it at none, by the model's Newton force at the nodes. (The cone is imposed at the
-    start of each interval only: between nodes the adaptive replay exceeds it by up to 3.6 N here,
-    12 % of the normal force where it is smallest; issue 23.)"""
+    cone went beyond it): |GRF_x| / GRF_y reaches mu and exceeds it at neither end of any interval
+    (the strict problem, since issue 23; the loose one, the start of each interval only, reached
+    0.91 at interval ends here)."""
     rec = problem.solve(problem.initial_state(6.0, 45.0))
     assert rec.feasible, rec.status
-    g = np.array([np.array(problem.grf(rec.x[k], rec.torques[k])).ravel() for k in range(problem.intervals)])
-    ratio = np.abs(g[:, 0]) / g[:, 1]
     mu = problem.ground.mu
-    assert np.all(g[:, 1] > 0) and ratio.max() <= mu * (1 + 1e-6) and ratio.max() >= mu * (1 - 1e-4)
+    worst = 0.0
+    for end in (0, 1):  # at both ends of every interval, under its held torque
+        g = np.array([np.array(problem.grf(rec.x[k + end], rec.torques[k])).ravel() for k in range(problem.intervals)])
+        ratio = np.abs(g[:, 0]) / g[:, 1]
+        assert np.all(g[:, 1] > 0) and ratio.max() <= mu * (1 + 1e-6), end
+        worst = max(worst, ratio.max())
+    assert worst >= mu * (1 - 1e-4)  # it binds
+    # the loose problem (the start of each interval only) exceeds the cone at interval ends here
+    loose = problem._solve_in(problem.loose, rec.x0, None)
+    g = np.array([np.array(problem.grf(loose.x[k + 1], loose.torques[k])).ravel() for k in range(problem.intervals)])
+    assert loose.feasible and (np.abs(g[:, 0]) / g[:, 1]).max() > mu * 1.05
 
 
+@pytest.mark.slow
 def test_a_recovery_the_true_dynamics_do_not_follow_is_rejected(problem):
     """A solve counts only if an adaptive replay of each interval lands on the next node within
     REPLAY_TOL (one at T = 1.5 s had a defect of 9.2 and was accepted: issue 23). The 4 deg

@@ -78,7 +78,7 @@ class RecoveryProblem:
     and limits, built once; ``solve(x0)`` reuses it for every initial state."""
 
     def __init__(self, model, cfg, horizon: float = 1.0, intervals: int = 100, substeps: int = 4,
-                 ground: GroundModel = GroundModel(), ipopt: dict | None = None):
+                 ground: GroundModel = GroundModel(), ipopt: dict | None = None, strict: bool = True):
         import casadi as ca
 
 
@@ -136,38 +136,48 @@ class RecoveryProblem:
             xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         step = ca.Function("step", [x, tq], [xk])
 
-        opti = ca.Opti()
-        X = opti.variable(nx, intervals + 1)
-        T = opti.variable(2, intervals)
-        X0 = opti.parameter(nx)
-        lim = cfg.motor_torque_limit
-        opti.subject_to(X[:, 0] == X0)
-        # all intervals in one mapped call each (one node of the expression graph, not one per
-        # interval: IPOPT's derivative evaluations stay cheap)
-        opti.subject_to(X[:, 1:] == step.map(intervals)(X[:, :-1], T))
-        opti.subject_to(opti.bounded(-lim, ca.vec(T), lim))
-        # the ground force at the start of every interval (issue 23: inside intervals the cone is
-        # exceeded; imposed at both ends as well, IPOPT ran out of iterations from the straight-line
-        # start at 4 deg of pitch, which the start-only problem solves in 58: that needs better starts)
-        G = self.grf.map(intervals)(X[:, :-1], T)
-        opti.subject_to(G[1, :] >= 0)
-        opti.subject_to(opti.bounded(-ground.mu * G[1, :], G[0, :], ground.mu * G[1, :]))
-        lk, gk, pk = X[il, :], X[ig, :], X[ip, :]
-        reach = (abs(L2 - L1) + ground.reach_margin, L1 + L2 - ground.reach_margin)
-        opti.subject_to(opti.bounded(reach[0], lk, reach[1]))
-        opti.subject_to(lk * ca.cos(gk) >= ground.body_clearance)
-        opti.subject_to(lk * ca.cos(gk) + L * ca.sin(pk) >= ground.body_clearance)
-        dx = X[:, -1] - cert.x_ss
-        P = ca.DM(cert.P)
-        self.V = lambda xe: float((xe - cert.x_ss) @ cert.P @ (xe - cert.x_ss))
-        opti.subject_to(ca.bilin(P, dx, dx) <= cert.level)
-        opti.minimize(ca.sumsqr(T) * (horizon / intervals) / lim**2)
-        # the iteration limit decides (deterministic); the wall-time cap is only a safety net: at 30 s
-        # a loaded machine timed out solves that converge in a few seconds otherwise
-        opts = {"print_level": 0, "max_iter": 500, "max_wall_time": 300.0, "tol": 1e-8, "acceptable_tol": 1e-6,
-                "constr_viol_tol": 1e-8, **(ipopt or {})}
-        # NaN at trial points (the 5-bar's acos outside its reach) is IPOPT's to back off from
-        opti.solver("ipopt", {"print_time": False, "ipopt.sb": "yes", "show_eval_warnings": False}, opts)
+        def build(interval_ends: bool):
+            opti = ca.Opti()
+            X = opti.variable(nx, intervals + 1)
+            T = opti.variable(2, intervals)
+            X0 = opti.parameter(nx)
+            lim = cfg.motor_torque_limit
+            opti.subject_to(X[:, 0] == X0)
+            # all intervals in one mapped call each (one node of the expression graph, not one per
+            # interval: IPOPT's derivative evaluations stay cheap)
+            opti.subject_to(X[:, 1:] == step.map(intervals)(X[:, :-1], T))
+            opti.subject_to(opti.bounded(-lim, ca.vec(T), lim))
+            # the ground force at the start of every interval, and with interval_ends at its end too
+            # (at the start only, the cone was exceeded inside intervals: issue 23)
+            ends = [X[:, :-1]] + ([X[:, 1:]] if interval_ends else [])
+            for Xe in ends:
+                G = self.grf.map(intervals)(Xe, T)
+                opti.subject_to(G[1, :] >= 0)
+                opti.subject_to(opti.bounded(-ground.mu * G[1, :], G[0, :], ground.mu * G[1, :]))
+            lk, gk, pk = X[il, :], X[ig, :], X[ip, :]
+            reach = (abs(L2 - L1) + ground.reach_margin, L1 + L2 - ground.reach_margin)
+            opti.subject_to(opti.bounded(reach[0], lk, reach[1]))
+            opti.subject_to(lk * ca.cos(gk) >= ground.body_clearance)
+            opti.subject_to(lk * ca.cos(gk) + L * ca.sin(pk) >= ground.body_clearance)
+            dx = X[:, -1] - cert.x_ss
+            P = ca.DM(cert.P)
+            self.V = lambda xe: float((xe - cert.x_ss) @ cert.P @ (xe - cert.x_ss))
+            opti.subject_to(ca.bilin(P, dx, dx) <= cert.level)
+            opti.minimize(ca.sumsqr(T) * (horizon / intervals) / lim**2)
+            # the iteration limit decides (deterministic); the wall-time cap is only a safety net: at 30 s
+            # a loaded machine timed out solves that converge in a few seconds otherwise
+            opts = {"print_level": 0, "max_iter": 500, "max_wall_time": 300.0, "tol": 1e-8, "acceptable_tol": 1e-6,
+                    "constr_viol_tol": 1e-8, **(ipopt or {})}
+            # NaN at trial points (the 5-bar's acos outside its reach) is IPOPT's to back off from
+            opti.solver("ipopt", {"print_time": False, "ipopt.sb": "yes", "show_eval_warnings": False}, opts)
+            return opti, X, T, X0
+
+        # loose: ground constraints at the start of each interval; strict: at both ends, solved
+        # from the loose problem's answer (from the straight-line start IPOPT ran out of
+        # iterations at 4 deg of pitch; from the loose answer it converges: issue 23)
+        self.loose = build(False)
+        self.strict = build(True) if strict else None
+        opti, X, T, X0 = self.strict or self.loose
         self.opti, self.X, self.T, self.X0 = opti, X, T, X0
         self.x_eq, self.u_eq = design.x_eq, design.u_eq
         th_eq = np.ravel(FiveBarLeg(L1, L2).motor_torques_numeric(self.u_eq[0], self.u_eq[1], self.x_eq[il], legs=legs))
@@ -185,9 +195,16 @@ class RecoveryProblem:
         return rec
 
     def _solve(self, x0, warm: Recovery | None) -> Recovery:
-        opti, X, T = self.opti, self.X, self.T
+        """The loose problem, then (strict) the strict one from its answer."""
+        rec = self._solve_in(self.loose, x0, warm)
+        if self.strict is None or not rec.feasible:
+            return rec
+        return self._solve_in(self.strict, x0, rec)
+
+    def _solve_in(self, problem, x0, warm: Recovery | None) -> Recovery:
+        opti, X, T, X0 = problem
         x0 = np.asarray(x0, float)
-        opti.set_value(self.X0, x0)
+        opti.set_value(X0, x0)
         if warm is not None and warm.x.shape[1] == len(x0):
             shift = np.linspace(1.0, 0.0, self.intervals + 1)[:, None] * (x0 - warm.x0)
             opti.set_initial(X, (warm.x + shift).T)
