@@ -30,9 +30,10 @@ def _check_out_dir(out: Path) -> None:
     if not os.access(probe, os.W_OK | os.X_OK):
         raise InputError(f"{out}: output directory is not writable")
     if not out.exists():
-        first = out.parents[len(out.relative_to(probe).parts) - 2] if len(out.relative_to(probe).parts) > 1 else out
+        missing = out.relative_to(probe).parts
+        first = probe / missing[0]  # the first directory that would be made
         try:
-            for part in out.relative_to(probe).parts:  # each name within the file system's limit
+            for part in missing:  # each name within the file system's limit
                 if len(os.fsencode(part)) > os.pathconf(probe, "PC_NAME_MAX"):
                     raise InputError(f"{out}: the name {part[:40]}... is longer than this file system allows "
                                      f"({os.pathconf(probe, 'PC_NAME_MAX')} bytes)")

@@ -31,8 +31,8 @@ PRECISE_MAX = 30   # states: larger problems keep scipy's answer (a 40-digit res
 
 def _mp(M):
     M = np.atleast_2d(np.asarray(M))
-    return mpmath.matrix([[mpmath.mpmathify(complex(v)) if np.iscomplexobj(M) else mpmath.mpf(float(v)) for v in row]
-                          for row in M])
+    conv = (lambda v: mpmath.mpc(complex(v))) if np.iscomplexobj(M) else (lambda v: mpmath.mpf(float(v)))
+    return mpmath.matrix([[conv(v) for v in row] for row in M])
 
 
 def _float(M, complex_: bool = False) -> np.ndarray:
@@ -146,11 +146,12 @@ def filter_gain(P, C, V) -> tuple[np.ndarray, np.ndarray]:
 def spectral_radius(M) -> float:
     """max |eigenvalue|, the largest ones refined (eigvals); host-independent."""
     M = np.asarray(M, dtype=float)
-    w = np.linalg.eigvals(M)
-    if not len(w) or not _small(M):
-        return float(np.max(np.abs(w))) if len(w) else 0.0
-    top = np.max(np.abs(w))
+    if not M.size:
+        return 0.0
     w_all, V = np.linalg.eig(M)
+    top = np.max(np.abs(w_all))
+    if not _small(M):
+        return float(top)
     with mpmath.workdps(DPS):
         m = _mp(M)
     best = 0.0
