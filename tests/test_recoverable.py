@@ -1,12 +1,16 @@
-"""The physical limit (issue 12, section 1): recoveries by trajectory optimisation, each checked
-against the model independently of the optimiser."""
+"""The physical limit (issues 12 and 23): recoveries by trajectory optimisation, each checked
+against the model independently of the optimiser, and the search that turns them into a limit."""
 import dataclasses
 
 import numpy as np
 import pytest
 
 from modelgen.config import builtin
-from modelgen.studies.recoverable import RecoveryProblem, check_recovery
+from modelgen.errors import InputError
+from modelgen.sim import SimSettings, program, simulate
+from modelgen.studies import replay
+from modelgen.studies.limit import RayLimit, converged_limit, ray_limit
+from modelgen.studies.recoverable import CONSERVATIVE, Method, RecoveryProblem
 from modelgen.symbolic import models
 
 
@@ -15,73 +19,145 @@ def problem():
     return RecoveryProblem(models.get("minitaur"), builtin("minitaur"))
 
 
+def node_checks(problem, rec, tol=1e-6):
+    """The constraints at every node and at both ends of every RK4 step, recomputed here, within
+    IPOPT's acceptable constraint violation (1e-6)."""
+    cfg, ad, (il, ig, ip) = problem.cfg, problem.admissible, problem.index
+    s = problem.substeps
+    assert np.max(np.abs(rec.torques)) <= cfg.motor_torque_limit * (1 + 1e-7)
+    for j in range(len(rec.t) - 1):
+        for xe in (rec.x[j], rec.x[j + 1]):
+            g = np.array(problem.grf(xe, rec.torques[j // s])).ravel()
+            assert g[1] >= ad.normal_floor - tol and abs(g[0]) <= ad.mu * g[1] + tol, j
+    L1, L2, L = (cfg.parameters[k] for k in ("L1", "L2", "L"))
+    assert np.all(rec.x[:, il] >= L2 - L1 + ad.reach_margin - tol)
+    assert np.all(rec.x[:, il] <= L2 + L1 - ad.reach_margin + tol)
+    hip = rec.x[:, il] * np.cos(rec.x[:, ig])
+    assert np.all(hip >= ad.body_clearance - tol) and np.all(hip + L * np.sin(rec.x[:, ip]) >= ad.body_clearance - tol)
+    assert rec.terminal_V <= problem.certificate.level + tol
+
+
 @pytest.mark.slow
 def test_recovery_found_and_every_constraint_holds(problem):
     """4 deg of pure pitch error (the LQR's basin is about 2 deg in its worst directions): a
-    recovery exists; torques within the motor limit, normal force >= 0 and friction cone at the
-    nodes, leg in reach, body above ground, the end inside the LQR's certified set; replayed
-    interval by interval by an adaptive integrator within 1e-5 (measured 2e-7 at 2 deg, 1.6e-3
-    at 8 deg); the closed-loop simulator converges from where it ends."""
-    rec = problem.solve(problem.initial_state(4.0, 90.0))
-    assert rec.feasible, rec.status
-    cfg, il, ig, ip = problem.cfg, *problem.index
-    assert np.max(np.abs(rec.torques)) <= cfg.motor_torque_limit * (1 + 1e-7)
-    for k in range(problem.intervals):
-        g = np.array(problem.grf(rec.x[k], rec.torques[k])).ravel()
-        assert g[1] >= -1e-6 and abs(g[0]) <= problem.ground.mu * g[1] + 1e-6
-    L1, L2, L = (cfg.parameters[k] for k in ("L1", "L2", "L"))
-    assert np.all(rec.x[:, il] >= L2 - L1 + problem.ground.reach_margin - 1e-9)
-    assert np.all(rec.x[:, il] * np.cos(rec.x[:, ig]) >= -1e-9)
-    assert np.all(rec.x[:, il] * np.cos(rec.x[:, ig]) + L * np.sin(rec.x[:, ip]) >= -1e-9)
-    assert rec.terminal_V <= problem.certificate.level * (1 + 1e-6)
-    np.testing.assert_allclose(rec.x[0], problem.initial_state(4.0, 90.0), rtol=0, atol=1e-12)
-    chk = check_recovery(problem, rec)
-    assert chk["max_interval_defect"] < 1e-5, chk
-    assert chk["handover_outcome"] == "converged"
+    recovery exists; every constraint holds at the nodes (recomputed here) and along the
+    adaptive replay within the tolerances; the replay lands on every node within 1e-5 (measured
+    about 1e-7); the closed-loop simulator (the generated C controller) converges from its end."""
+    x0 = problem.initial_state(4.0, 90.0)
+    rec = problem.solve(x0)
+    assert rec.feasible, rec.attempts
+    np.testing.assert_allclose(rec.x[0], x0, rtol=0, atol=1e-12)
+    node_checks(problem, rec)
+    m = replay.margins(problem, rec)
+    assert m["defect"] < 1e-5 and not replay.violations(m), m
+    prog = program(problem.model, problem.cfg, settings=SimSettings(t_final=3.0))
+    assert simulate(prog, rec.x[-1], 0).outcome == "converged"
 
 
 @pytest.mark.slow
-def test_the_friction_cone_binds_and_holds(problem):
-    """6 deg at 45 deg: the recovery needs all the friction mu = 0.8 gives (a problem without the
-    cone went beyond it): |GRF_x| / GRF_y reaches mu and exceeds it at neither end of any interval
-    (the strict problem, since issue 23; the loose one, the start of each interval only, reached
-    0.91 at interval ends here)."""
+def test_the_friction_cone_binds_and_holds_between_the_nodes(problem):
+    """6 deg at 45 deg: the recovery needs all the friction mu = 0.8 gives: |GRF_x| / GRF_y reaches
+    mu at some node, and on the adaptive replay between the nodes it exceeds the cone by less
+    than the 1 N tolerance (the node-wise problem of issue 12 exceeded it by 3.6 N here, 8.4 N at
+    7.5 deg). The same recovery judged with mu = 0.7 is rejected: the check has the power to."""
     rec = problem.solve(problem.initial_state(6.0, 45.0))
-    assert rec.feasible, rec.status
-    mu = problem.ground.mu
-    worst = 0.0
-    for end in (0, 1):  # at both ends of every interval, under its held torque
-        g = np.array([np.array(problem.grf(rec.x[k + end], rec.torques[k])).ravel() for k in range(problem.intervals)])
-        ratio = np.abs(g[:, 0]) / g[:, 1]
-        assert np.all(g[:, 1] > 0) and ratio.max() <= mu * (1 + 1e-6), end
-        worst = max(worst, ratio.max())
-    assert worst >= mu * (1 - 1e-4)  # it binds
-    # the loose problem (the start of each interval only) exceeds the cone at interval ends here
-    loose = problem._solve_in(problem.loose, rec.x0, None)
-    g = np.array([np.array(problem.grf(loose.x[k + 1], loose.torques[k])).ravel() for k in range(problem.intervals)])
-    assert loose.feasible and (np.abs(g[:, 0]) / g[:, 1]).max() > mu * 1.05
+    assert rec.feasible, rec.attempts
+    node_checks(problem, rec)
+    s = problem.substeps
+    g = np.array([np.array(problem.grf(rec.x[j + e], rec.torques[j // s])).ravel()
+                  for j in range(len(rec.t) - 1) for e in (0, 1)])   # both ends of every step
+    assert (np.abs(g[:, 0]) / g[:, 1]).max() >= problem.admissible.mu * (1 - 1e-4)   # it binds
+    assert rec.margins["friction_N"] >= -replay.TOLERANCES["friction_N"]
+    assert "friction_N" in replay.violations(replay.margins(_with_admissible(problem, mu=0.7), rec))
+
+
+def _with_admissible(problem, **changes):
+    """The same problem judged by another admissible set (the replay reads only these fields)."""
+    import copy
+    other = copy.copy(problem)
+    other.admissible = dataclasses.replace(problem.admissible, **changes)
+    return other
 
 
 @pytest.mark.slow
 def test_a_recovery_the_true_dynamics_do_not_follow_is_rejected(problem):
-    """A solve counts only if an adaptive replay of each interval lands on the next node within
-    REPLAY_TOL (one at T = 1.5 s had a defect of 9.2 and was accepted: issue 23). The 4 deg
-    recovery replays within 1e-5; a node moved by 0.05 is a defect the check reports."""
-    from modelgen.studies.recoverable import REPLAY_TOL
+    """A solve counts only if the adaptive replay lands on each node within the tolerance (one at
+    T = 1.5 s had a defect of 9.2 and was accepted: issue 23): a node moved by 0.05 is reported."""
     rec = problem.solve(problem.initial_state(4.0, 90.0))
-    assert rec.feasible and problem.replay_defect(rec.x, rec.torques) < 1e-5
-    bad = rec.x.copy()
-    bad[50, 2] += 0.05
-    assert problem.replay_defect(bad, rec.torques) > REPLAY_TOL
+    bad = dataclasses.replace(rec, x=rec.x.copy())
+    bad.x[200, 2] += 0.05
+    m = replay.margins(problem, bad)
+    assert m["defect"] >= 0.05 * 0.99 and "defect" in replay.violations(m)
 
 
 @pytest.mark.slow
-def test_no_recovery_beyond_what_the_motors_can_do(problem):
-    """45 deg of pitch error is beyond the 3.5 N m hip motors (found limit about 11 deg); with
-    motors 20x stronger the same start is recoverable: the torque limit is what binds."""
-    x0 = problem.initial_state(45.0, 90.0)
-    assert not problem.solve(x0).feasible
-    cfg = builtin("minitaur")
-    strong = RecoveryProblem(models.get("minitaur"), dataclasses.replace(cfg, motor_torque_limit=20 * cfg.motor_torque_limit))
-    assert strong.solve(strong.initial_state(15.0, 90.0)).feasible
-    assert not problem.solve(problem.initial_state(15.0, 90.0)).feasible
+def test_the_conservative_set_is_stricter_than_the_permissive(problem):
+    """The conservative set (pitch within 45 deg, 5 cm clearance, 5 N of toe load) holds on its
+    own recoveries' replays, and a permissive recovery near the permissive limit breaks it (the
+    permissive recoveries unload the toe and swing the body far)."""
+    cons = RecoveryProblem(problem.model, problem.cfg, admissible=CONSERVATIVE)
+    rec = cons.solve(cons.initial_state(4.0, 45.0))
+    assert rec.feasible, rec.attempts
+    node_checks(cons, rec)
+    assert rec.margins["pitch_deg"] >= -0.1 and rec.margins["normal_N"] >= -1.0
+    assert replay.worst_pitch_deg(cons, rec) <= 45.0 + 1e-6
+    wide = problem.solve(problem.initial_state(8.0, 45.0))
+    assert wide.feasible, wide.attempts
+    assert replay.violations(replay.margins(_with_admissible(problem, **{
+        k: getattr(CONSERVATIVE, k) for k in ("body_clearance", "normal_floor", "max_pitch_deg")}), wide))
+
+
+@pytest.mark.slow
+def test_no_recovery_beyond_what_the_motors_can_do_after_every_start(problem):
+    """45 deg of pitch error is beyond the 3.5 N m hip motors: every start (the 4 deg recovery
+    continued, the straight line, the clamped LQR) fails and each status is kept; the 4 deg
+    recovery already uses the motors' full torque (the limit binds)."""
+    warm = problem.solve(problem.initial_state(4.0, 90.0))
+    assert warm.feasible and warm.margins["torque_Nm"] < 1e-3
+    rec = problem.solve(problem.initial_state(45.0, 90.0), warm)
+    assert not rec.feasible
+    assert [a[0] for a in rec.attempts] == ["continuation", "straight", "lqr"]
+    assert all(a[1] not in ("Solve_Succeeded", "Solved_To_Acceptable_Level") for a in rec.attempts)
+
+
+def test_the_method_must_divide_evenly():
+    """A horizon that is not a whole number of control intervals (or an interval of RK4 steps) is
+    refused in one line, not rounded."""
+    with pytest.raises(InputError, match="whole number"):
+        Method(horizon=1.0, control_interval=0.03).intervals
+    with pytest.raises(InputError, match="whole number"):
+        Method(control_interval=0.02, step=0.003).substeps
+    assert (Method().intervals, Method().substeps) == (50, 4)
+
+
+@pytest.mark.slow
+def test_a_seeded_ray_confirms_or_moves_its_bracket(problem):
+    """A ray seeded by its own result confirms the bracket without bisecting again; seeded by a
+    wrong bracket (too low) it moves up to the true one within the resolution."""
+    ray = ray_limit(problem, 90.0, r_start=4.0, resolution=2.0)
+    assert ray.radius_deg >= 4.0 and ray.first_failure_deg - ray.radius_deg <= 2.0
+    low = RayLimit(90.0, 2.0, 4.0, 2.0, [], None)
+    moved = ray_limit(problem, 90.0, resolution=2.0, seed=low)
+    assert abs(moved.radius_deg - ray.radius_deg) <= 2.0
+    for sv in ray.solves:  # every failed error tried at least three starts, each status kept
+        assert sv["feasible"] or len(sv["attempts"]) >= 3
+
+
+@pytest.mark.slow
+def test_the_convergence_table_has_every_knob():
+    """converged_limit on one direction, coarse: the horizon stages, then the control interval and
+    the step halved, each with its change; converged only if every change is within the resolution."""
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    # r_max 4 deg (recoverable at every knob): the table's plumbing at one solve per stage
+    lim = converged_limit(model, cfg, [90.0], Method(horizon=1.0), resolution=2.0, horizon_factors=(1.0, 1.5),
+                          r_start=4.0, r_max=4.0)
+    knobs = [(s.knob, s.method.horizon, s.method.control_interval, s.method.step) for s in lim.stages]
+    assert knobs == [("horizon", 1.0, 0.02, 0.005), ("horizon", 1.5, 0.02, 0.005),
+                     ("control interval", 1.5, 0.01, 0.005), ("step", 1.5, 0.02, 0.0025)]
+    for a, b in zip(lim.stages[1:], [lim.stages[0], lim.stages[1], lim.stages[1]]):
+        assert a.change_deg == abs(a.rays[0].radius_deg - b.rays[0].radius_deg)
+    assert lim.converged == all(s.change_deg <= 2.0 for s in lim.stages[1:])
+    for st in lim.stages:  # each stage's radius is a verified recovery under that stage's method
+        rec = st.rays[0].recovery
+        assert st.rays[0].radius_deg == 4.0 and rec.feasible and not replay.violations(rec.margins)
+        assert rec.t[-1] == pytest.approx(st.method.horizon) and len(rec.torques) == st.method.intervals

@@ -10,8 +10,7 @@ from modelgen.config import load
 from modelgen.studies import plots
 from modelgen.studies.basin import PAPER_LINE_DEG
 from modelgen.studies.pages import StudyResult, claim, claims_md, criteria_text, markdown_table, write_csv
-from modelgen.studies.physical_limit import study_recoverable
-from modelgen.studies.recoverable import GroundModel
+from modelgen.studies.physical_limit import settings, study_recoverable
 from modelgen.studies.search import GROUPS, Conditions, bryson_scales, config_text, design_from, score, weight_search
 
 SEARCH_SEED = 12         # the weight search's Sobol scramble (designs study): reproducible
@@ -20,14 +19,13 @@ REFINE = 2               # (4 rounds found nothing beyond 2 from the 32-candidat
 
 
 def recoverable_min(model, cfg, opts, out) -> tuple[float, str]:
-    """The physical limit's worst direction: from recoverable.json in ``out`` when it was written
-    for this config (reproduce runs that study first), else computed here."""
+    """The physical limit's worst direction (permissive set): from recoverable.json in ``out``
+    when it was written for this config and these settings (reproduce runs that study first),
+    else computed here."""
     f = out / "recoverable.json"
     if f.exists():
         data = json.loads(f.read_text())
-        same = (data.get("config_sha256") == cfg.digest and data.get("resolution_deg") == (4.0 if opts.grid < 11 else 0.5)
-                and data.get("ground_model") == GroundModel(mu=opts.settings.mu).text(cfg))
-        if same:
+        if data.get("config_sha256") == cfg.digest and data.get("settings") == json.loads(json.dumps(settings(opts))):
             return float(data["recoverable_radius_min_deg"]), "recoverable.json"
     study_recoverable(model, cfg, opts, out)
     return float(json.loads(f.read_text())["recoverable_radius_min_deg"]), "recoverable.json (computed here)"

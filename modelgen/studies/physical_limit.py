@@ -1,113 +1,154 @@
 """The recoverable study: the physical limit of recovery under the motor-torque limit and the
-ground (studies.recoverable), beside the LQR's basin.
+ground (studies.recoverable, studies.limit), for two admissible sets, beside the LQR's basin.
 """
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 
+from modelgen.sim import SimSettings, program, simulate
 from modelgen.studies import plots
 from modelgen.studies.basin import N_DIRECTIONS, PAPER_LINE_DEG, RESOLUTION_DEG, radii
+from modelgen.studies.limit import converged_limit, problem_for
 from modelgen.studies.pages import StudyResult, claim, claims_md, criteria_text, markdown_table, write_csv
-from modelgen.studies.recoverable import GroundModel, check_recovery, problem_for, ray_limits
+from modelgen.studies.recoverable import ADMISSIBLE_SETS, Method
+from modelgen.studies.replay import TOLERANCES, worst_pitch_deg
+
+BASE = Method(horizon=1.0, control_interval=0.02, step=0.005)   # the first stage; then 1.5 T, 2 T, ...
+MAX_ITER = 300   # IPOPT iterations per start (successes take 30-170)
+
+
+def settings(opts) -> dict:
+    """What the study's numbers depend on besides the config (designs reuses a result only if equal)."""
+    quick = opts.grid < 11  # tests and --grid < 11: 4 directions, 4 deg, two horizons, no halving
+    return {"resolution_deg": 4.0 if quick else 0.25, "horizon_factors": [1.0, 1.5] if quick else [1.0, 1.5, 2.0, 3.0, 4.0],
+            "refine": not quick, "mu": opts.settings.mu, "quick": quick}
+
+
+def _set(name, mu):
+    return replace(ADMISSIBLE_SETS[name], mu=mu)
 
 
 def study_recoverable(model, cfg, opts, out):
-    """The physical limit (issue 12): per direction, the largest initial error from which some
-    admissible motor-torque history returns the model to the LQR's certified neighbourhood,
-    by trajectory optimisation (design.recoverable), beside the default design's basin radius."""
-
+    """The physical limit (issues 12 and 23): per direction and admissible set, the largest
+    initial error from which some admissible motor-torque history returns the model to the LQR's
+    certified neighbourhood, converged in the method's knobs, beside the default design's basin."""
     name, title = "recoverable", "The physical limit: the largest recoverable error, any controller"
-    # quick runs (tests, --grid < 11): 4 directions (the paper's line among them), 4 deg resolution
-    quick = opts.grid < 11
-    # 5 ms RK4 steps (50 intervals x 4 substeps over 1 s): near the limit the recoveries fold the
-    # leg to its reach with l' ~ 1 m/s, where 10 ms steps left replay defects of 0.03 (5 ms: 4e-4)
-    intervals, substeps, resolution = 50, 4, (4.0 if quick else 0.5)
-    ground = GroundModel(mu=opts.settings.mu)
-    # successes take 30-170 IPOPT iterations here; a solve still failing at 400 counts as no
-    # recovery found (the radius is then the largest error with a recovery found in 400)
-    max_iter = 400
-    kw = dict(horizon=1.0, intervals=intervals, substeps=substeps, ground=ground,
-              ipopt={"max_iter": max_iter, "max_wall_time": 300.0})  # the iteration limit decides
-    problem = problem_for(model, cfg, kw)
+    st = settings(opts)
+    res = st["resolution_deg"]
     all_angles = [float(a) for a in np.arange(N_DIRECTIONS) * 360.0 / N_DIRECTIONS]
-    angles = [0.0, 90.0, 180.0, PAPER_LINE_DEG] if quick else all_angles
-    rays = ray_limits(model, cfg, angles, opts.executor, kw, progress=opts.progress, r_max=45.0,
-                      resolution=resolution)
+    angles = [0.0, 90.0, 180.0, PAPER_LINE_DEG] if st["quick"] else all_angles
     lqr = radii(model, cfg, opts)
     lqr_at = dict(zip(all_angles, lqr.radius_deg))
-    lqr_min = min(lqr_at[a] for a in angles)  # over the same directions
-    worst = min(rays, key=lambda r: r.radius_deg)
-    check = check_recovery(problem, worst.recovery) if worst.recovery is not None else None
-    rows, cases = [], []
-    for ray in rays:
-        r_lqr = lqr_at[ray.direction_deg]
-        fail = "none up to 45" if not np.isfinite(ray.first_failure_deg) else f"{ray.first_failure_deg:.2f}"
-        last = ray.solves[-1][1] if ray.solves else "-"
-        rows.append([f"{ray.direction_deg:g}", f"{ray.radius_deg:.2f}", fail, f"{r_lqr:.1f}", len(ray.solves), last])
-        cases.append({"direction_deg": ray.direction_deg, "radius_deg": round(ray.radius_deg, 4),
-                      "first_failure_deg": ray.first_failure_deg if np.isfinite(ray.first_failure_deg) else None,
-                      "lqr_radius_deg": r_lqr,
-                      "solves": [{"r_deg": round(r, 4), "status": st, "iterations": it} for r, st, it in ray.solves]})
-    r_min = min(r.radius_deg for r in rays)
+    lqr_min = min(lqr_at[a] for a in angles)
+    results = {"study": name, "config_sha256": cfg.digest, "settings": st, "directions_deg": angles,
+               "solver": "CasADi Opti + IPOPT (local, exact Hessians, compiled), "
+               f"at most {MAX_ITER} iterations per start", "replay_tolerances": TOLERANCES,
+               "terminal_set": None, "default_lqr": lqr.as_dict(), "sets": {}, "criteria": criteria_text(model, cfg, opts)}
+    md_sets, rows, per_set = [], [], {}
+    for set_name in ("permissive", "conservative"):
+        ad = _set(set_name, st["mu"])
+        kw = {"admissible": ad, "ipopt": {"max_iter": MAX_ITER}}
+        lim = converged_limit(model, cfg, angles, BASE, opts.executor, kw, opts.progress, resolution=res,
+                              horizon_factors=tuple(st["horizon_factors"]), refine=st["refine"], r_max=45.0)
+        problem = problem_for(model, cfg, {**kw, "method": lim.method})
+        results["terminal_set"] = (f"V(x) <= level of the simulator's convergence certificate "
+                                   f"(level {problem.certificate.level:.6g})")
+        per_set[set_name] = (ad, lim, problem)
+        worst = min(lim.rays, key=lambda r: r.radius_deg)
+        table = [{"knob": s.knob, "horizon_s": s.method.horizon, "control_interval_s": s.method.control_interval,
+                  "step_s": s.method.step, "radius_min_deg": min(r.radius_deg for r in s.rays),
+                  "radius_deg": [r.radius_deg for r in s.rays],
+                  "max_change_deg": None if np.isnan(s.change_deg) else s.change_deg} for s in lim.stages]
+        cases = []
+        for ray in lim.rays:
+            rec = ray.recovery
+            cases.append({"direction_deg": ray.direction_deg, "radius_deg": round(ray.radius_deg, 4),
+                          "first_failure_deg": ray.first_failure_deg if np.isfinite(ray.first_failure_deg) else None,
+                          "lqr_radius_deg": lqr_at[ray.direction_deg],
+                          "worst_margins": rec.margins if rec is not None else None,
+                          "pitch_swing_deg": worst_pitch_deg(problem, rec) if rec is not None else None,
+                          "solves": ray.solves})
+        r_min = worst.radius_deg
+        results["sets"][set_name] = {
+            "admissible_set": ad.text(cfg), "method": lim.method.text(), "converged": lim.converged,
+            "horizon_converged": lim.horizon_converged, "radius_min_deg": round(r_min, 4),
+            "worst_direction_deg": worst.direction_deg,
+            "radius_paper_line_deg": round(lim.rays[angles.index(PAPER_LINE_DEG)].radius_deg, 4),
+            "convergence": table, "cases": cases}
+        label = "the limit" if lim.converged else "NOT CONVERGED (not the limit)"
+        md_sets += [f"## {set_name} set: {r_min:.2f} deg in the worst direction ({worst.direction_deg:g} deg), {label}",
+                    "", f"- admissible: {ad.text(cfg)}", f"- reported at: {lim.method.text()}", "",
+                    "Convergence (each stage seeded by the one before; a knob passes if no direction moves by more "
+                    f"than the resolution, {res:g} deg):", "",
+                    markdown_table(["knob", "horizon (s)", "control interval (ms)", "RK4 step (ms)",
+                                    "worst-direction radius (deg)", "largest change of a direction (deg)"],
+                                   [[t["knob"], f"{t['horizon_s']:g}", f"{1000 * t['control_interval_s']:g}",
+                                     f"{1000 * t['step_s']:g}", f"{t['radius_min_deg']:.2f}",
+                                     "-" if t["max_change_deg"] is None else f"{t['max_change_deg']:.2f}"] for t in table]),
+                    ""]
+        handover = None
+        if worst.recovery is not None:  # the generated C controller takes over where the recovery ends
+            prog = program(model, cfg, settings=SimSettings(t_final=3.0))
+            handover = simulate(prog, worst.recovery.x[-1], 0).outcome
+        results["sets"][set_name]["worst_direction_handover"] = handover
+        if worst.recovery is not None:
+            m = worst.recovery.margins
+            md_sets += ["Worst margins of the worst direction's recovery on its adaptive replay (negative: violated; "
+                        "tolerances in recoverable.json): " + ", ".join(f"{k} {v:.3g}" for k, v in m.items())
+                        + f"; the body swings {worst_pitch_deg(problem, worst.recovery):.0f} deg from upright; the closed-loop "
+                        f"simulator (the generated C controller) started where it ends: **{handover}**.", ""]
+        for ray in lim.rays:
+            fail = "none up to 45" if not np.isfinite(ray.first_failure_deg) else f"{ray.first_failure_deg:.2f}"
+            starts = sum(len(s["attempts"]) for s in ray.solves)
+            rows.append([set_name, f"{ray.direction_deg:g}", f"{ray.radius_deg:.2f}", fail,
+                         f"{lqr_at[ray.direction_deg]:.1f}", len(ray.solves), starts])
+    perm = results["sets"]["permissive"]
+    cons = results["sets"]["conservative"]
+    results["recoverable_radius_min_deg"] = perm["radius_min_deg"]
+    results["recoverable_radius_paper_line_deg"] = perm["radius_paper_line_deg"]
+    results["recoverable_radius_min_conservative_deg"] = cons["radius_min_deg"]
+    r_min = perm["radius_min_deg"]
     ratio = r_min / lqr_min if lqr_min > 0 else float("inf")
-    # the paper blames LQR, not the hardware: judged by whether the actuators allow clearly more
-    # than the LQR's basin (worst directions; the limit's bracket is `resolution`, the LQR's 0.1 deg)
-    gap = (r_min - resolution) / (lqr_min + RESOLUTION_DEG) if lqr_min + RESOLUTION_DEG > 0 else 0
+    gap = (r_min - res) / (lqr_min + RESOLUTION_DEG) if lqr_min + RESOLUTION_DEG > 0 else 0
+    swing = max((c["pitch_swing_deg"] or 0.0) for c in perm["cases"])
     claims = [claim("Sec. 4: local LQR designs are too fragile for Minitaur's stance; the limit is the design, "
                      "not the actuators", "LQR fails; nonlinear control pursued",
-                     f"with these motors recoveries exist from {r_min:.1f} deg in the worst direction; the default "
-                     f"LQR's basin there is {lqr_min:.1f} deg ({ratio:.1f}x less)",
-                     "reproduced" if gap >= 1.5 else "contradicted",
-                     f"criterion: the physical limit at least 1.5x the LQR radius after taking the brackets against "
-                     f"the claim ((limit - {resolution:g}) / (LQR + {RESOLUTION_DEG:g}) = {gap:.2f}); IPOPT is local, "
-                     "so the limit is a recovery found, not a bound proven")]
-    results = {"study": name, "config_sha256": cfg.digest, "recoverable_radius_min_deg": round(r_min, 4),
-               "recoverable_radius_paper_line_deg": round(rays[angles.index(PAPER_LINE_DEG)].radius_deg, 4),
-               "resolution_deg": resolution, "r_max_deg": 45.0, "horizon_s": problem.horizon, "directions_deg": angles,
-               "discretisation": {"intervals": intervals, "rk4_substeps": substeps}, "ipopt_max_iter": max_iter,
-               "ground_model": ground.text(cfg), "terminal_set": "V(x) <= level of the simulator's convergence "
-               f"certificate (level {problem.certificate.level:.6g})", "solver": "CasADi Opti + IPOPT (local)",
-               "default_lqr": lqr.as_dict(), "worst_direction_check": check, "cases": cases, "claims": claims,
-               "criteria": criteria_text(model, cfg, opts)}
+                     f"with these motors recoveries exist from {r_min:.2f} deg in the worst direction (permissive set; "
+                     f"{cons['radius_min_deg']:.2f} deg conservative); the default LQR's basin there is {lqr_min:.1f} deg "
+                     f"({ratio:.1f}x less)", "reproduced" if gap >= 1.5 and perm["converged"] else
+                     "not testable" if not perm["converged"] else "contradicted",
+                     f"criterion: the converged limit at least 1.5x the LQR radius after taking the brackets against "
+                     f"the claim ((limit - {res:g}) / (LQR + {RESOLUTION_DEG:g}) = {gap:.2f}); IPOPT is local, so the "
+                     "limit is a verified recovery found, not a bound proven")]
+    results["claims"] = claims
     (out / f"{name}.json").write_text(json.dumps(results, indent=2, default=float) + "\n")
-    header = ["direction (deg)", f"recoverable radius (deg, +{resolution:g})", "first error without a recovery (deg)",
-              f"default LQR radius (deg, +-{RESOLUTION_DEG:g})", "IPOPT solves", "last status"]
+    header = ["admissible set", "direction (deg)", f"recoverable radius (deg, +{res:g})",
+              "first error every start failed (deg)", f"default LQR radius (deg, +-{RESOLUTION_DEG:g})", "errors tried",
+              "IPOPT starts"]
     write_csv(out / f"{name}.csv", header, rows)
-    plots.radius(angles, [r.radius_deg for r in rays], out / f"{name}.png", xlabel="direction in (gamma0, phi0 - 90) (deg)",
-                 extra=[("default LQR basin radius", [lqr_at[a] for a in angles])], marks=[("paper's line", PAPER_LINE_DEG)],
-                 label="recoverable (any controller)")
-    chk = ([f"- worst direction {worst.direction_deg:g} deg, recovery at {worst.radius_deg:.2f} deg checked "
-            f"independently: every shooting interval replayed by adaptive RK45 from its node ends within "
-            f"{check['max_interval_defect']:.2g} of the next node; along the replays the normal force stays >= "
-            f"{check['min_normal_force_N']:.3g} N and the friction margin mu N - |T| >= "
-            f"{check['min_friction_margin_N']:.3g} N (negative: the node-wise constraints are violated between "
-            f"nodes) and the leg stays {1000 * check['min_reach_margin_m']:.2g} mm inside its reach (the margin at "
-            f"the nodes is {1000 * ground.reach_margin:g} mm); the closed-loop simulator started where the recovery "
-            f"ends: **{check['handover_outcome']}**. "
-            f"Replayed open loop over the whole second, the same input leaves the plan by "
-            f"{check['open_loop_replay_end_error']:.3g} (the upright plant is open-loop unstable: a plan is followed "
-            "only under feedback)."] if check else ["- no recovery found in any direction"])
+    plots.radius(angles, [c["radius_deg"] for c in perm["cases"]], out / f"{name}.png",
+                 xlabel="direction in (gamma0, phi0 - 90) (deg)",
+                 extra=[("conservative set", [c["radius_deg"] for c in cons["cases"]]),
+                        ("default LQR basin radius", [lqr_at[a] for a in angles])],
+                 marks=[("paper's line", PAPER_LINE_DEG)], label="permissive set (any controller)")
     md = [f"# {title}", "",
           "Per direction in (gamma0, phi0 - 90), the largest initial error (zero initial velocities, leg at delta) "
           "from which *some* admissible motor-torque history brings the stance model into the set where the "
-          "simulator calls a run converged, from which the LQR holds it. Direct multiple shooting in CasADi, "
-          f"IPOPT, horizon {problem.horizon:g} s, {intervals} intervals of piecewise-constant hip torques, each "
-          f"integrated by RK4 with {substeps} substeps; doubling from 2 deg, then bisection to {resolution:g} deg; "
-          f"at most {max_iter} IPOPT iterations per solve (a failed warm start is retried cold); each solve's "
-          "status is in recoverable.json.", "",
-          f"- ground model: {ground.text(cfg)}",
-          f"- terminal set: V(x) = (x - x_ss)' P (x - x_ss) <= {problem.certificate.level:.4g} (the simulator's "
-          "convergence certificate of the default design)",
-          "- what the radius means: within this model, horizon and these node-wise constraints, no controller with "
-          "these actuators recovers from farther out *if IPOPT's failures are infeasibilities*; IPOPT is a local "
-          "solver, so a failure is not a proof, and the radius is the largest error at which a recovery was found "
-          "(a lower bound of the true limit of this model, an upper bound for controllers only where failures are "
-          "real); trajectories near the limit are acrobatic, with the constraints active", "",
-          markdown_table(header, rows), "", f"![{name}]({name}.png)", "",
-          f"Worst direction: {r_min:.2f} deg (the default LQR design: {lqr_min:.1f} deg, "
-          f"{ratio:.1f}x less); on the paper's line: {rays[angles.index(PAPER_LINE_DEG)].radius_deg:.2f} deg "
-          f"(LQR {lqr.radius_paper_line:.1f} deg).", "", *chk, "", *claims_md(claims)]
-    (out / f"{name}.md").write_text("\n".join(md))
+          "simulator calls a run converged, from which the LQR holds it. Direct multiple shooting in CasADi with a "
+          "state node at every RK4 step and every constraint at both ends of every step, IPOPT; every solve "
+          "replayed by adaptive RK45 and rejected if the replay misses a node or violates a constraint between the "
+          "nodes beyond its tolerance; per error at least three starts (continuation along the ray, the straight "
+          "line, the clamped LQR's rollout; the neighbouring direction's recovery where it reached farther) before "
+          f"the error counts as not recoverable; doubling from 2 deg, then bisection to {res:g} deg.", "",
+          f"- terminal set: {results['terminal_set']}",
+          "- what the radius means: a verified recovery was found from there; IPOPT is local, so it is a lower "
+          "bound of this model's limit (an upper bound for controllers only where the failures are real)",
+          f"- the permissive set allows what its recoveries do (the body swings up to {swing:.0f} deg from upright "
+          "and may touch the ground with its front, clearance >= 0); the conservative set does not (pitch within "
+          "45 deg, 5 cm clearance, 5 N of toe load)", "",
+          *md_sets, markdown_table(header, rows), "", f"![{name}]({name}.png)", "", *claims_md(claims)]
+    (out / f"{name}.md").write_text("\n".join(md) + "\n")
     return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", f"{name}.json"])

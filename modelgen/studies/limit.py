@@ -1,0 +1,221 @@
+"""The physical limit's search (issue 23): per direction the largest error with a verified
+recovery (studies.recoverable), found from several starts and across neighbouring directions,
+and the evidence that the method's knobs do not bind it.
+
+- a ray: up in steps of 2 deg, then bisection to the resolution; at each error the starts of
+  ``RecoveryProblem.solve`` (continuation from the last success, recoveries given, the straight
+  line, the clamped LQR's rollout), so an error counts as not recoverable only after at least
+  three starts failed;
+- a sweep: a ray whose neighbour reached farther is tried again from the neighbour's recovery,
+  until no ray moves;
+- convergence: the horizon grows (T, 1.5 T, 2 T, 3 T, 4 T) until no direction's radius moves by
+  more than the resolution; at that horizon the control interval and the RK4 step are halved,
+  each by the same criterion; every stage is seeded by the one before. The radius is reported
+  at the last horizon, with the table of every stage and whether each criterion held.
+"""
+from __future__ import annotations
+
+import hashlib
+import pickle
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from modelgen.studies.recoverable import START_KINDS, Method, Recovery, RecoveryProblem
+
+HORIZON_FACTORS = (1.0, 1.5, 2.0, 3.0, 4.0)
+
+
+@dataclass
+class RayLimit:
+    direction_deg: float
+    radius_deg: float            # largest error (deg) with a verified recovery
+    first_failure_deg: float     # smallest error above it where every start failed (inf: none up to r_max)
+    resolution_deg: float
+    solves: list = field(default_factory=list)  # [{"r_deg", "feasible", "attempts": [(start, status, iterations)]}]
+    recovery: Recovery | None = field(default=None, repr=False)  # the recovery at radius_deg
+
+
+def ray_limit(problem: RecoveryProblem, direction_deg: float, r_start: float = 2.0, r_max: float = 45.0,
+              resolution: float = 0.25, seed: RayLimit | None = None, neighbours=(), trusted: bool = False) -> RayLimit:
+    """Largest error along one ray with a verified recovery. Without ``seed``: steps of r_start,
+    then bisection. With it (the same ray under another method, or this one when
+    ``trusted``): from its bracket, confirmed or moved in steps of the resolution that double,
+    then bisection. ``neighbours``: recoveries tried as starts at every error (other rays')."""
+    solves, best, lo, hi = [], None, 0.0, float("inf")
+    extra = list(neighbours) + ([seed.recovery] if seed is not None and seed.recovery is not None and not trusted else [])
+
+    # the straight and LQR starts depend on the error alone: not tried again where the seed did
+    tried = {(round(sv["r_deg"], 6), a[0]) for sv in (seed.solves if seed is not None and trusted else ())
+             for a in sv["attempts"] if a[0] in ("straight", "lqr")}
+
+    def attempt(r):
+        kinds = [k for k in START_KINDS if (round(r, 6), k) not in tried]
+        rec = problem.solve(problem.initial_state(r, direction_deg), best, extra, kinds)
+        solves.append({"r_deg": round(r, 6), "feasible": rec.feasible, "attempts": rec.attempts})
+        return rec
+
+    if seed is None or (seed.radius_deg <= 0 and seed.recovery is None):
+        # up in steps of r_start (continuation from near; doubling made far failures, each
+        # several starts of hundreds of iterations), then bisection
+        r = r_start
+        while r <= r_max + 1e-9:
+            rec = attempt(r)
+            if not rec.feasible:
+                hi = r
+                break
+            lo, best = r, rec
+            r = min(r + r_start, r_max) if r < r_max else r_max + 1
+    else:
+        if trusted:
+            lo, best = seed.radius_deg, seed.recovery
+        else:
+            rec = attempt(seed.radius_deg)
+            if rec.feasible:
+                lo, best = seed.radius_deg, rec
+            else:
+                hi = seed.radius_deg
+        step = resolution
+        if best is not None:  # upwards (unless at r_max): the seed's first failure first
+            r = seed.first_failure_deg if np.isfinite(seed.first_failure_deg) else min(2 * lo, r_max)
+            while lo < r_max - 1e-9 and r <= r_max + 1e-9:
+                rec = attempt(r)
+                if not rec.feasible:
+                    hi = r
+                    break
+                lo, best, step = r, rec, 2 * step
+                r = lo + step if lo < r_max else r_max + 1
+        else:  # downwards
+            r = hi - step
+            while r > 0:
+                rec = attempt(r)
+                if rec.feasible:
+                    lo, best = r, rec
+                    break
+                hi, step = r, 2 * step
+                r = max(hi - step, 0.0) if hi - step > resolution / 2 else 0.0
+    while hi - lo > resolution + 1e-9 and np.isfinite(hi):
+        mid = (lo + hi) / 2
+        rec = attempt(mid)
+        if rec.feasible:
+            lo, best = mid, rec
+        else:
+            hi = mid
+    prior = seed.solves if seed is not None and trusted else []
+    return RayLimit(direction_deg, lo, hi, resolution, prior + solves, best)
+
+
+_PROBLEMS: dict = {}  # per process: problems built by ray tasks, keyed by what defines them
+
+
+def problem_for(model, cfg, problem_kw: dict) -> RecoveryProblem:
+    key = hashlib.sha256(pickle.dumps((model, cfg, sorted(problem_kw.items())))).hexdigest()
+    if key not in _PROBLEMS:
+        _PROBLEMS[key] = RecoveryProblem(model, cfg, **problem_kw)
+    return _PROBLEMS[key]
+
+
+def _ray_task(model, cfg, problem_kw: dict, direction_deg: float, ray_kw: dict) -> RayLimit:
+    return ray_limit(problem_for(model, cfg, problem_kw), direction_deg, **ray_kw)
+
+
+def _run(model, cfg, problem_kw, jobs, executor, progress):
+    """[(direction, ray_kw)] as tasks over ``executor`` (None: here), results in order."""
+    if executor is None:
+        out = []
+        for a, kw in jobs:
+            out.append(_ray_task(model, cfg, problem_kw, a, kw))
+            if progress:
+                progress(1)
+        return out
+    futures = [executor.submit(_ray_task, model, cfg, problem_kw, float(a), kw) for a, kw in jobs]
+    out = []
+    for f in futures:
+        out.append(f.result())
+        if progress:
+            progress(1)
+    return out
+
+
+NEIGHBOUR_DEG = 30.0   # a recovery is a start for rays at most this far in direction (90 deg apart it never helped)
+
+
+def _neighbours(rays, i):
+    """The (at most two) rays nearest in direction to ray i, within NEIGHBOUR_DEG."""
+    d = lambda r: abs((r.direction_deg - rays[i].direction_deg + 180.0) % 360.0 - 180.0)
+    return [r for r in sorted((r for j, r in enumerate(rays) if j != i), key=d)[:2] if d(r) <= NEIGHBOUR_DEG]
+
+
+def ray_limits(model, cfg, directions_deg, executor=None, problem_kw: dict | None = None, progress=None,
+               seeds=None, **ray_kw) -> list[RayLimit]:
+    """ray_limit along every direction (seeded by ``seeds``, rays of another method), then the
+    sweep: each ray a neighbour beat is tried from the neighbour's recovery, until none moves."""
+    problem_kw = dict(problem_kw or {})
+    jobs = [(a, {**ray_kw, "seed": s}) for a, s in zip(directions_deg, seeds or [None] * len(directions_deg))]
+    rays = _run(model, cfg, problem_kw, jobs, executor, progress)
+    for _ in range(len(rays)):
+        retry = []
+        for i, ray in enumerate(rays):
+            better = [nb.recovery for nb in _neighbours(rays, i)
+                      if nb.recovery is not None and nb.radius_deg > ray.radius_deg + 1e-9]
+            if better and np.isfinite(ray.first_failure_deg):
+                retry.append((i, {**ray_kw, "seed": ray, "neighbours": better, "trusted": True}))
+        if not retry:
+            break
+        moved = False
+        for (i, _), new in zip(retry, _run(model, cfg, problem_kw, [(rays[i].direction_deg, kw) for i, kw in retry],
+                                           executor, None)):
+            moved |= new.radius_deg > rays[i].radius_deg
+            rays[i] = new
+        if not moved:
+            break
+    return rays
+
+
+@dataclass
+class Stage:
+    knob: str                     # "horizon", "control interval", "step"
+    method: Method
+    rays: list
+    change_deg: float             # the largest change of a direction's radius from the stage it refines
+
+
+@dataclass
+class LimitResult:
+    method: Method                # the setting the radii are reported at
+    rays: list
+    stages: list
+    horizon_converged: bool
+    converged: bool               # every knob's criterion held
+    resolution_deg: float
+
+
+def converged_limit(model, cfg, directions_deg, base: Method = Method(), executor=None, problem_kw=None,
+                    progress=None, resolution: float = 0.25, horizon_factors=HORIZON_FACTORS, refine=True,
+                    **ray_kw) -> LimitResult:
+    """The limit per direction at the shortest horizon of ``horizon_factors`` x base.horizon
+    beyond which no direction moves by more than the resolution, then checked with the control
+    interval and the RK4 step halved (``refine``)."""
+    problem_kw = dict(problem_kw or {})
+    run = lambda m, seeds: ray_limits(model, cfg, directions_deg, executor, {**problem_kw, "method": m}, progress,
+                                      seeds, resolution=resolution, **ray_kw)
+    change = lambda new, old: max(abs(a.radius_deg - b.radius_deg) for a, b in zip(new, old))
+    method = replace(base, horizon=base.horizon * horizon_factors[0])
+    rays = run(method, None)
+    stages, converged_h = [Stage("horizon", method, rays, float("nan"))], False
+    for f in horizon_factors[1:]:
+        m2 = replace(base, horizon=base.horizon * f)
+        rays2 = run(m2, rays)
+        stages.append(Stage("horizon", m2, rays2, change(rays2, rays)))
+        method, rays = m2, rays2
+        if stages[-1].change_deg <= resolution + 1e-9:
+            converged_h = True
+            break
+    ok = converged_h
+    if refine:
+        for knob, m2 in (("control interval", replace(method, control_interval=method.control_interval / 2)),
+                         ("step", replace(method, step=method.step / 2))):
+            rays2 = run(m2, rays)
+            stages.append(Stage(knob, m2, rays2, change(rays2, rays)))
+            ok &= stages[-1].change_deg <= resolution + 1e-9
+    return LimitResult(method, rays, stages, converged_h, ok, resolution)
