@@ -192,16 +192,17 @@ class LimitResult:
 
 def converged_limit(model, cfg, directions_deg, base: Method = Method(), executor=None, problem_kw=None,
                     progress=None, resolution: float = 0.25, horizon_factors=HORIZON_FACTORS, refine=True,
-                    **ray_kw) -> LimitResult:
+                    seeds=None, **ray_kw) -> LimitResult:
     """The limit per direction at the shortest horizon of ``horizon_factors`` x base.horizon
     beyond which no direction moves by more than the resolution, then checked with the control
-    interval and the RK4 step halved (``refine``)."""
+    interval and the RK4 step halved (``refine``). ``seeds``: rays (of a subset of this
+    admissible set, whose recoveries are admissible here) the first stage starts from."""
     problem_kw = dict(problem_kw or {})
     run = lambda m, seeds: ray_limits(model, cfg, directions_deg, executor, {**problem_kw, "method": m}, progress,
                                       seeds, resolution=resolution, **ray_kw)
     change = lambda new, old: max(abs(a.radius_deg - b.radius_deg) for a, b in zip(new, old))
     method = replace(base, horizon=base.horizon * horizon_factors[0])
-    rays = run(method, None)
+    rays = run(method, seeds)
     stages, converged_h = [Stage("horizon", method, rays, float("nan"))], False
     for f in horizon_factors[1:]:
         m2 = replace(base, horizon=base.horizon * f)

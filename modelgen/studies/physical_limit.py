@@ -22,9 +22,10 @@ MAX_ITER = 300   # IPOPT iterations per start (successes take 30-170)
 
 def settings(opts) -> dict:
     """What the study's numbers depend on besides the config (designs reuses a result only if equal)."""
-    quick = opts.grid < 11  # tests and --grid < 11: 4 directions, 4 deg, two horizons, no halving
-    return {"resolution_deg": 4.0 if quick else 0.25, "horizon_factors": [1.0, 1.5] if quick else [1.0, 1.5, 2.0, 3.0, 4.0],
-            "refine": not quick, "mu": opts.settings.mu, "quick": quick}
+    quick = opts.grid < 11  # tests and --grid < 11: 4 directions, 4 deg, one horizon, no halving
+    return {"resolution_deg": 4.0 if quick else 0.25, "r_start_deg": 4.0 if quick else 2.0,
+            "horizon_factors": [1.0] if quick else [1.0, 1.5, 2.0, 3.0, 4.0], "refine": not quick,
+            "mu": opts.settings.mu, "quick": quick}
 
 
 def _set(name, mu):
@@ -47,12 +48,17 @@ def study_recoverable(model, cfg, opts, out):
                "solver": "CasADi Opti + IPOPT (local, exact Hessians, compiled), "
                f"at most {MAX_ITER} iterations per start", "replay_tolerances": TOLERANCES,
                "terminal_set": None, "default_lqr": lqr.as_dict(), "sets": {}, "criteria": criteria_text(model, cfg, opts)}
-    md_sets, rows, per_set = [], [], {}
-    for set_name in ("permissive", "conservative"):
+    md_sets, rows, per_set, seeds = [], [], {}, None
+    # the conservative set first: its recoveries are permissive too, and start the permissive
+    # search (from the straight line and the LQR alone IPOPT found none at 4 deg along 0 and 180
+    # deg, where conservative recoveries from 8 deg exist)
+    for set_name in ("conservative", "permissive"):
         ad = _set(set_name, st["mu"])
         kw = {"admissible": ad, "ipopt": {"max_iter": MAX_ITER}}
         lim = converged_limit(model, cfg, angles, BASE, opts.executor, kw, opts.progress, resolution=res,
-                              horizon_factors=tuple(st["horizon_factors"]), refine=st["refine"], r_max=45.0)
+                              horizon_factors=tuple(st["horizon_factors"]), refine=st["refine"], seeds=seeds,
+                              r_start=st["r_start_deg"], r_max=45.0)
+        seeds = lim.rays
         problem = problem_for(model, cfg, {**kw, "method": lim.method})
         results["terminal_set"] = (f"V(x) <= level of the simulator's convergence certificate "
                                    f"(level {problem.certificate.level:.6g})")
@@ -142,7 +148,7 @@ def study_recoverable(model, cfg, opts, out):
           "replayed by adaptive RK45 and rejected if the replay misses a node or violates a constraint between the "
           "nodes beyond its tolerance; per error at least three starts (continuation along the ray, the straight "
           "line, the clamped LQR's rollout; the neighbouring direction's recovery where it reached farther) before "
-          f"the error counts as not recoverable; doubling from 2 deg, then bisection to {res:g} deg.", "",
+          f"the error counts as not recoverable; up in steps of {st['r_start_deg']:g} deg, then bisection to {res:g} deg.", "",
           f"- terminal set: {results['terminal_set']}",
           "- what the radius means: a verified recovery was found from there; IPOPT is local, so it is a lower "
           "bound of this model's limit (an upper bound for controllers only where the failures are real)",
