@@ -24,6 +24,7 @@ local solver: several starts are tried before an error counts as not recoverable
 from __future__ import annotations
 
 import logging
+import shutil
 import time
 from dataclasses import dataclass, field, replace
 
@@ -174,7 +175,8 @@ class RecoveryProblem:
         self.torque_eq = np.ravel(FiveBarLeg(L1, L2).motor_torques_numeric(self.u_eq[0], self.u_eq[1],
                                                                            self.x_eq[il], legs=legs))
         self._leg = FiveBarLeg(L1, L2)
-        self._ipopt, self.compiled = dict(ipopt or {}), compiled
+        # CasADi's shell compiler calls gcc; without it the same problem runs interpreted (~7x slower)
+        self._ipopt, self.compiled = dict(ipopt or {}), compiled and shutil.which("gcc") is not None
         self._build(ca, nx, L)
 
     def _build(self, ca, nx, L):
