@@ -161,3 +161,16 @@ def test_the_convergence_table_has_every_knob():
         rec = st.rays[0].recovery
         assert st.rays[0].radius_deg == 4.0 and rec.feasible and not replay.violations(rec.margins)
         assert rec.t[-1] == pytest.approx(st.method.horizon) and len(rec.torques) == st.method.intervals
+
+
+@pytest.mark.slow
+def test_a_compiled_solve_leaves_the_working_directory_as_it_was(tmp_path, monkeypatch):
+    """CasADi's JIT writes its generated C into the working directory; 45 such files (5 million
+    lines) once ended up committed. The problem compiles from a directory of its own."""
+    import shutil as sh
+    if sh.which("gcc") is None:
+        pytest.skip("no gcc: the problem runs interpreted")
+    monkeypatch.chdir(tmp_path)
+    pb = RecoveryProblem(models.get("minitaur"), builtin("minitaur"))
+    assert pb.compiled and pb.solve(pb.initial_state(2.0, 90.0)).feasible
+    assert list(tmp_path.iterdir()) == []

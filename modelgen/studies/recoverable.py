@@ -23,10 +23,13 @@ local solver: several starts are tried before an error counts as not recoverable
 """
 from __future__ import annotations
 
+import contextlib
 import logging
 import shutil
+import tempfile
 import time
-from dataclasses import dataclass, field, replace
+import weakref
+from dataclasses import dataclass, field
 
 import numpy as np
 import sympy as sp
@@ -109,7 +112,6 @@ class Recovery:
     x: np.ndarray = field(repr=False)         # states at the nodes
     torques: np.ndarray = field(repr=False)   # (intervals, 2): tau1, tau2 of each leg
     terminal_V: float = float("nan")
-    start: str = ""                           # which start it was solved from
     attempts: list = field(default_factory=list)   # [(start, status, iterations)] in the order tried
     margins: dict | None = None               # the replay's worst margins (studies.replay)
 
@@ -218,7 +220,12 @@ class RecoveryProblem:
         # compiled (CasADi's JIT through the system's C compiler, -O1): a 1 s problem at 2.5 ms steps solved in 2.7 s
         # instead of 19 s (IPOPT's time is the Hessian and Jacobian evaluations) after 15 s of compiling,
         # once per problem and process; -O2 compiles 9 s longer for no faster solve (measured)
-        jit = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}} if self.compiled else {}
+        jit, self._compile_in = {}, None
+        if self.compiled:  # the generated C in a directory of its own, removed with the problem
+            build_dir = self._compile_in = tempfile.mkdtemp(prefix="modelgen-recovery-")
+            weakref.finalize(self, shutil.rmtree, build_dir, ignore_errors=True)
+            jit = {"jit": True, "compiler": "shell",
+                   "jit_options": {"flags": ["-O1"], "verbose": False, "directory": build_dir}}
         opti.solver("ipopt", {"print_time": False, "ipopt.sb": "yes", "show_eval_warnings": False, **jit}, opts)
         self.opti, self.X, self.T, self.X0 = opti, X, T, X0
 
@@ -298,7 +305,7 @@ class RecoveryProblem:
                 list(neighbours) if kind == "neighbour" else [None]
             for r in recs:
                 t0 = time.perf_counter()
-                rec = self.solve_from(x0, *self.guess(x0, kind, r), start=kind)
+                rec = self.solve_from(x0, *self.guess(x0, kind, r))
                 log.debug("%s x0=%s from %s: %s after %d iterations, %.1f s", self.method.text(), np.round(x0, 4),
                           kind, rec.status, rec.iterations, time.perf_counter() - t0)
                 attempts.append((kind, rec.status, rec.iterations))
@@ -309,21 +316,26 @@ class RecoveryProblem:
         last.attempts = attempts
         return last
 
-    def solve_from(self, x0, xs, ts, start: str = "") -> Recovery:
+    def solve_from(self, x0, xs, ts) -> Recovery:
         """One IPOPT solve from the initial guess (xs, ts), verified by its adaptive replay."""
         x0 = np.asarray(x0, float)
         self.opti.set_value(self.X0, x0)
         self.opti.set_initial(self.X, np.asarray(xs).T)
         self.opti.set_initial(self.T, np.asarray(ts).T)
         try:
-            sol = self.opti.solve()
+            # the first solve generates and compiles the NLP: CasADi writes its source into the
+            # working directory (left behind by a worker that exits without finalizers), so that
+            # solve runs from the build directory
+            with contextlib.chdir(self._compile_in) if self._compile_in else contextlib.nullcontext():
+                sol = self.opti.solve()
+            self._compile_in = None
             stats, xs, ts = sol.stats(), sol.value(self.X), sol.value(self.T)
         except RuntimeError:
             stats, xs, ts = self.opti.stats(), self.opti.debug.value(self.X), self.opti.debug.value(self.T)
         status = str(stats.get("return_status", "unknown"))
         xs, ts = np.atleast_2d(np.asarray(xs)).T, np.atleast_2d(np.asarray(ts)).T
         rec = Recovery(x0, status in SUCCESS, status, int(stats.get("iter_count", -1)), self.t.copy(), xs, ts,
-                       self.V(xs[-1]), start)
+                       self.V(xs[-1]))
         if rec.feasible:  # the optimiser's RK4 is a model of the dynamics: the true ones must agree
             rec.margins = replay.margins(self, rec)
             bad = replay.violations(rec.margins)
@@ -338,7 +350,3 @@ class RecoveryProblem:
         x0[ig] += np.radians(r_deg * np.cos(a))
         x0[ip] += np.radians(r_deg * np.sin(a))
         return x0
-
-    def with_method(self, **changes) -> "RecoveryProblem":
-        return RecoveryProblem(self.model, self.cfg, replace(self.method, **changes), self.admissible, self._ipopt,
-                               self.compiled)
