@@ -127,6 +127,9 @@ def test_the_method_must_divide_evenly():
         Method(horizon=1.0, control_interval=0.03).intervals
     with pytest.raises(InputError, match="whole number"):
         Method(control_interval=0.02, step=0.003).substeps
+    for bad in (float("nan"), 0.0, -1.0, float("inf")):
+        with pytest.raises(InputError, match="positive, finite"):
+            Method(horizon=bad).intervals
     assert (Method().intervals, Method().substeps) == (50, 4)
 
 

@@ -96,6 +96,8 @@ class Method:
 
 
 def _ratio(a: float, b: float, na: str, nb: str) -> int:
+    if not (np.isfinite(a) and np.isfinite(b) and a > 0 and b > 0):
+        raise InputError(f"the recovery method's {na} and {nb} must be positive, finite seconds (got {a!r}, {b!r})")
     n = round(a / b)
     if n < 1 or abs(n * b - a) > 1e-9 * a:
         raise InputError(f"the recovery method's {na} ({a:g} s) is not a whole number of {nb}s ({b:g} s)")
