@@ -9,7 +9,8 @@ from modelgen.config import builtin
 from modelgen.errors import InputError
 from modelgen.sim import SimSettings, program, simulate
 from modelgen.studies import replay
-from modelgen.studies.limit import RayLimit, converged_limit, ray_limit
+from modelgen.studies.limit import RayLimit, converged_limit, mirror_sources, ray_limit, ray_limits
+from modelgen.studies.mirror import mirrored, problem_mirror
 from modelgen.studies.recoverable import CONSERVATIVE, Method, RecoveryProblem
 from modelgen.symbolic import models
 
@@ -17,6 +18,11 @@ from modelgen.symbolic import models
 @pytest.fixture(scope="module")
 def problem():
     return RecoveryProblem(models.get("minitaur"), builtin("minitaur"))
+
+
+@pytest.fixture(scope="module")
+def conservative():
+    return RecoveryProblem(models.get("minitaur"), builtin("minitaur"), admissible=CONSERVATIVE)
 
 
 def node_checks(problem, rec, tol=1e-6):
@@ -91,11 +97,11 @@ def test_a_recovery_the_true_dynamics_do_not_follow_is_rejected(problem):
 
 
 @pytest.mark.slow
-def test_the_conservative_set_is_stricter_than_the_permissive(problem):
+def test_the_conservative_set_is_stricter_than_the_permissive(problem, conservative):
     """The conservative set (pitch within 45 deg, 5 cm clearance, 5 N of toe load) holds on its
     own recoveries' replays, and a permissive recovery near the permissive limit breaks it (the
     permissive recoveries unload the toe and swing the body far)."""
-    cons = RecoveryProblem(problem.model, problem.cfg, admissible=CONSERVATIVE)
+    cons = conservative
     rec = cons.solve(cons.initial_state(4.0, 45.0))
     assert rec.feasible, rec.attempts
     node_checks(cons, rec)
@@ -118,6 +124,49 @@ def test_no_recovery_beyond_what_the_motors_can_do_after_every_start(problem):
     assert not rec.feasible
     assert [a[0] for a in rec.attempts] == ["continuation", "straight", "lqr"]
     assert all(a[1] not in ("Solve_Succeeded", "Solved_To_Acceptable_Level") for a in rec.attempts)
+
+
+@pytest.mark.slow
+def test_the_mirrored_recovery_is_the_mirror_directions_own(conservative):
+    """The symmetry lever: the mirror of a recovery along 45 deg is what IPOPT finds along 225 deg
+    from the mirrored starts (same iterations, same nodes), and it holds every constraint."""
+    problem = conservative
+    pm, _ = problem_mirror(problem)
+    assert pm is not None and pm.direction(45.0) == 225.0 and pm.direction(315.0) == 135.0
+    rec = problem.solve(problem.initial_state(4.0, 45.0))
+    image = mirrored(problem, rec)
+    direct = problem.solve(problem.initial_state(4.0, 225.0))
+    assert rec.feasible and image.feasible and direct.feasible
+    assert np.allclose(image.x[0], problem.initial_state(4.0, 225.0), rtol=0, atol=1e-12)
+    assert direct.iterations == rec.iterations
+    # measured 1e-13 apart (round-off); a wrong motor map or state sign is O(0.1)
+    assert np.max(np.abs(direct.x - image.x)) < 1e-9 and np.max(np.abs(direct.torques - image.torques)) < 1e-9
+    node_checks(problem, image)
+    assert image.margins == pytest.approx(rec.margins, rel=1e-6, abs=1e-9)   # its own replay, the same margins
+
+
+def test_only_directions_whose_mirror_is_searched_are_mirrored(problem):
+    dirs = [22.5 * k for k in range(16)]
+    assert mirror_sources(problem, dirs) == {i + 8: i for i in range(8)}
+    assert mirror_sources(problem, [0.0, 90.0, 180.0, 315.0]) == {2: 0}
+    plain = dataclasses.replace(problem.model, extras={k: v for k, v in problem.model.extras.items() if k != "mirror"})
+    other = RecoveryProblem(plain, problem.cfg)
+    pm, why_not = problem_mirror(other)
+    assert pm is None and "declares no mirror" in why_not
+    assert mirror_sources(other, dirs) == {}
+
+
+@pytest.mark.slow
+def test_a_mirrored_ray_is_the_ray_searched(conservative):
+    problem = conservative
+    kw = dict(r_start=2.0, r_max=6.0, resolution=1.0)
+    searched = ray_limit(problem, 225.0, **kw)
+    rays = ray_limits(problem.model, problem.cfg, [45.0, 225.0], problem_kw={"admissible": CONSERVATIVE},
+                      symmetric=True, **kw)
+    assert rays[1].mirror_of == 45.0 and rays[0].mirror_of is None
+    assert rays[1].radius_deg == searched.radius_deg and rays[1].first_failure_deg == searched.first_failure_deg
+    assert [s["attempts"] for s in rays[1].solves] == [s["attempts"] for s in searched.solves]
+    assert rays[1].recovery.feasible
 
 
 def test_the_method_must_divide_evenly():

@@ -8,6 +8,10 @@ and the evidence that the method's knobs do not bind it.
   three starts failed;
 - a sweep: a ray whose neighbour reached farther is tried again from the neighbour's recovery,
   until no ray moves;
+- symmetry: where the problem's mirror is proven (studies.mirror: the model's symmetry
+  shown symbolically, every constraint, the start and the target invariant), a direction whose
+  mirror image is another direction of the study is not searched: its ray is the mirror of that
+  one's, its recovery the mirrored recovery verified on its own adaptive replay;
 - convergence: the horizon grows (T, 1.5 T, 2 T, 3 T, 4 T) until no direction's radius moves by
   more than the resolution; at that horizon the control interval and the RK4 step are halved,
   each by the same criterion; every stage is seeded by the one before. The radius is reported
@@ -21,6 +25,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from modelgen.studies.mirror import mirrored, problem_mirror
 from modelgen.studies.recoverable import START_KINDS, Method, Recovery, RecoveryProblem
 
 HORIZON_FACTORS = (1.0, 1.5, 2.0, 3.0, 4.0)
@@ -34,6 +39,7 @@ class RayLimit:
     resolution_deg: float
     solves: list = field(default_factory=list)  # [{"r_deg", "feasible", "attempts": [(start, status, iterations)]}]
     recovery: Recovery | None = field(default=None, repr=False)  # the recovery at radius_deg
+    mirror_of: float | None = None   # the direction this ray is the mirror image of (None: searched)
 
 
 def ray_limit(problem: RecoveryProblem, direction_deg: float, r_start: float = 2.0, r_max: float = 45.0,
@@ -146,28 +152,74 @@ def _neighbours(rays, i):
     return [r for r in sorted((r for j, r in enumerate(rays) if j != i), key=d)[:2] if d(r) <= NEIGHBOUR_DEG]
 
 
+def mirror_ray(problem: RecoveryProblem, ray: RayLimit, direction_deg: float) -> RayLimit | None:
+    """``ray``'s mirror image along ``direction_deg`` (None if its mirrored recovery fails its
+    replay, which a proven symmetry rules out but the replay decides)."""
+    rec = mirrored(problem, ray.recovery) if ray.recovery is not None else None
+    if rec is not None and not rec.feasible:
+        return None
+    return RayLimit(direction_deg, ray.radius_deg, ray.first_failure_deg, ray.resolution_deg,
+                    [dict(sv) for sv in ray.solves], rec, ray.direction_deg)
+
+
+def mirror_sources(problem: RecoveryProblem, directions_deg) -> dict:
+    """{i: j}: direction i is the mirror image of the searched direction j (j < i)."""
+    pm, _ = problem_mirror(problem)
+    if pm is None:
+        return {}
+    at = {round(float(a), 6) % 360.0: i for i, a in enumerate(directions_deg)}
+    out = {}
+    for i, a in enumerate(directions_deg):
+        j = at.get(round(pm.direction(a), 6) % 360.0)
+        if j is not None and j < i and j not in out:
+            out[i] = j
+    return out
+
+
 def ray_limits(model, cfg, directions_deg, executor=None, problem_kw: dict | None = None, progress=None,
-               seeds=None, **ray_kw) -> list[RayLimit]:
+               seeds=None, symmetric: bool = False, **ray_kw) -> list[RayLimit]:
     """ray_limit along every direction (seeded by ``seeds``, rays of another method), then the
-    sweep: each ray a neighbour beat is tried from the neighbour's recovery, until none moves."""
+    sweep: each ray a neighbour beat is tried from the neighbour's recovery, until none moves.
+    ``symmetric``: directions that are mirror images of others are mirrored, not searched, where
+    the problem's mirror is proven."""
     problem_kw = dict(problem_kw or {})
-    jobs = [(a, {**ray_kw, "seed": s}) for a, s in zip(directions_deg, seeds or [None] * len(directions_deg))]
-    rays = _run(model, cfg, problem_kw, jobs, executor, progress)
+    dirs = [float(a) for a in directions_deg]
+    seeds = list(seeds or [None] * len(dirs))
+    source = mirror_sources(problem_for(model, cfg, problem_kw), dirs) if symmetric else {}
+    rays: list = [None] * len(dirs)
+
+    def search(idx, kws):
+        for i, new in zip(idx, _run(model, cfg, problem_kw, [(dirs[i], kw) for i, kw in zip(idx, kws)], executor,
+                                    progress)):
+            rays[i] = new
+
+    def mirror_all():
+        direct = []
+        for i, j in source.items():
+            rays[i] = mirror_ray(problem_for(model, cfg, problem_kw), rays[j], dirs[i]) if rays[j] is not None else None
+            if rays[i] is None:  # the replay disagrees: search it as any other
+                direct.append(i)
+        for i in direct:
+            del source[i]
+        if direct:
+            search(direct, [{**ray_kw, "seed": seeds[i]} for i in direct])
+
+    primary = [i for i in range(len(dirs)) if i not in source]
+    search(primary, [{**ray_kw, "seed": seeds[i]} for i in primary])
+    mirror_all()
     for _ in range(len(rays)):
         retry = []
         for i, ray in enumerate(rays):
             better = [nb.recovery for nb in _neighbours(rays, i)
                       if nb.recovery is not None and nb.radius_deg > ray.radius_deg + 1e-9]
-            if better and np.isfinite(ray.first_failure_deg):
+            if i not in source and better and np.isfinite(ray.first_failure_deg):
                 retry.append((i, {**ray_kw, "seed": ray, "neighbours": better, "trusted": True}))
         if not retry:
             break
-        moved = False
-        for (i, _), new in zip(retry, _run(model, cfg, problem_kw, [(rays[i].direction_deg, kw) for i, kw in retry],
-                                           executor, None)):
-            moved |= new.radius_deg > rays[i].radius_deg
-            rays[i] = new
-        if not moved:
+        before = [rays[i].radius_deg for i, _ in retry]
+        search([i for i, _ in retry], [kw for _, kw in retry])
+        mirror_all()
+        if not any(rays[i].radius_deg > r for (i, _), r in zip(retry, before)):
             break
     return rays
 
@@ -192,14 +244,15 @@ class LimitResult:
 
 def converged_limit(model, cfg, directions_deg, base: Method = Method(), executor=None, problem_kw=None,
                     progress=None, resolution: float = 0.25, horizon_factors=HORIZON_FACTORS, refine=True,
-                    seeds=None, **ray_kw) -> LimitResult:
+                    seeds=None, symmetric: bool = False, **ray_kw) -> LimitResult:
     """The limit per direction at the shortest horizon of ``horizon_factors`` x base.horizon
     beyond which no direction moves by more than the resolution, then checked with the control
     interval and the RK4 step halved (``refine``). ``seeds``: rays (of a subset of this
-    admissible set, whose recoveries are admissible here) the first stage starts from."""
+    admissible set, whose recoveries are admissible here) the first stage starts from;
+    ``symmetric``: mirror images of searched directions are mirrored (ray_limits)."""
     problem_kw = dict(problem_kw or {})
     run = lambda m, seeds: ray_limits(model, cfg, directions_deg, executor, {**problem_kw, "method": m}, progress,
-                                      seeds, resolution=resolution, **ray_kw)
+                                      seeds, symmetric, resolution=resolution, **ray_kw)
     change = lambda new, old: max(abs(a.radius_deg - b.radius_deg) for a, b in zip(new, old))
     method = replace(base, horizon=base.horizon * horizon_factors[0])
     rays = run(method, seeds)

@@ -12,6 +12,7 @@ from modelgen.sim import SimSettings, program, simulate
 from modelgen.studies import plots
 from modelgen.studies.basin import N_DIRECTIONS, PAPER_LINE_DEG, RESOLUTION_DEG, radii
 from modelgen.studies.limit import converged_limit, problem_for
+from modelgen.studies.mirror import problem_mirror
 from modelgen.studies.pages import StudyResult, claim, claims_md, criteria_text, markdown_table, write_csv
 from modelgen.studies.recoverable import ADMISSIBLE_SETS, Method
 from modelgen.studies.replay import TOLERANCES, worst_pitch_deg
@@ -25,7 +26,7 @@ def settings(opts) -> dict:
     quick = opts.grid < 11  # tests and --grid < 11: 4 directions, 4 deg, one horizon, no halving
     return {"resolution_deg": 4.0 if quick else 0.25, "r_start_deg": 4.0 if quick else 2.0,
             "horizon_factors": [1.0] if quick else [1.0, 1.5, 2.0, 3.0, 4.0], "refine": not quick,
-            "mu": opts.settings.mu, "quick": quick}
+            "mu": opts.settings.mu, "quick": quick, "mirror_symmetry": True}
 
 
 def _set(name, mu):
@@ -57,12 +58,16 @@ def study_recoverable(model, cfg, opts, out):
         kw = {"admissible": ad, "ipopt": {"max_iter": MAX_ITER}}
         lim = converged_limit(model, cfg, angles, BASE, opts.executor, kw, opts.progress, resolution=res,
                               horizon_factors=tuple(st["horizon_factors"]), refine=st["refine"], seeds=seeds,
-                              r_start=st["r_start_deg"], r_max=45.0)
+                              symmetric=True, r_start=st["r_start_deg"], r_max=45.0)
         seeds = lim.rays
         problem = problem_for(model, cfg, {**kw, "method": lim.method})
         results["terminal_set"] = (f"V(x) <= level of the simulator's convergence certificate "
                                    f"(level {problem.certificate.level:.6g})")
         per_set[set_name] = (ad, lim, problem)
+        mirrored = {r.direction_deg: r.mirror_of for r in lim.rays if r.mirror_of is not None}
+        pm, why_not = problem_mirror(problem)
+        results["symmetry"] = {"proven": pm.model.statement if pm else None, "not_used_because": why_not,
+                               "mirrored_directions_deg": mirrored}
         worst = min(lim.rays, key=lambda r: r.radius_deg)
         table = [{"knob": s.knob, "horizon_s": s.method.horizon, "control_interval_s": s.method.control_interval,
                   "step_s": s.method.step, "radius_min_deg": min(r.radius_deg for r in s.rays),
@@ -71,7 +76,8 @@ def study_recoverable(model, cfg, opts, out):
         cases = []
         for ray in lim.rays:
             rec = ray.recovery
-            cases.append({"direction_deg": ray.direction_deg, "radius_deg": round(ray.radius_deg, 4),
+            cases.append({"direction_deg": ray.direction_deg, "mirror_of_deg": ray.mirror_of,
+                          "radius_deg": round(ray.radius_deg, 4),
                           "first_failure_deg": ray.first_failure_deg if np.isfinite(ray.first_failure_deg) else None,
                           "lqr_radius_deg": lqr_at[ray.direction_deg],
                           "worst_margins": rec.margins if rec is not None else None,
@@ -109,7 +115,8 @@ def study_recoverable(model, cfg, opts, out):
         for ray in lim.rays:
             fail = "none up to 45" if not np.isfinite(ray.first_failure_deg) else f"{ray.first_failure_deg:.2f}"
             starts = sum(len(s["attempts"]) for s in ray.solves)
-            rows.append([set_name, f"{ray.direction_deg:g}", f"{ray.radius_deg:.2f}", fail,
+            where = f"{ray.direction_deg:g}" + (f" (mirror of {ray.mirror_of:g})" if ray.mirror_of is not None else "")
+            rows.append([set_name, where, f"{ray.radius_deg:.2f}", fail,
                          f"{lqr_at[ray.direction_deg]:.1f}", len(ray.solves), starts])
     perm = results["sets"]["permissive"]
     cons = results["sets"]["conservative"]
@@ -150,6 +157,11 @@ def study_recoverable(model, cfg, opts, out):
           "line, the clamped LQR's rollout; the neighbouring direction's recovery where it reached farther) before "
           f"the error counts as not recoverable; up in steps of {st['r_start_deg']:g} deg, then bisection to {res:g} deg.", "",
           f"- terminal set: {results['terminal_set']}",
+          "- symmetry: " + (f"{results['symmetry']['proven']}; so the recovery problem is mirror-symmetric (every "
+                            "constraint, the start and the LQR's certified set invariant, the motor torques mapped "
+                            "accordingly): a direction whose mirror image is searched is not searched, its recovery is "
+                            "the mirrored one, verified on its own adaptive replay (rows marked 'mirror of')"
+                            if results["symmetry"]["proven"] else f"not used ({results['symmetry']['not_used_because']})"),
           "- what the radius means: a verified recovery was found from there; IPOPT is local, so it is a lower "
           "bound of this model's limit (an upper bound for controllers only where the failures are real)",
           f"- the permissive set allows what its recoveries do (the body swings up to {swing:.0f} deg from upright "

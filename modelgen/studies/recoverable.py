@@ -226,8 +226,9 @@ class RecoveryProblem:
         if self.compiled:  # the generated C in a directory of its own, removed with the problem
             build_dir = self._compile_in = tempfile.mkdtemp(prefix="modelgen-recovery-")
             weakref.finalize(self, shutil.rmtree, build_dir, ignore_errors=True)
-            jit = {"jit": True, "compiler": "shell",
-                   "jit_options": {"flags": ["-O1"], "verbose": False, "directory": build_dir}}
+            # (CasADi's own clean-up off: the directory goes with the problem, and at exit it may go first)
+            jit = {"jit": True, "compiler": "shell", "jit_cleanup": False,
+                   "jit_options": {"flags": ["-O1"], "verbose": False, "directory": build_dir, "cleanup": False}}
         opti.solver("ipopt", {"print_time": False, "ipopt.sb": "yes", "show_eval_warnings": False, **jit}, opts)
         self.opti, self.X, self.T, self.X0 = opti, X, T, X0
 
@@ -338,7 +339,12 @@ class RecoveryProblem:
         xs, ts = np.atleast_2d(np.asarray(xs)).T, np.atleast_2d(np.asarray(ts)).T
         rec = Recovery(x0, status in SUCCESS, status, int(stats.get("iter_count", -1)), self.t.copy(), xs, ts,
                        self.V(xs[-1]))
-        if rec.feasible:  # the optimiser's RK4 is a model of the dynamics: the true ones must agree
+        return self.verify(rec)
+
+    def verify(self, rec: Recovery) -> Recovery:
+        """``rec`` judged by its adaptive replay: the optimiser's RK4 is a model of the dynamics,
+        the true ones must agree (its margins kept; infeasible if any is beyond its tolerance)."""
+        if rec.feasible:
             rec.margins = replay.margins(self, rec)
             bad = replay.violations(rec.margins)
             if bad:

@@ -46,5 +46,7 @@ MODEL = Model(
     com=(x_cm, y_cm),
     total_mass=m,
     gravity=g,
-    extras={"leg": ("L1", "L2"), "leg_length": "l", "leg_angle": "gamma", "pitch": "phi"},
+    extras={"leg": ("L1", "L2"), "leg_length": "l", "leg_angle": "gamma", "pitch": "phi",
+            # the sagittal plane reflected about the vertical through the toe (proven by symbolic.symmetry)
+            "mirror": {gamma: -gamma, phi: sp.pi - phi, tau: -tau}},
 )
