@@ -8,7 +8,7 @@ import pytest
 from modelgen.config import builtin
 from modelgen.errors import InputError
 from modelgen.sim import SimSettings, program, simulate
-from modelgen.studies import replay
+from modelgen.studies import limit, replay
 from modelgen.studies.limit import RayLimit, converged_limit, mirror_sources, ray_limit, ray_limits
 from modelgen.studies.mirror import mirrored, problem_mirror
 from modelgen.studies.recoverable import CONSERVATIVE, Method, RecoveryProblem
@@ -198,15 +198,20 @@ def test_a_seeded_ray_confirms_or_moves_its_bracket(problem):
 @pytest.mark.slow
 def test_the_convergence_table_has_every_knob():
     """converged_limit on one direction, coarse: the horizon stages, then the control interval and
-    the step halved, each with its change; converged only if every change is within the resolution."""
+    the step halved and IPOPT's effort doubled, each with its change; converged only if every
+    change is within the resolution."""
     model, cfg = models.get("minitaur"), builtin("minitaur")
     # r_max 4 deg (recoverable at every knob): the table's plumbing at one solve per stage
     lim = converged_limit(model, cfg, [90.0], Method(horizon=1.0), resolution=2.0, horizon_factors=(1.0, 1.5),
                           r_start=4.0, r_max=4.0)
-    knobs = [(s.knob, s.method.horizon, s.method.control_interval, s.method.step) for s in lim.stages]
-    assert knobs == [("horizon", 1.0, 0.02, 0.005), ("horizon", 1.5, 0.02, 0.005),
-                     ("control interval", 1.5, 0.01, 0.005), ("step", 1.5, 0.02, 0.0025)]
-    for a, b in zip(lim.stages[1:], [lim.stages[0], lim.stages[1], lim.stages[1]]):
+    knobs = [(s.knob, s.method.horizon, s.method.control_interval, s.method.step, s.effort["max_iter"],
+              s.effort["max_resto_iter"]) for s in lim.stages]
+    assert knobs == [("horizon", 1.0, 0.02, 0.005, 300, 30), ("horizon", 1.5, 0.02, 0.005, 300, 30),
+                     ("control interval", 1.5, 0.01, 0.005, 300, 30), ("step", 1.5, 0.02, 0.0025, 300, 30),
+                     ("IPOPT effort", 1.5, 0.02, 0.005, 600, 60)]
+    # the doubled effort reaches IPOPT: the last stage solved on a problem built with it (here, no executor)
+    assert {"max_iter": 600, "max_resto_iter": 60} in [p._ipopt for p in limit._PROBLEMS.values()]
+    for a, b in zip(lim.stages[1:], [lim.stages[0]] + [lim.stages[1]] * 3):
         assert a.change_deg == abs(a.rays[0].radius_deg - b.rays[0].radius_deg)
     assert lim.converged == all(s.change_deg <= 2.0 for s in lim.stages[1:])
     for st in lim.stages:  # each stage's radius is a verified recovery under that stage's method

@@ -14,7 +14,8 @@ and the evidence that the method's knobs do not bind it.
   one's, its recovery the mirrored recovery verified on its own adaptive replay;
 - convergence: the horizon grows (T, 1.5 T, 2 T, 3 T, 4 T) until no direction's radius moves by
   more than the resolution; at that horizon the control interval and the RK4 step are halved,
-  each by the same criterion; every stage is seeded by the one before. The radius is reported
+  and IPOPT's effort per start (iterations, restoration iterations) doubled, each by the same
+  criterion; every stage is seeded by the one before. The radius is reported
   at the last horizon, with the table of every stage and whether each criterion held.
 """
 from __future__ import annotations
@@ -26,7 +27,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from modelgen.studies.mirror import mirrored, problem_mirror
-from modelgen.studies.recoverable import START_KINDS, Method, Recovery, RecoveryProblem
+from modelgen.studies.recoverable import IPOPT_EFFORT, START_KINDS, Method, Recovery, RecoveryProblem
 
 HORIZON_FACTORS = (1.0, 1.5, 2.0, 3.0, 4.0)
 
@@ -226,10 +227,11 @@ def ray_limits(model, cfg, directions_deg, executor=None, problem_kw: dict | Non
 
 @dataclass
 class Stage:
-    knob: str                     # "horizon", "control interval", "step"
+    knob: str                     # "horizon", "control interval", "step", "IPOPT effort"
     method: Method
     rays: list
     change_deg: float             # the largest change of a direction's radius from the stage it refines
+    effort: dict = field(default_factory=lambda: dict(IPOPT_EFFORT))   # IPOPT's max_iter, max_resto_iter
 
 
 @dataclass
@@ -251,25 +253,32 @@ def converged_limit(model, cfg, directions_deg, base: Method = Method(), executo
     admissible set, whose recoveries are admissible here) the first stage starts from;
     ``symmetric``: mirror images of searched directions are mirrored (ray_limits)."""
     problem_kw = dict(problem_kw or {})
-    run = lambda m, seeds: ray_limits(model, cfg, directions_deg, executor, {**problem_kw, "method": m}, progress,
-                                      seeds, symmetric, resolution=resolution, **ray_kw)
+    effort = {**IPOPT_EFFORT, **{k: v for k, v in problem_kw.get("ipopt", {}).items() if k in IPOPT_EFFORT}}
+
+    def run(m, seeds, effort=effort):
+        kw = {**problem_kw, "ipopt": {**problem_kw.get("ipopt", {}), **effort}, "method": m}
+        return ray_limits(model, cfg, directions_deg, executor, kw, progress, seeds, symmetric,
+                          resolution=resolution, **ray_kw)
+
     change = lambda new, old: max(abs(a.radius_deg - b.radius_deg) for a, b in zip(new, old))
     method = replace(base, horizon=base.horizon * horizon_factors[0])
     rays = run(method, seeds)
-    stages, converged_h = [Stage("horizon", method, rays, float("nan"))], False
+    stages, converged_h = [Stage("horizon", method, rays, float("nan"), effort)], False
     for f in horizon_factors[1:]:
         m2 = replace(base, horizon=base.horizon * f)
         rays2 = run(m2, rays)
-        stages.append(Stage("horizon", m2, rays2, change(rays2, rays)))
+        stages.append(Stage("horizon", m2, rays2, change(rays2, rays), effort))
         method, rays = m2, rays2
         if stages[-1].change_deg <= resolution + 1e-9:
             converged_h = True
             break
     ok = converged_h
     if refine:
-        for knob, m2 in (("control interval", replace(method, control_interval=method.control_interval / 2)),
-                         ("step", replace(method, step=method.step / 2))):
-            rays2 = run(m2, rays)
-            stages.append(Stage(knob, m2, rays2, change(rays2, rays)))
+        doubled = {k: 2 * v for k, v in effort.items()}
+        for knob, m2, e2 in (("control interval", replace(method, control_interval=method.control_interval / 2), effort),
+                             ("step", replace(method, step=method.step / 2), effort),
+                             ("IPOPT effort", method, doubled)):
+            rays2 = run(m2, rays, e2)
+            stages.append(Stage(knob, m2, rays2, change(rays2, rays), e2))
             ok &= stages[-1].change_deg <= resolution + 1e-9
     return LimitResult(method, rays, stages, converged_h, ok, resolution)

@@ -14,11 +14,10 @@ from modelgen.studies.basin import N_DIRECTIONS, PAPER_LINE_DEG, RESOLUTION_DEG,
 from modelgen.studies.limit import converged_limit, problem_for
 from modelgen.studies.mirror import problem_mirror
 from modelgen.studies.pages import StudyResult, claim, claims_md, criteria_text, markdown_table, write_csv
-from modelgen.studies.recoverable import ADMISSIBLE_SETS, Method
+from modelgen.studies.recoverable import ADMISSIBLE_SETS, IPOPT_EFFORT, Method
 from modelgen.studies.replay import TOLERANCES, worst_pitch_deg
 
 BASE = Method(horizon=1.0, control_interval=0.02, step=0.005)   # the first stage; then 1.5 T, 2 T, ...
-MAX_ITER = 300   # IPOPT iterations per start (successes take 30-170)
 
 
 def settings(opts) -> dict:
@@ -47,7 +46,8 @@ def study_recoverable(model, cfg, opts, out):
     lqr_min = min(lqr_at[a] for a in angles)
     results = {"study": name, "config_sha256": cfg.digest, "settings": st, "directions_deg": angles,
                "solver": "CasADi Opti + IPOPT (local, exact Hessians, compiled), "
-               f"at most {MAX_ITER} iterations per start", "replay_tolerances": TOLERANCES,
+               f"at most {IPOPT_EFFORT['max_iter']} iterations per start, {IPOPT_EFFORT['max_resto_iter']} successive "
+               "in its restoration phase (doubled in the last stage)", "replay_tolerances": TOLERANCES,
                "terminal_set": None, "default_lqr": lqr.as_dict(), "sets": {}, "criteria": criteria_text(model, cfg, opts)}
     md_sets, rows, per_set, seeds = [], [], {}, None
     # the conservative set first: its recoveries are permissive too, and start the permissive
@@ -55,7 +55,7 @@ def study_recoverable(model, cfg, opts, out):
     # deg, where conservative recoveries from 8 deg exist)
     for set_name in ("conservative", "permissive"):
         ad = _set(set_name, st["mu"])
-        kw = {"admissible": ad, "ipopt": {"max_iter": MAX_ITER}}
+        kw = {"admissible": ad, "ipopt": dict(IPOPT_EFFORT)}
         lim = converged_limit(model, cfg, angles, BASE, opts.executor, kw, opts.progress, resolution=res,
                               horizon_factors=tuple(st["horizon_factors"]), refine=st["refine"], seeds=seeds,
                               symmetric=True, r_start=st["r_start_deg"], r_max=45.0)
@@ -70,7 +70,8 @@ def study_recoverable(model, cfg, opts, out):
                                "mirrored_directions_deg": mirrored}
         worst = min(lim.rays, key=lambda r: r.radius_deg)
         table = [{"knob": s.knob, "horizon_s": s.method.horizon, "control_interval_s": s.method.control_interval,
-                  "step_s": s.method.step, "radius_min_deg": min(r.radius_deg for r in s.rays),
+                  "step_s": s.method.step, "ipopt_effort": s.effort,
+                  "radius_min_deg": min(r.radius_deg for r in s.rays),
                   "radius_deg": [r.radius_deg for r in s.rays],
                   "max_change_deg": None if np.isnan(s.change_deg) else s.change_deg} for s in lim.stages]
         cases = []
@@ -96,9 +97,12 @@ def study_recoverable(model, cfg, opts, out):
                     "Convergence (each stage seeded by the one before; a knob passes if no direction moves by more "
                     f"than the resolution, {res:g} deg):", "",
                     markdown_table(["knob", "horizon (s)", "control interval (ms)", "RK4 step (ms)",
-                                    "worst-direction radius (deg)", "largest change of a direction (deg)"],
+                                    "IPOPT iterations (restoration)", "worst-direction radius (deg)",
+                                    "largest change of a direction (deg)"],
                                    [[t["knob"], f"{t['horizon_s']:g}", f"{1000 * t['control_interval_s']:g}",
-                                     f"{1000 * t['step_s']:g}", f"{t['radius_min_deg']:.2f}",
+                                     f"{1000 * t['step_s']:g}",
+                                     f"{t['ipopt_effort']['max_iter']} ({t['ipopt_effort']['max_resto_iter']})",
+                                     f"{t['radius_min_deg']:.2f}",
                                      "-" if t["max_change_deg"] is None else f"{t['max_change_deg']:.2f}"] for t in table]),
                     ""]
         handover = None

@@ -45,6 +45,11 @@ from modelgen.symbolic.numerics import casadi_model, to_casadi
 log = logging.getLogger(__name__)
 SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 START_KINDS = ("continuation", "neighbour", "straight", "lqr")
+# IPOPT's effort per start, a knob of the search (converged_limit doubles it): successes take
+# 30-250 iterations; a start that stalls in the restoration phase is stopped after 30 successive
+# restoration iterations (its iterations there cost ~1 s each against ~0.02 s: one start took 268 s
+# and failed anyway; the cap made eight directions' rays 3-5x faster with the same radii, measured)
+IPOPT_EFFORT = {"max_iter": 300, "max_resto_iter": 30}
 
 
 @dataclass(frozen=True)
@@ -216,7 +221,7 @@ class RecoveryProblem:
         opti.subject_to(ca.bilin(ca.DM(self.certificate.P), dx, dx) <= self.certificate.level)
         opti.minimize(ca.sumsqr(T) * self.method.control_interval / lim**2)
         # the iteration limit decides (deterministic); the wall-time cap is only a safety net
-        opts = {"print_level": 0, "max_iter": 300, "max_wall_time": 300.0, "tol": 1e-8, "acceptable_tol": 1e-6,
+        opts = {"print_level": 0, **IPOPT_EFFORT, "max_wall_time": 300.0, "tol": 1e-8, "acceptable_tol": 1e-6,
                 "constr_viol_tol": 1e-8, "acceptable_constr_viol_tol": 1e-6, **self._ipopt}
         # NaN at trial points (the 5-bar's acos outside its reach) is IPOPT's to back off from
         # compiled (CasADi's JIT through the system's C compiler, -O1): a 1 s problem at 2.5 ms steps solved in 2.7 s
