@@ -47,8 +47,9 @@ SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 START_KINDS = ("continuation", "neighbour", "straight", "lqr")
 # IPOPT's effort per start, a knob of the search (converged_limit doubles it): successes take
 # 30-250 iterations; a start that stalls in the restoration phase is stopped after 30 successive
-# restoration iterations (its iterations there cost ~1 s each against ~0.02 s: one start took 268 s
-# and failed anyway; the cap made eight directions' rays 3-5x faster with the same radii, measured)
+# restoration iterations (there an iteration cost ~1 s against ~0.02 s: one start took 268 s and
+# failed anyway; five directions' conservative rays at 1 s took 313 s with the cap against 647 s
+# without, 1.0-5.6x per ray, with the same radii)
 IPOPT_EFFORT = {"max_iter": 300, "max_resto_iter": 30}
 
 
