@@ -221,9 +221,32 @@ def test_the_convergence_table_has_every_knob():
 
 
 @pytest.mark.slow
+def test_the_compiled_nlp_is_cached_by_its_definition(tmp_path, monkeypatch):
+    """The NLP's C is compiled once per definition into the compile cache and shared by every
+    problem (and process) with that definition, whatever IPOPT's options; another definition
+    gets a library of its own."""
+    import shutil as sh
+    if sh.which("gcc") is None:
+        pytest.skip("no gcc: the problem runs interpreted")
+    monkeypatch.setenv("MODELGEN_CACHE", str(tmp_path / "cache"))
+    libs = lambda: sorted(p.name for p in (tmp_path / "cache").glob("recovery_*.so"))
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    a = RecoveryProblem(model, cfg, Method(horizon=0.5))
+    x0 = a.initial_state(2.0, 45.0)
+    ra = a.solve_from(x0, *a.guess(x0, "straight"))
+    assert ra.feasible and len(libs()) == 1
+    b = RecoveryProblem(model, cfg, Method(horizon=0.5), ipopt={"max_iter": 600, "max_resto_iter": 60})
+    rb = b.solve_from(x0, *b.guess(x0, "straight"))
+    assert len(libs()) == 1 and rb.iterations == ra.iterations and np.array_equal(rb.x, ra.x)
+    c = RecoveryProblem(model, cfg, Method(horizon=0.5), admissible=CONSERVATIVE)
+    c.solve_from(x0, *c.guess(x0, "straight"))
+    assert len(libs()) == 2
+
+
+@pytest.mark.slow
 def test_a_compiled_solve_leaves_the_working_directory_as_it_was(tmp_path, monkeypatch):
-    """CasADi's JIT writes its generated C into the working directory; 45 such files (5 million
-    lines) once ended up committed. The problem compiles from a directory of its own."""
+    """CasADi writes the NLP's generated C into the working directory; 45 such files (5 million
+    lines) once ended up committed. The problem generates it in a directory of its own."""
     import shutil as sh
     if sh.which("gcc") is None:
         pytest.skip("no gcc: the problem runs interpreted")

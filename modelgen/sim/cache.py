@@ -3,6 +3,7 @@ library, keyed by all three."""
 from __future__ import annotations
 
 import ctypes
+import fcntl
 import functools
 import hashlib
 import os
@@ -92,33 +93,46 @@ def _digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def compile_sources(sources: dict) -> Path:
-    """Compile {filename: text} (sim.c + headers) into a shared library, cached by the sources,
-    the compiler (path and version) and the flags. The library's sha256 is recorded beside it
-    and checked before every load: a library that does not match is rebuilt, never loaded."""
+def compile_sources(sources: dict, main: str = "sim.c", flags: tuple | None = None, prefix: str = "sim",
+                    libs: tuple = ("-lm",)) -> Path:
+    """Compile {filename: text} (``main`` + headers; by default sim.c with the simulation's flags)
+    into a shared library, cached by the sources, the compiler (path and version), the host and
+    the flags. The library's sha256 is recorded beside it and checked before every load: a
+    library that does not match is rebuilt, never loaded. Concurrent processes that need the
+    same library wait for one compile (a lock per key) instead of each compiling it."""
     ident = compiler_identity()
-    flags = compile_flags(ident.split("\n")[0])
-    material = "\0".join([ident, host_cpu(), " ".join(flags), *(f"{k}\0{v}" for k, v in sorted(sources.items()))])
+    cc = ident.split("\n")[0]
+    flags = compile_flags(cc) if flags is None else tuple(flags)
+    material = "\0".join([ident, host_cpu(), " ".join(flags), main, " ".join(libs),
+                           *(f"{k}\0{v}" for k, v in sorted(sources.items()))])
     key = hashlib.sha256(material.encode()).hexdigest()[:32]
     d = cache_dir()
-    lib, record = d / f"sim_{key}.so", d / f"sim_{key}.sha256"
-    try:
-        if lib.is_file() and record.is_file() and record.read_text().strip() == _digest(lib):
+    lib, record = d / f"{prefix}_{key}.so", d / f"{prefix}_{key}.sha256"
+
+    def cached() -> bool:
+        try:
+            return lib.is_file() and record.is_file() and record.read_text().strip() == _digest(lib)
+        except OSError:
+            return False
+
+    if cached():
+        return lib
+    with open(d / f"{prefix}_{key}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)   # released when closed
+        if cached():  # another process compiled it while this one waited
             return lib
-    except OSError:
-        pass
-    with tempfile.TemporaryDirectory(dir=d) as tmp:
-        for name, text in sources.items():
-            Path(tmp, name).write_text(text)
-        out = Path(tmp) / "sim.so"
-        cmd = [ident.split("\n")[0], *flags, "-I", tmp, str(Path(tmp) / "sim.c"), "-o", str(out), "-lm"]
-        r = subprocess.run(cmd, capture_output=True, text=True)
-        if r.returncode != 0:
-            raise RuntimeError(f"compiling the simulation failed:\n{r.stderr}")
-        digest = _digest(out)
-        Path(tmp, "rec").write_text(digest + "\n")
-        os.replace(out, lib)  # atomic: concurrent workers may race to the same key
-        os.replace(Path(tmp, "rec"), record)
+        with tempfile.TemporaryDirectory(dir=d) as tmp:
+            for name, text in sources.items():
+                Path(tmp, name).write_text(text)
+            out = Path(tmp) / "out.so"
+            cmd = [cc, *flags, "-I", tmp, str(Path(tmp) / main), "-o", str(out), *libs]
+            r = subprocess.run(cmd, capture_output=True, text=True)
+            if r.returncode != 0:
+                raise RuntimeError(f"compiling {main} failed:\n{r.stderr}")
+            digest = _digest(out)
+            Path(tmp, "rec").write_text(digest + "\n")
+            os.replace(out, lib)  # atomic: a reader never sees a half-written library
+            os.replace(Path(tmp, "rec"), record)
     return lib
 
 

@@ -28,15 +28,15 @@ import logging
 import shutil
 import tempfile
 import time
-import weakref
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import sympy as sp
 
 from modelgen.design.controller import design_controller
 from modelgen.errors import InputError
-from modelgen.sim import certificate
+from modelgen.sim import certificate, compile_sources
 from modelgen.studies import replay
 from modelgen.symbolic.kinematics import FiveBarLeg
 from modelgen.symbolic.model import ddot, time_derivative
@@ -225,18 +225,32 @@ class RecoveryProblem:
         opts = {"print_level": 0, **IPOPT_EFFORT, "max_wall_time": 300.0, "tol": 1e-8, "acceptable_tol": 1e-6,
                 "constr_viol_tol": 1e-8, "acceptable_constr_viol_tol": 1e-6, **self._ipopt}
         # NaN at trial points (the 5-bar's acos outside its reach) is IPOPT's to back off from
-        # compiled (CasADi's JIT through the system's C compiler, -O1): a 1 s problem at 2.5 ms steps solved in 2.7 s
-        # instead of 19 s (IPOPT's time is the Hessian and Jacobian evaluations) after 15 s of compiling,
-        # once per problem and process; -O2 compiles 9 s longer for no faster solve (measured)
-        jit, self._compile_in = {}, None
-        if self.compiled:  # the generated C in a directory of its own, removed with the problem
-            build_dir = self._compile_in = tempfile.mkdtemp(prefix="modelgen-recovery-")
-            weakref.finalize(self, shutil.rmtree, build_dir, ignore_errors=True)
-            # (CasADi's own clean-up off: the directory goes with the problem, and at exit it may go first)
-            jit = {"jit": True, "compiler": "shell", "jit_cleanup": False,
-                   "jit_options": {"flags": ["-O1"], "verbose": False, "directory": build_dir, "cleanup": False}}
-        opti.solver("ipopt", {"print_time": False, "ipopt.sb": "yes", "show_eval_warnings": False, **jit}, opts)
-        self.opti, self.X, self.T, self.X0 = opti, X, T, X0
+        self._nlp = {"x": opti.x, "p": opti.p, "f": opti.f, "g": opti.g}
+        self._bounds = ca.Function("bounds", [opti.p], [opti.lbg, opti.ubg])   # X[:, 0] == X0 bounds by x0
+        self._solver_opts = {"print_time": False, "ipopt.sb": "yes", "show_eval_warnings": False,
+                             **{f"ipopt.{k}": v for k, v in opts.items()}}
+        self._solver = None   # made at the first solve (a problem built only to replay or mirror never compiles)
+
+    def _nlpsol(self):
+        """IPOPT on this NLP. Compiled: CasADi's C of the NLP functions (they do not depend on
+        IPOPT's options) through the system's C compiler at -O1 into the compile cache
+        (sim.cache), once per problem definition and host for every process and run; a 1 s
+        problem at 2.5 ms steps solved in 2.7 s instead of 19 s interpreted (IPOPT's time is then
+        the Hessian and Jacobian evaluations) after 15 s of compiling; -O2 compiles 9 s longer for
+        no faster solve (measured). Without gcc: interpreted (CasADi's virtual machines)."""
+        import casadi as ca
+
+        if self._solver is None:
+            if self.compiled:
+                with tempfile.TemporaryDirectory(prefix="modelgen-recovery-") as tmp, contextlib.chdir(tmp):
+                    ca.nlpsol("recovery", "ipopt", self._nlp).generate_dependencies("recovery_nlp.c")
+                    source = Path("recovery_nlp.c").read_text()
+                lib = compile_sources({"recovery_nlp.c": source}, main="recovery_nlp.c", prefix="recovery",
+                                      flags=("-O1", "-fPIC", "-shared"), libs=("-lm",))
+                self._solver = ca.nlpsol("recovery", "ipopt", str(lib), self._solver_opts)
+            else:
+                self._solver = ca.nlpsol("recovery", "ipopt", self._nlp, self._solver_opts)
+        return self._solver
 
     # --- starts -------------------------------------------------------------------------------
     def lqr_torques(self, x) -> np.ndarray:
@@ -328,21 +342,14 @@ class RecoveryProblem:
     def solve_from(self, x0, xs, ts) -> Recovery:
         """One IPOPT solve from the initial guess (xs, ts), verified by its adaptive replay."""
         x0 = np.asarray(x0, float)
-        self.opti.set_value(self.X0, x0)
-        self.opti.set_initial(self.X, np.asarray(xs).T)
-        self.opti.set_initial(self.T, np.asarray(ts).T)
-        try:
-            # the first solve generates and compiles the NLP: CasADi writes its source into the
-            # working directory (left behind by a worker that exits without finalizers), so that
-            # solve runs from the build directory
-            with contextlib.chdir(self._compile_in) if self._compile_in else contextlib.nullcontext():
-                sol = self.opti.solve()
-            self._compile_in = None
-            stats, xs, ts = sol.stats(), sol.value(self.X), sol.value(self.T)
-        except RuntimeError:
-            stats, xs, ts = self.opti.stats(), self.opti.debug.value(self.X), self.opti.debug.value(self.T)
+        xs, ts = np.asarray(xs, float), np.asarray(ts, float)
+        solver = self._nlpsol()
+        lbg, ubg = self._bounds(x0)
+        # the NLP's unknowns are vec(X) then vec(T): node after node, interval after interval
+        sol = solver(x0=np.r_[xs.ravel(), ts.ravel()], p=x0, lbg=lbg, ubg=ubg)
+        stats, w = solver.stats(), np.array(sol["x"]).ravel()
         status = str(stats.get("return_status", "unknown"))
-        xs, ts = np.atleast_2d(np.asarray(xs)).T, np.atleast_2d(np.asarray(ts)).T
+        xs, ts = w[:xs.size].reshape(xs.shape), w[xs.size:].reshape(ts.shape)
         rec = Recovery(x0, status in SUCCESS, status, int(stats.get("iter_count", -1)), self.t.copy(), xs, ts,
                        self.V(xs[-1]))
         return self.verify(rec)
