@@ -246,12 +246,13 @@ class LimitResult:
 
 def converged_limit(model, cfg, directions_deg, base: Method = Method(), executor=None, problem_kw=None,
                     progress=None, resolution: float = 0.25, horizon_factors=HORIZON_FACTORS, refine=True,
-                    seeds=None, symmetric: bool = False, **ray_kw) -> LimitResult:
+                    seeds=None, symmetric: bool = False, on_stage=None, **ray_kw) -> LimitResult:
     """The limit per direction at the shortest horizon of ``horizon_factors`` x base.horizon
     beyond which no direction moves by more than the resolution, then checked with the control
     interval and the RK4 step halved (``refine``). ``seeds``: rays (of a subset of this
     admissible set, whose recoveries are admissible here) the first stage starts from;
-    ``symmetric``: mirror images of searched directions are mirrored (ray_limits)."""
+    ``symmetric``: mirror images of searched directions are mirrored (ray_limits); ``on_stage``:
+    called with each Stage as it is done (a study of hours can show where it is)."""
     problem_kw = dict(problem_kw or {})
     effort = {**IPOPT_EFFORT, **{k: v for k, v in problem_kw.get("ipopt", {}).items() if k in IPOPT_EFFORT}}
 
@@ -260,14 +261,20 @@ def converged_limit(model, cfg, directions_deg, base: Method = Method(), executo
         return ray_limits(model, cfg, directions_deg, executor, kw, progress, seeds, symmetric,
                           resolution=resolution, **ray_kw)
 
+    def done(stage):
+        stages.append(stage)
+        if on_stage is not None:
+            on_stage(stage)
+
     change = lambda new, old: max(abs(a.radius_deg - b.radius_deg) for a, b in zip(new, old))
     method = replace(base, horizon=base.horizon * horizon_factors[0])
     rays = run(method, seeds)
-    stages, converged_h = [Stage("horizon", method, rays, float("nan"), effort)], False
+    stages, converged_h = [], False
+    done(Stage("horizon", method, rays, float("nan"), effort))
     for f in horizon_factors[1:]:
         m2 = replace(base, horizon=base.horizon * f)
         rays2 = run(m2, rays)
-        stages.append(Stage("horizon", m2, rays2, change(rays2, rays), effort))
+        done(Stage("horizon", m2, rays2, change(rays2, rays), effort))
         method, rays = m2, rays2
         if stages[-1].change_deg <= resolution + 1e-9:
             converged_h = True
@@ -279,6 +286,6 @@ def converged_limit(model, cfg, directions_deg, base: Method = Method(), executo
                              ("step", replace(method, step=method.step / 2), effort),
                              ("IPOPT effort", method, doubled)):
             rays2 = run(m2, rays, e2)
-            stages.append(Stage(knob, m2, rays2, change(rays2, rays), e2))
+            done(Stage(knob, m2, rays2, change(rays2, rays), e2))
             ok &= stages[-1].change_deg <= resolution + 1e-9
     return LimitResult(method, rays, stages, converged_h, ok, resolution)
