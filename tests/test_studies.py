@@ -57,6 +57,12 @@ def test_cli_study_and_reproduce(tmp_path):
     res = json.loads((tmp_path / "r" / "results.json").read_text())
     rec = json.loads((tmp_path / "r" / "recoverable.json").read_text())
     assert res["recoverable_radius_min_deg"] == rec["recoverable_radius_min_deg"] >= 0
+    # the quick study's 180 deg is the mirror of its 0 deg (proven, not searched), its table has each stage's effort
+    assert rec["symmetry"]["proven"].startswith("mirror gamma -> -gamma, phi -> pi - phi, tau -> -tau")
+    assert rec["symmetry"]["mirrored_directions_deg"] == {"180.0": 0.0}
+    for st in rec["sets"].values():
+        assert [c["mirror_of_deg"] for c in st["cases"]] == [None, None, 0.0, None]
+        assert st["convergence"][0]["ipopt_effort"] == {"max_iter": 300, "max_resto_iter": 30}
     names = [d["name"] for d in res["designs"]]
     assert names[:4] == ["default", "gyro", "lqg", "search"]
     for d in res["designs"]:
