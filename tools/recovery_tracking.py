@@ -11,7 +11,9 @@ ends inside the LQR's certificate; "strict" also needs the toe's normal force >=
 friction cone (mu = 0.8) at every tick and the leg inside its reach.
 
 Run: .venv/bin/python tools/recovery_tracking.py [r_deg direction_deg horizon_s [plan_mu plan_floor_N
-plan_torque_Nm]]   (KNOT_MS=n: the table keeps every n-th tick; default 6 45 1.5 and the conservative set's own mu, floor and the motors' limit)
+plan_torque_Nm]]   (KNOT_MS=n: the table keeps every n-th tick; JOIN=1: a start joins the plan at its tick of least
+cost-to-go; PROJECT=1: each torque projected into the friction cone; LQR_ONLY=1: the upright LQR
+alone, the baseline; OFFSETS="...": the radii probed, deg from r; default 6 45 1.5 and the conservative set's own mu, floor and the motors' limit)
 """
 import dataclasses
 import os
@@ -28,6 +30,9 @@ from modelgen.symbolic import models
 
 DT = 1e-3
 KNOT = int(os.environ.get("KNOT_MS", "1"))   # ticks between the stored knots of the table
+JOIN = os.environ.get("JOIN") == "1"           # start at the nominal's tick of least cost-to-go
+PROJECT = os.environ.get("PROJECT") == "1"     # each tick's torque projected into the friction cone
+LQR_ONLY = os.environ.get("LQR_ONLY") == "1"   # no plan: the upright LQR from every start (the baseline)
 
 
 def rk4_step(pb, h):
@@ -96,15 +101,50 @@ def main(r, direction, horizon, plan_mu=CONSERVATIVE.mu, plan_floor=CONSERVATIVE
     lo, hi = pb.reach
     print(f"nominal: {rec.x0[1]:.4f} rad gamma, {len(un)} ticks; the TVLQR's |K| up to {np.abs(law.K).max():.1f}")
 
+    def project(x, tq):
+        """The torque nearest ``tq`` that keeps the toe's force in the cone (mu minus a 0.05
+        margin, normal force >= 2 N) and the motors in their limits: the ground force is affine
+        in the torques at a given state, so this is a 2-variable projection onto a polygon."""
+        g0 = np.array(pb.grf(x, np.zeros(2))).ravel()
+        G = np.array([np.array(pb.grf(x, e)).ravel() - g0 for e in np.eye(2)]).T
+        m_ = mu - 0.05
+        # rows a . tau <= b
+        A_ = np.array([G[0] - m_ * G[1], -G[0] - m_ * G[1], -G[1], [1, 0], [-1, 0], [0, 1], [0, -1]])
+        b_ = np.array([m_ * g0[1] - g0[0], m_ * g0[1] + g0[0], g0[1] - 2.0, lim, lim, lim, lim])
+        ok = lambda t: np.all(A_ @ t <= b_ + 1e-9)
+        if ok(tq):
+            return tq
+        cands = []
+        for i in range(len(A_)):     # the projection onto each edge's line
+            a = A_[i]
+            cands.append(tq - (a @ tq - b_[i]) / (a @ a) * a)
+            for j in range(i + 1, len(A_)):   # and every vertex
+                M = np.array([A_[i], A_[j]])
+                if abs(np.linalg.det(M)) > 1e-12:
+                    cands.append(np.linalg.solve(M, b_[[i, j]]))
+        feas = [c for c in cands if ok(c)]
+        if not feas:   # no torque keeps the toe: the motors' clamp (the run will count the slip)
+            return np.clip(tq, -lim, lim)
+        return min(feas, key=lambda c: np.sum((c - tq) ** 2))
+
+    def join(x0):
+        """The tick to start tracking from: the nominal's least cost-to-go from x0 (LQR-trees'
+        time-indexed funnels: a start nearer upright joins the plan later); 0 unless JOIN."""
+        if not JOIN:
+            return 0
+        d = x0[None] - xn[:len(un)]
+        return int(np.argmin(np.einsum("ki,kij,kj->k", d, law.S[:len(un)], d)))
+
     def run(x0, t_total=horizon + 1.5):
         x, worst_fric, worst_n, inside = np.array(x0, float), np.inf, np.inf, True
-        for k in range(round(t_total / DT)):
-            if k < len(un):
+        k0 = join(x)
+        for k in range(k0, k0 + round(t_total / DT)):
+            if k < len(un) and not LQR_ONLY:
                 tq = un_t[k] - K_t[k] @ (x - xn_t[k])
             else:
                 tq = pb.lqr_torques(x)   # clamped to the plan's limit; the clamp below is the motors'
 
-            tq = np.clip(tq, -lim, lim)
+            tq = project(x, tq) if PROJECT else np.clip(tq, -lim, lim)
             g = np.array(pb.grf(x, tq)).ravel()
             worst_n, worst_fric = min(worst_n, g[1]), min(worst_fric, mu * g[1] - abs(g[0]))
             if not lo < x[il] < hi:
@@ -116,12 +156,13 @@ def main(r, direction, horizon, plan_mu=CONSERVATIVE.mu, plan_floor=CONSERVATIVE
         return caught, caught and worst_n >= 0 and worst_fric >= 0 and inside, worst_n, worst_fric
 
     rows = []
-    for dr in (-1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5):
+    offsets = [float(v) for v in os.environ.get("OFFSETS", "-1.5 -1 -0.5 0 0.5 1 1.5").split()]
+    for dr in offsets:
         for dd in (-10.0, 0.0, 10.0):
             x0 = pb.initial_state(r + dr, direction + dd)
             caught, strict, n_min, f_min = run(x0)
             rows.append((r + dr, direction + dd, caught, strict))
-            print(f"  {r + dr:5.2f} deg along {direction + dd:5.1f}: caught {caught!s:5}, strict {strict!s:5} "
+            print(f"  {r + dr:5.2f} deg along {direction + dd:5.1f} (joins at {join(x0)} ms): caught {caught!s:5}, strict {strict!s:5} "
                   f"(least normal force {n_min:7.2f} N, least friction margin {f_min:7.2f} N)", flush=True)
     print(f"caught {sum(c for *_, c, _ in rows)} of {len(rows)}, strictly {sum(s for *_, s in rows)}")
 
