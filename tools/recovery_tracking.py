@@ -23,6 +23,8 @@ import casadi as ca
 import numpy as np
 
 from modelgen.config import builtin
+from modelgen.design.contact import ContactLimits, admissible_rows
+from modelgen.design.contact import project as project_torques
 from modelgen.design.lqr import c2d_lqr, dlqr
 from modelgen.design.tvlqr import linearize_along, tvlqr
 from modelgen.studies.recoverable import CONSERVATIVE, Method, RecoveryProblem
@@ -101,31 +103,17 @@ def main(r, direction, horizon, plan_mu=CONSERVATIVE.mu, plan_floor=CONSERVATIVE
     lo, hi = pb.reach
     print(f"nominal: {rec.x0[1]:.4f} rad gamma, {len(un)} ticks; the TVLQR's |K| up to {np.abs(law.K).max():.1f}")
 
+    contact = ContactLimits(mu=mu, margin=0.05, floor=2.0, torque=lim)
+
     def project(x, tq):
-        """The torque nearest ``tq`` that keeps the toe's force in the cone (mu minus a 0.05
-        margin, normal force >= 2 N) and the motors in their limits: the ground force is affine
-        in the torques at a given state, so this is a 2-variable projection onto a polygon."""
+        """The torque nearest ``tq`` keeping the toe's force in the cone (mu minus 0.05), its
+        normal force >= 2 N and the motors in their limits (design.contact); the ground force
+        is affine in the torques at a state. No such torque: the motors' clamp (the run counts
+        the slip)."""
         g0 = np.array(pb.grf(x, np.zeros(2))).ravel()
         G = np.array([np.array(pb.grf(x, e)).ravel() - g0 for e in np.eye(2)]).T
-        m_ = mu - 0.05
-        # rows a . tau <= b
-        A_ = np.array([G[0] - m_ * G[1], -G[0] - m_ * G[1], -G[1], [1, 0], [-1, 0], [0, 1], [0, -1]])
-        b_ = np.array([m_ * g0[1] - g0[0], m_ * g0[1] + g0[0], g0[1] - 2.0, lim, lim, lim, lim])
-        ok = lambda t: np.all(A_ @ t <= b_ + 1e-9)
-        if ok(tq):
-            return tq
-        cands = []
-        for i in range(len(A_)):     # the projection onto each edge's line
-            a = A_[i]
-            cands.append(tq - (a @ tq - b_[i]) / (a @ a) * a)
-            for j in range(i + 1, len(A_)):   # and every vertex
-                M = np.array([A_[i], A_[j]])
-                if abs(np.linalg.det(M)) > 1e-12:
-                    cands.append(np.linalg.solve(M, b_[[i, j]]))
-        feas = [c for c in cands if ok(c)]
-        if not feas:   # no torque keeps the toe: the motors' clamp (the run will count the slip)
-            return np.clip(tq, -lim, lim)
-        return min(feas, key=lambda c: np.sum((c - tq) ** 2))
+        out, ok = project_torques(tq, *admissible_rows(G, g0, contact))
+        return out if ok else np.clip(tq, -lim, lim)
 
     def join(x0):
         """The tick to start tracking from: the nominal's least cost-to-go from x0 (LQR-trees'
