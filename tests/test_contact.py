@@ -1,6 +1,8 @@
 """The toe's force affine in the inputs (symbolic.contact) and the projection that keeps the
 contact (design.contact), against the recovery problem's CasADi force, the COM's measured
 acceleration along a simulated motion, and scipy's constrained minimiser."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 import scipy.integrate as si
@@ -13,6 +15,7 @@ from modelgen.symbolic import models
 from modelgen.symbolic.contact import toe_force
 from modelgen.symbolic.kinematics import FiveBarLeg
 
+ROOT = Path(__file__).resolve().parents[1]
 ERR_NEWTON = 2e-6   # N, of a ~50 N force: measured up to 2.3e-7 (the extrapolation's h^4 remainder)
 
 
@@ -112,3 +115,100 @@ def test_an_empty_polygon_and_bad_limits_are_said():
     assert project(np.zeros(2), A, b) == (None, False)
     with pytest.raises(InputError, match="margin < mu"):
         ContactLimits(mu=0.5, margin=0.5, floor=0.0, torque=1.0)
+
+
+# C step against the double reference where the contact stage acts, of the motor limit: measured
+# over 1036 such ticks float 1.1e-4 (the float state's rounding moves the polygon's edges; a
+# vertex moves with 1/det), double 2.0e-15; allowed about 10x
+CONTACT_AGREEMENT = {"float": 1e-3, "double": 2e-14}
+CONTACT_TABLE = "\n[contact]\nmu = 0.8\nmargin = 0.05\nnormal_floor = 2.0\n"
+
+
+def _contact_config(extra=CONTACT_TABLE, scalar="float"):
+    from modelgen.config import load, read_text
+
+    return load(models.get("minitaur"), read_text(ROOT / "examples" / "minitaur.toml") + extra,
+                "contact.toml").with_scalar(scalar)
+
+
+@pytest.mark.parametrize("r_deg", [1.0, 1.5])
+def test_the_flashed_step_keeps_the_toe_where_the_lqr_slips(r_deg):
+    """Strict contact (a slip at mu = 0.8 or a liftoff fails the run), from r deg along 45 deg
+    (leg and body leaning the same way), the simulator running the header's controller_step:
+    the default LQR slips; the same design with [contact] converges (through the flashed step,
+    measured: the same at 0.5 deg, and both fall at 2.0 deg)."""
+    from modelgen.sim import SimSettings, program, simulate
+
+    model = models.get("minitaur")
+    outcome = {}
+    for name, cfg in (("lqr", builtin("minitaur")), ("contact", _contact_config())):
+        prog = program(model, cfg, settings=SimSettings(t_final=2.0, strict_contact=True))
+        x0 = np.array(_x_eq(model, cfg), float)
+        x0[1] += np.radians(r_deg * np.cos(np.radians(45.0)))
+        x0[2] += np.radians(r_deg * np.sin(np.radians(45.0)))
+        outcome[name] = simulate(prog, x0, 0).outcome
+    assert outcome == {"lqr": "slipped", "contact": "converged"}
+
+
+def _x_eq(model, cfg):
+    from modelgen.symbolic.linearization import equilibrium_values
+
+    return equilibrium_values(model, cfg.parameters)[0]
+
+
+@pytest.mark.parametrize("scalar", ["float", "double"])
+def test_the_header_moves_the_torques_into_the_cone(tmp_path, scalar):
+    """The header's step on fast ramps (the fault-contract test's saturated set): where the
+    reference's contact stage acts (CONTACT_LIMITED), the C step says so too, gives the same
+    torques (within CONTACT_AGREEMENT of the motor limit), and the ground force of what it
+    outputs is inside the cone mu - margin and above the floor (recomputed here by
+    symbolic.contact)."""
+    from c_harness import CLib, compile_library
+    from test_c_header import functions_of
+    from test_fault_contract import N_TICKS, measurement, step_states
+
+    from modelgen.build import build_outputs
+    from modelgen.codegen.reference import ControllerStep, S, StepDesign, motor_map
+    from modelgen.design.controller import design_controller
+
+    model, cfg = models.get("minitaur"), _contact_config(scalar=scalar)
+    files, _ = build_outputs(model, cfg)
+    header = tmp_path / "minitaur.h"
+    header.write_text(files["minitaur.h"])
+    lib = CLib(compile_library(header, "minitaur", functions_of(model, cfg), tmp_path), scalar)
+    d = StepDesign.from_design(design_controller(model, cfg))
+    tf, values, lim = toe_force(model), dict(cfg.parameters), d.contact
+    rng, acted, worst = np.random.default_rng(5), 0, 0.0
+    for x0 in step_states(d, rng, 60, (2.0, 10.0)):
+        v0 = x0[d.n:] - d.x_eq[d.n:]
+        ref, est = ControllerStep(d), lib.new_estimator()
+        for k in range(N_TICKS):
+            m = measurement(d, np.r_[x0[: d.n] + v0 * k / cfg.rate_hz, v0], scalar)
+            want, st_ref = ref.step(m)
+            got, st = lib.controller_step(est, m, 2)
+            if not st_ref & S.CONTACT_LIMITED:
+                continue
+            acted += 1
+            assert st & S.CONTACT_LIMITED, (k, hex(st), hex(st_ref))
+            worst = max(worst, float(np.max(np.abs(got - want))) / d.motor_limit)
+            x = ref.last_x
+            gx, gy = tf.force(x, np.linalg.solve(motor_map(d, x[0]), got), values)
+            assert gy >= lim.floor - 1e-3 and abs(gx) <= (lim.mu - lim.margin) * gy + 1e-3, (gx, gy)
+    print(f"{scalar}: {acted} contact-limited ticks, worst |C - reference| {worst:.2e} of the motor limit")
+    assert acted > 50 and worst <= CONTACT_AGREEMENT[scalar], (acted, worst)
+
+
+def test_contact_is_refused_where_it_cannot_hold():
+    """One line each: a model without the stance leg; margin not below mu; a floor above what
+    the upright stance itself puts on the toe (about m g = 49 N)."""
+    from modelgen.config import load, read_text
+    from modelgen.design.controller import design_controller
+
+    acrobot = models.get("acrobot")
+    with pytest.raises(InputError, match=r"\[contact\] needs a stance model"):
+        load(acrobot, read_text(ROOT / "examples" / "acrobot.toml") + CONTACT_TABLE, "a.toml")
+    with pytest.raises(InputError, match=r"'contact.margin' must be in \[0, contact.mu\)"):
+        _contact_config("\n[contact]\nmu = 0.5\nmargin = 0.5\n")
+    cfg = _contact_config("\n[contact]\nnormal_floor = 60.0\n")
+    with pytest.raises(InputError, match="not kept at the equilibrium itself"):
+        design_controller(models.get("minitaur"), cfg)

@@ -25,8 +25,9 @@ from modelgen.symbolic.model import Model, ddot, time_derivative
 # controller step takes its rate after phi) and run a Kalman filter (its state in the estimator).
 # 5: STATUS_IMPLAUSIBLE (0x100, the plausibility window), the gyro estimator's new memory
 # (gyro_prev; rates of (l, gamma_est, phi_est)), a schedule's ramped setpoint (target), and
-# <prefix>_estimator_state.
-ABI_VERSION = 5
+# <prefix>_estimator_state. 6: STATUS_CONTACT_LIMITED (0x200) and STATUS_CONTACT_LOST (0x400) with
+# <prefix>_keep_contact, in a header built with [contact].
+ABI_VERSION = 6
 
 
 def model_hash(model: Model) -> str:
@@ -152,8 +153,20 @@ def c_header(design, lanes: int = 0) -> tuple[str, dict]:
         self_test=self_test_source(design), **leg_doc,
         loop_text=design.loop_text, half_dt=lit(0.5 * config.dt), **_window_context(model, design, lit),
         **_estimator_context(design, lit),
-        **_schedule_context(config, schedule, lit))
+        **_schedule_context(config, schedule, lit), **_contact_context(design, lit))
     return text, {function_name(f): {k: v for k, v in sorted(f.ops.items()) if v} for f in funcs + leg}
+
+
+def _contact_context(design, lit) -> dict:
+    c = design.contact
+    if c is None:
+        return {"contact": False}
+    double = design.config.scalar == "double"
+    return {"contact": True, "contact_mu": f"{c.mu:g}", "contact_margin": f"{c.margin:g}",
+            "contact_mu_text": f"{c.mu - c.margin:g}", "contact_floor_text": f"{c.floor:g}",
+            "contact_mu_lit": lit(c.mu - c.margin), "contact_floor_lit": lit(c.floor), "one": lit(1.0),
+            # inside the polygon to rounding: relative 1e-9 in double, 1e-5 in float
+            "contact_tol": lit(1e-9 if double else 1e-5), "contact_det": lit(1e-12 if double else 1e-7)}
 
 
 def _estimator_context(design, lit) -> dict:

@@ -12,9 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from modelgen.design.contact import admissible_rows, ground_force_in_torques, project
+
 STATUS = {"OK": 0x00, "SATURATED": 0x01, "SLEW_LIMITED": 0x02, "INPUT_NONFINITE": 0x04, "OUT_OF_REACH": 0x08,
           "GLITCH_REJECTED": 0x10, "ESTIMATOR_RESET": 0x20, "SAFE_OUTPUT": 0x40, "NUMERIC_FAULT": 0x80,
-          "IMPLAUSIBLE": 0x100}
+          "IMPLAUSIBLE": 0x100, "CONTACT_LIMITED": 0x200, "CONTACT_LOST": 0x400}
 S = type("S", (), STATUS)  # S.SATURATED etc.
 
 
@@ -43,6 +45,8 @@ class StepDesign:
     schedule: object = None          # design.schedule.GainSchedule, or None
     nominal: float = 0.0             # the scheduled parameter's config value (the default setpoint)
     window: tuple | None = None      # (lo, hi) per measured input: the plausibility window, or None
+    contact: object = None           # design.contact.ContactLimits: the step keeps the toe's contact
+    ground_force: object = None      # with contact: (x, motor map) -> (G, g0), GRF = G tau + g0
 
     @property
     def n(self) -> int:
@@ -64,6 +68,10 @@ class StepDesign:
         extra = dict(window=design.window)
         if config.schedule is not None:
             extra.update(schedule=design.schedule, nominal=float(config.parameters[config.schedule.parameter]))
+        if design.contact is not None:
+            values = dict(config.parameters)
+            extra.update(contact=design.contact,
+                         ground_force=lambda x, M: ground_force_in_torques(model, values, x, M))
         return cls(np.asarray(design.gains, float), design.x_eq, design.u_eq,
                    np.asarray(config.u_min, float), np.asarray(config.u_max, float),
                    np.zeros(nu) if is_leg else np.asarray(safety.safe_output, float),
@@ -247,6 +255,11 @@ class ControllerStep:
             if np.any(clipped != out):
                 status |= S.SATURATED
             out = clipped
+            if d.contact is not None:
+                out, st = keep_contact(d, x, M, out)
+                status |= st
+                if status & S.NUMERIC_FAULT:
+                    return self._safe(status)
         else:
             out = u
         if d.slew_step is not None:
@@ -264,6 +277,20 @@ class ControllerStep:
                 return self._safe(status | S.NUMERIC_FAULT)
         self.out_prev = out.copy()
         return out, status
+
+
+def keep_contact(d: StepDesign, x, M, out) -> tuple[np.ndarray, int]:
+    """The header's contact stage: the torques nearest ``out`` that keep the toe's force in the
+    cone and above the floor (design.contact.project); out unchanged and CONTACT_LOST when none
+    does, NUMERIC_FAULT when the force is not finite."""
+    with np.errstate(all="ignore"):
+        G, g0 = d.ground_force(x, M)
+    if not (np.all(np.isfinite(G)) and np.all(np.isfinite(g0))):
+        return out, S.NUMERIC_FAULT
+    p, ok = project(out, *admissible_rows(G, g0, d.contact))
+    if not ok:
+        return out, S.CONTACT_LOST
+    return (p, S.CONTACT_LIMITED) if np.any(p != out) else (out, 0)
 
 
 def output_scale(d: StepDesign, x) -> float:

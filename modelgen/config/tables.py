@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from modelgen.config.types import (ESTIMATORS, FALL_MULTIPLE, HOLD_FRACTION, PITCH_FILTER_TAU, WINDOW_DEFAULT, Encoder,
-                                   Estimator, Safety, Schedule, Simulation)
+from modelgen.config.types import (ESTIMATORS, FALL_MULTIPLE, HOLD_FRACTION, PITCH_FILTER_TAU, WINDOW_DEFAULT, Contact,
+                                   Encoder, Estimator, Safety, Schedule, Simulation)
 from modelgen.config.values import number, quoted, state_value, vector
 from modelgen.errors import InputError
 from modelgen.spec import GYRO_BIAS, GYRO_NOISE_DENSITY
@@ -113,6 +113,26 @@ def measured_inputs(model: Model) -> list[str]:
 def step_outputs(model: Model) -> list[str]:
     """What the controller step commands: per-leg motor torques, or the model's inputs."""
     return ["tau1", "tau2"] if model.extras.get("leg") else [u.name for u in model.inputs]
+
+
+def read_contact(table: dict, model: Model, limit, where: str) -> Contact:
+    """[contact]: the toe's friction cone and normal-force floor the step keeps. Needs a stance
+    model (5-bar leg, COM, total mass, gravity) and the motors' limit (the polygon's box)."""
+    if not model.extras.get("leg") or model.com is None or model.total_mass is None or model.gravity is None:
+        raise InputError(f"{where}: [contact] needs a stance model with a 5-bar leg, com, total_mass and gravity "
+                         f"(model {model.name} has not)")
+    if limit is None:
+        raise InputError(f"{where}: [contact] needs 'leg.motor_torque_limit' (the torques it may choose from)")
+    mu = number(table.get("mu", 0.8), where, "contact.mu")
+    margin = number(table.get("margin", 0.05), where, "contact.margin")
+    floor = number(table.get("normal_floor", 2.0), where, "contact.normal_floor")
+    if not 0 < mu <= 5:
+        raise InputError(f"{where}: 'contact.mu' must be in (0, 5], got {mu:g}")
+    if not 0 <= margin < mu:
+        raise InputError(f"{where}: 'contact.margin' must be in [0, contact.mu) = [0, {mu:g}), got {margin:g}")
+    if not 0 <= floor <= 1e4:
+        raise InputError(f"{where}: 'contact.normal_floor' must be in [0, 1e4] N, got {floor:g}")
+    return Contact(mu, margin, floor)
 
 
 def read_safety(table: dict, model: Model, u_min, u_max, limit, where: str) -> Safety:

@@ -23,6 +23,7 @@ SCHEMA = {
     "estimator": {"kind": str, "process_noise": list, "pitch_filter_tau": float, "gyro_noise_density": float,
                   "gyro_bias": float, "imu_noise_rms": float, "encoder_useful_bits": int},
     "schedule": {"parameter": str, "values": list, "checks_between": int, "max_rate": float},
+    "contact": {"mu": float, "margin": float, "normal_floor": float},
 }
 
 
@@ -54,6 +55,15 @@ class Simulation:
     origin: dict                   # per key: "config" or how the default was derived
     substeps: int | str | None = None   # RK4 substeps per period, "auto", or None (the caller's default)
     substep_tol: float | None = None    # the tolerance of "auto" (simulation.SUBSTEP_TOL if None)
+
+
+@dataclass(frozen=True)
+class Contact:
+    """The [contact] table: the step keeps the toe's ground force inside the friction cone
+    mu - margin and above normal_floor (N), projecting the law's motor torques (design.contact)."""
+    mu: float
+    margin: float
+    normal_floor: float
 
 
 @dataclass(frozen=True)
@@ -136,6 +146,7 @@ class Config:
     estimator: Estimator = Estimator()
     schedule: Schedule | None = None
     allow_unstable: bool = False      # [lqr] allow_unstable: build a header whose sampled loop is unstable
+    contact: Contact | None = None    # [contact]: the step keeps the toe's contact (None: it does not)
 
     @property
     def rate_int(self) -> int:

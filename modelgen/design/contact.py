@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from modelgen.errors import InputError
+from modelgen.symbolic.contact import toe_force
 
 
 @dataclass(frozen=True)
@@ -46,7 +47,8 @@ def admissible_rows(G, g0, limits: ContactLimits):
 def project(tau, A, b, tol: float = 1e-9):
     """(the point of {A t <= b} nearest tau, True), or (None, False) when the set is empty."""
     tau = np.asarray(tau, float)
-    inside = lambda t: bool(np.all(A @ t <= b + tol * (1.0 + np.abs(b))))
+    # to rounding, relative to each row's terms (a vertex lies on two rows exactly)
+    inside = lambda t: bool(np.all(A @ t <= b + tol * (1.0 + np.abs(b) + np.abs(A) @ np.abs(t))))
     if inside(tau):
         return tau, True
     best, best_d = None, np.inf
@@ -62,3 +64,26 @@ def project(tau, A, b, tol: float = 1e-9):
             if d < best_d and inside(c):
                 best, best_d = c, d
     return (best, True) if best is not None else (None, False)
+
+
+def contact_limits(model, config, x_eq, u_eq) -> ContactLimits | None:
+    """The [contact] table's limits, checked at the equilibrium: the upright stance must keep the
+    contact strictly (else the step would move the holding torque itself)."""
+    c = config.contact
+    if c is None:
+        return None
+    limits = ContactLimits(c.mu, c.margin, c.normal_floor, config.motor_torque_limit)
+    gx, gy = toe_force(model).force(x_eq, u_eq, dict(config.parameters))
+    if not (gy > c.normal_floor and abs(gx) < (c.mu - c.margin) * gy):
+        raise InputError(f"{config.source}: [contact] is not kept at the equilibrium itself (GRF = ({gx:.4g}, "
+                         f"{gy:.4g}) N against normal_floor {c.normal_floor:g} N, mu - margin = "
+                         f"{c.mu - c.margin:g}): lower 'contact.normal_floor' or 'contact.margin'")
+    return limits
+
+
+def ground_force_in_torques(model, values: dict, x, motor_map: np.ndarray):
+    """(G, g0) with GRF = G tau + g0 at state x, tau the per-leg motor torques; ``motor_map`` M
+    gives the torques of the virtual inputs, tau = M u (both legs alike)."""
+    G_u, g0 = toe_force(model)(x, values)
+    return G_u @ np.linalg.inv(motor_map), g0
+

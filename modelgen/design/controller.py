@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from modelgen.config import Safety, step_outputs
+from modelgen.design.contact import ContactLimits, contact_limits
 from modelgen.design.estimator import KalmanDesign, header_filter
 from modelgen.design.gains import header_gains, linear_design
 from modelgen.design.loop import EstimatorDynamics, LoopCheck, check_loop, estimator_dynamics
@@ -33,6 +34,7 @@ class ControllerDesign:
     schedule: GainSchedule | None = None   # [schedule]: the gain table, checked at and between its values
     window: tuple | None = None     # (lo, hi) per measured input: the plausibility window, or None
     loop: LoopCheck | None = None   # the sampled closed loop the header runs (None: not checked)
+    contact: ContactLimits | None = None   # [contact]: the step keeps the toe's contact (design.contact)
 
     @property
     def loop_text(self) -> str:
@@ -69,7 +71,8 @@ def design_controller(model, config) -> ControllerDesign:
                                 f"{loop.spectral_radius:.6f} with the {config.estimator.kind} estimator and the "
                                 "header's gains (set [lqr] allow_unstable = true to build it anyway)")
     return ControllerDesign(model, config, d, np.asarray(x_eq, float), np.asarray(u_eq, float), gains, safety, est,
-                            kf, schedule, window_bounds(model, config, np.asarray(x_eq, float), safety), loop)
+                            kf, schedule, window_bounds(model, config, np.asarray(x_eq, float), safety), loop,
+                            contact_limits(model, config, x_eq, u_eq))
 
 
 def plant_design(model, config, x_eq, u_eq) -> ControllerDesign:
