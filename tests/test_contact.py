@@ -212,3 +212,25 @@ def test_contact_is_refused_where_it_cannot_hold():
     cfg = _contact_config("\n[contact]\nnormal_floor = 60.0\n")
     with pytest.raises(InputError, match="not kept at the equilibrium itself"):
         design_controller(models.get("minitaur"), cfg)
+
+
+@pytest.mark.slow
+def test_contact_widens_the_strict_contact_basin(tmp_path):
+    """The fig7 study's contact rows (16 directions, 0.1 deg, ideal sensors, the flashed step),
+    the default design against the same design with [contact]: with strict contact the default
+    holds 0.44 deg in its worst direction, with [contact] 1.56 (measured); here at least 3x, and
+    with [contact] strict contact costs nothing against the pinned toe (within the resolution)."""
+    import json
+
+    from cli_runner import run_cli
+
+    cfg = tmp_path / "contact.toml"
+    cfg.write_text((ROOT / "examples" / "minitaur.toml").read_text() + CONTACT_TABLE)
+    radius = {}
+    for name, args in (("lqr", []), ("contact", [cfg])):
+        r = run_cli("study", "fig7", *args, "--workers", "1", "--out", tmp_path / name)
+        assert r.returncode == 0, r.stderr
+        res = json.loads((tmp_path / name / "fig7_ground_reaction.json").read_text())
+        radius[name] = {c["case"].split(":")[0]: c["radius_min_deg"] for c in res["cases"]}
+    assert radius["contact"]["strict"] >= 3 * radius["lqr"]["strict"] > 0, radius
+    assert abs(radius["contact"]["strict"] - radius["contact"]["pinned toe"]) <= 0.1 + 1e-9, radius
