@@ -30,12 +30,11 @@ CASES = {
 # self-test are checked for them too (STEP_CASES).
 GYRO_TABLE = '\n[estimator]\nkind = "gyro"\npitch_filter_tau = 1.0\n'
 SCHEDULE_TABLE = '\n[schedule]\nparameter = "delta"\nvalues = [0.14, 0.17, 0.2, 0.23, 0.26]\n'
-CONTACT_TABLE = '\n[contact]\nmu = 0.8\nmargin = 0.05\nnormal_floor = 2.0\n'
 ESTIMATOR_CASES = {
     "minitaur_gyro": (None, ROOT / "examples" / "minitaur.toml", GYRO_TABLE),
     "minitaur_robust": (None, ROOT / "examples" / "minitaur_robust.toml"),
     "minitaur_schedule": (None, ROOT / "examples" / "minitaur.toml", SCHEDULE_TABLE),  # gains over delta
-    "minitaur_contact": (None, ROOT / "examples" / "minitaur.toml", CONTACT_TABLE),   # the toe's contact kept
+    "minitaur_contact": (None, ROOT / "examples" / "minitaur_contact.toml"),   # the toe's contact kept
 }
 STEP_CASES = {**CASES, **ESTIMATOR_CASES}
 N_SAMPLES = 1000

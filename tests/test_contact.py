@@ -124,11 +124,13 @@ CONTACT_AGREEMENT = {"float": 1e-3, "double": 2e-14}
 CONTACT_TABLE = "\n[contact]\nmu = 0.8\nmargin = 0.05\nnormal_floor = 2.0\n"
 
 
-def _contact_config(extra=CONTACT_TABLE, scalar="float"):
+def _contact_config(extra=None, scalar="float"):
+    """examples/minitaur_contact.toml, or the built-in config with the [contact] table ``extra``."""
     from modelgen.config import load, read_text
 
-    return load(models.get("minitaur"), read_text(ROOT / "examples" / "minitaur.toml") + extra,
-                "contact.toml").with_scalar(scalar)
+    text = read_text(ROOT / "examples" / "minitaur_contact.toml") if extra is None else \
+        read_text(ROOT / "examples" / "minitaur.toml") + extra
+    return load(models.get("minitaur"), text, "contact.toml").with_scalar(scalar)
 
 
 @pytest.mark.parametrize("r_deg", [1.0, 1.5])
@@ -224,8 +226,7 @@ def test_contact_widens_the_strict_contact_basin(tmp_path):
 
     from cli_runner import run_cli
 
-    cfg = tmp_path / "contact.toml"
-    cfg.write_text((ROOT / "examples" / "minitaur.toml").read_text() + CONTACT_TABLE)
+    cfg = ROOT / "examples" / "minitaur_contact.toml"
     radius = {}
     for name, args in (("lqr", []), ("contact", [cfg])):
         r = run_cli("study", "fig7", *args, "--workers", "1", "--out", tmp_path / name)
