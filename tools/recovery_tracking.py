@@ -124,7 +124,7 @@ def main(r, direction, horizon, plan_mu=CONSERVATIVE.mu, plan_floor=CONSERVATIVE
         return int(np.argmin(np.einsum("ki,kij,kj->k", d, law.S[:len(un)], d)))
 
     def run(x0, t_total=horizon + 1.5):
-        x, worst_fric, worst_n, inside = np.array(x0, float), np.inf, np.inf, True
+        x, worst_fric, worst_n = np.array(x0, float), np.inf, np.inf
         k0 = join(x)
         for k in range(k0, k0 + round(t_total / DT)):
             if k < len(un) and not LQR_ONLY:
@@ -141,7 +141,7 @@ def main(r, direction, horizon, plan_mu=CONSERVATIVE.mu, plan_floor=CONSERVATIVE
             if not np.all(np.isfinite(x)):
                 return False, False, worst_n, worst_fric
         caught = pb.V(x) <= pb.certificate.level
-        return caught, caught and worst_n >= 0 and worst_fric >= 0 and inside, worst_n, worst_fric
+        return caught, caught and worst_n >= 0 and worst_fric >= 0, worst_n, worst_fric
 
     rows = []
     offsets = [float(v) for v in os.environ.get("OFFSETS", "-1.5 -1 -0.5 0 0.5 1 1.5").split()]
