@@ -206,18 +206,91 @@ def test_the_convergence_table_has_every_knob():
                           r_start=4.0, r_max=4.0)
     knobs = [(s.knob, s.method.horizon, s.method.control_interval, s.method.step, s.effort["max_iter"],
               s.effort["max_resto_iter"]) for s in lim.stages]
+    # each knob moved nothing (r_max): one halving each, the finer setting kept
     assert knobs == [("horizon", 1.0, 0.02, 0.005, 300, 30), ("horizon", 1.5, 0.02, 0.005, 300, 30),
-                     ("control interval", 1.5, 0.01, 0.005, 300, 30), ("step", 1.5, 0.02, 0.0025, 300, 30),
-                     ("IPOPT effort", 1.5, 0.02, 0.005, 600, 60)]
+                     ("control interval", 1.5, 0.01, 0.005, 300, 30), ("step", 1.5, 0.01, 0.0025, 300, 30),
+                     ("IPOPT effort", 1.5, 0.01, 0.0025, 600, 60)]
+    assert lim.method == Method(1.5, 0.01, 0.0025)
     # the doubled effort reaches IPOPT: the last stage solved on a problem built with it (here, no executor)
     assert {"max_iter": 600, "max_resto_iter": 60} in [p._ipopt for p in limit._PROBLEMS.values()]
-    for a, b in zip(lim.stages[1:], [lim.stages[0]] + [lim.stages[1]] * 3):
+    for a, b in zip(lim.stages[1:], lim.stages[:-1]):
         assert a.change_deg == abs(a.rays[0].radius_deg - b.rays[0].radius_deg)
     assert lim.converged == all(s.change_deg <= 2.0 for s in lim.stages[1:])
     for st in lim.stages:  # each stage's radius is a verified recovery under that stage's method
         rec = st.rays[0].recovery
         assert st.rays[0].radius_deg == 4.0 and rec.feasible and not replay.violations(rec.margins)
         assert rec.t[-1] == pytest.approx(st.method.horizon) and len(rec.torques) == st.method.intervals
+
+
+def _fake_rays(calls, radius):
+    """A stand-in for ray_limits whose radius is ``radius(method, effort)``: the stage logic of
+    converged_limit without IPOPT."""
+    def fake(model, cfg, dirs, executor, kw, progress, seeds, symmetric, resolution, **ray_kw):
+        calls.append((kw["method"], dict(kw["ipopt"])))
+        r = radius(kw["method"], kw["ipopt"])
+        return [RayLimit(float(a), r, r + resolution, resolution) for a in dirs]
+    return fake
+
+
+def test_a_knob_that_moves_is_halved_again_until_it_does_not(monkeypatch):
+    """The control interval moves the radius 1.0, then 0.5, then 0.25 deg per halving (the
+    horizon and the step not at all): with two halvings allowed the study says not converged,
+    with three it converges at the 2.5 ms interval, and every later knob is checked there."""
+    calls = []
+    monkeypatch.setattr(limit, "ray_limits", _fake_rays(calls, lambda m, e: 10.0 - 100.0 * m.control_interval))
+    two = converged_limit(None, None, [0.0, 90.0], Method(), resolution=0.25, halvings=2)
+    assert [(s.knob, s.method.control_interval, s.change_deg) for s in two.stages[2:4]] == \
+        [("control interval", 0.01, 1.0), ("control interval", 0.005, 0.5)]
+    assert two.horizon_converged and not two.converged
+    three = converged_limit(None, None, [0.0, 90.0], Method(), resolution=0.25, halvings=3)
+    assert [(s.knob, s.method.control_interval, s.method.step, s.change_deg) for s in three.stages[2:]] == \
+        [("control interval", 0.01, 0.005, 1.0), ("control interval", 0.005, 0.005, 0.5),
+         ("control interval", 0.0025, 0.005, 0.25), ("step", 0.0025, 0.0025, 0.0),
+         ("IPOPT effort", 0.0025, 0.0025, 0.0)]
+    assert three.converged and three.method == Method(1.5, 0.0025, 0.0025)
+    assert [r.radius_deg for r in three.rays] == [9.75, 9.75]
+
+
+def test_a_study_resumed_from_its_stages_runs_only_the_rest(monkeypatch):
+    """Resumed from its first three stages, converged_limit runs the other stages only and
+    reports what the uninterrupted study reports; a stage that is not the one it would run next
+    is refused, naming both."""
+    calls = []
+    monkeypatch.setattr(limit, "ray_limits", _fake_rays(calls, lambda m, e: 8.0 + m.horizon - 50 * m.step))
+    whole = converged_limit(None, None, [45.0], Method(), resolution=0.25)
+    n = len(calls)
+    calls.clear()
+    again = converged_limit(None, None, [45.0], Method(), resolution=0.25, resume=whole.stages[:3])
+    assert len(calls) == n - 3 and calls[0][0] == whole.stages[3].method
+    assert [(s.knob, s.method, s.change_deg, s.rays[0].radius_deg) for s in again.stages] == \
+        [(s.knob, s.method, s.change_deg, s.rays[0].radius_deg) for s in whole.stages]
+    assert (again.converged, again.method) == (whole.converged, whole.method)
+    with pytest.raises(InputError, match="resumed stage 2 is horizon at horizon 1 s.*not the horizon stage at horizon 1.5 s"):
+        converged_limit(None, None, [45.0], Method(), resolution=0.25, resume=[whole.stages[0], whole.stages[0]])
+
+
+@pytest.mark.slow
+def test_a_start_that_failed_is_not_solved_again_on_the_same_ray(problem):
+    """Searched again under the same method, a ray does not solve the starts that failed on it
+    (the same guess bit for bit: IPOPT would spend the same iterations for the same answer); a
+    start it has not tried (a neighbour's recovery) is solved."""
+    from modelgen.studies.recoverable import REPEATED
+
+    ray = ray_limit(problem, 90.0, r_start=4.0, resolution=2.0)
+    assert np.isfinite(ray.first_failure_deg) and ray.failed_starts
+    # again from its bracket: the straight line and the LQR at the first failure were tried there
+    # (the continuation is from the ray's last success, which may be newer than that failure)
+    again = ray_limit(problem, 90.0, resolution=2.0, seed=ray, trusted=True)
+    new = {a[0]: a for sv in again.solves[len(ray.solves):] for a in sv["attempts"]}
+    assert new["straight"][1:] == new["lqr"][1:] == (REPEATED, 0)
+    third = ray_limit(problem, 90.0, resolution=2.0, seed=again, trusted=True)
+    new = [a for sv in third.solves[len(again.solves):] for a in sv["attempts"]]
+    assert new and all(a[1:] == (REPEATED, 0) for a in new)
+    assert (third.radius_deg, third.first_failure_deg) == (ray.radius_deg, ray.first_failure_deg)
+    other = ray_limit(problem, 90.0, resolution=2.0, seed=third, trusted=True,
+                      neighbours=[problem.solve(problem.initial_state(ray.radius_deg, 60.0))])
+    tried = [a for sv in other.solves[len(third.solves):] for a in sv["attempts"]]
+    assert [a[0] for a in tried if a[1] != REPEATED] == ["neighbour"] and all(a[2] > 0 for a in tried if a[1] != REPEATED)
 
 
 @pytest.mark.slow

@@ -7,16 +7,19 @@ and the evidence that the method's knobs do not bind it.
   line, the clamped LQR's rollout), so an error counts as not recoverable only after at least
   three starts failed;
 - a sweep: a ray whose neighbour reached farther is tried again from the neighbour's recovery,
-  until no ray moves;
+  until no ray moves; a start that failed on the ray before (the same guess, bit for bit) is not
+  solved again (IPOPT would repeat its iterations and its answer);
 - symmetry: where the problem's mirror is proven (studies.mirror: the model's symmetry
   shown symbolically, every constraint, the start and the target invariant), a direction whose
   mirror image is another direction of the study is not searched: its ray is the mirror of that
   one's, its recovery the mirrored recovery verified on its own adaptive replay;
 - convergence: the horizon grows (T, 1.5 T, 2 T, 3 T, 4 T) until no direction's radius moves by
-  more than the resolution; at that horizon the control interval and the RK4 step are halved,
-  and IPOPT's effort per start (iterations, restoration iterations) doubled, each by the same
-  criterion; every stage is seeded by the one before. The radius is reported
-  at the last horizon, with the table of every stage and whether each criterion held.
+  more than the resolution; at that horizon the control interval, then the RK4 step, is halved
+  until it too moves no direction by more than the resolution (at most ``halvings`` times), and
+  last IPOPT's effort per start (iterations, restoration iterations) is doubled, by the same
+  criterion; every stage is seeded by the one before and the finer setting is kept. The radius is
+  reported at the last setting, with the table of every stage and whether each criterion held.
+  A study cut off after some stages goes on from them (``resume``).
 """
 from __future__ import annotations
 
@@ -26,8 +29,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from modelgen.errors import InputError
 from modelgen.studies.mirror import mirrored, problem_mirror
-from modelgen.studies.recoverable import IPOPT_EFFORT, START_KINDS, Method, Recovery, RecoveryProblem
+from modelgen.studies.recoverable import IPOPT_EFFORT, Method, Recovery, RecoveryProblem
 
 HORIZON_FACTORS = (1.0, 1.5, 2.0, 3.0, 4.0)
 
@@ -41,6 +45,7 @@ class RayLimit:
     solves: list = field(default_factory=list)  # [{"r_deg", "feasible", "attempts": [(start, status, iterations)]}]
     recovery: Recovery | None = field(default=None, repr=False)  # the recovery at radius_deg
     mirror_of: float | None = None   # the direction this ray is the mirror image of (None: searched)
+    failed_starts: frozenset = field(default=frozenset(), repr=False)  # start_key of every start that failed
 
 
 def ray_limit(problem: RecoveryProblem, direction_deg: float, r_start: float = 2.0, r_max: float = 45.0,
@@ -51,14 +56,11 @@ def ray_limit(problem: RecoveryProblem, direction_deg: float, r_start: float = 2
     then bisection. ``neighbours``: recoveries tried as starts at every error (other rays')."""
     solves, best, lo, hi = [], None, 0.0, float("inf")
     extra = list(neighbours) + ([seed.recovery] if seed is not None and seed.recovery is not None and not trusted else [])
-
-    # the straight and LQR starts depend on the error alone: not tried again where the seed did
-    tried = {(round(sv["r_deg"], 6), a[0]) for sv in (seed.solves if seed is not None and trusted else ())
-             for a in sv["attempts"] if a[0] in ("straight", "lqr")}
+    # a ray searched again under the same method (trusted) does not solve a start that failed on it
+    failed = set(seed.failed_starts) if seed is not None and trusted else set()
 
     def attempt(r):
-        kinds = [k for k in START_KINDS if (round(r, 6), k) not in tried]
-        rec = problem.solve(problem.initial_state(r, direction_deg), best, extra, kinds)
+        rec = problem.solve(problem.initial_state(r, direction_deg), best, extra, failed=failed)
         solves.append({"r_deg": round(r, 6), "feasible": rec.feasible, "attempts": rec.attempts})
         return rec
 
@@ -109,7 +111,7 @@ def ray_limit(problem: RecoveryProblem, direction_deg: float, r_start: float = 2
         else:
             hi = mid
     prior = seed.solves if seed is not None and trusted else []
-    return RayLimit(direction_deg, lo, hi, resolution, prior + solves, best)
+    return RayLimit(direction_deg, lo, hi, resolution, prior + solves, best, failed_starts=frozenset(failed))
 
 
 _PROBLEMS: dict = {}  # per process: problems built by ray tasks, keyed by what defines them
@@ -246,46 +248,66 @@ class LimitResult:
 
 def converged_limit(model, cfg, directions_deg, base: Method = Method(), executor=None, problem_kw=None,
                     progress=None, resolution: float = 0.25, horizon_factors=HORIZON_FACTORS, refine=True,
-                    seeds=None, symmetric: bool = False, on_stage=None, **ray_kw) -> LimitResult:
+                    seeds=None, symmetric: bool = False, on_stage=None, halvings: int = 2, resume=(),
+                    **ray_kw) -> LimitResult:
     """The limit per direction at the shortest horizon of ``horizon_factors`` x base.horizon
-    beyond which no direction moves by more than the resolution, then checked with the control
-    interval and the RK4 step halved (``refine``). ``seeds``: rays (of a subset of this
-    admissible set, whose recoveries are admissible here) the first stage starts from;
-    ``symmetric``: mirror images of searched directions are mirrored (ray_limits); ``on_stage``:
-    called with each Stage as it is done (a study of hours can show where it is)."""
+    beyond which no direction moves by more than the resolution, then (``refine``) the control
+    interval and the RK4 step each halved until it no longer moves (at most ``halvings`` times
+    each) and IPOPT's effort doubled. ``seeds``: rays (of a subset of this admissible set, whose
+    recoveries are admissible here) the first stage starts from; ``symmetric``: mirror images of
+    searched directions are mirrored (ray_limits); ``on_stage``: called with each Stage as it is
+    done (a study of hours can show where it is); ``resume``: the Stages of an earlier call with
+    the same arguments, taken in place of running them again (each must be the stage this call
+    would run next: same knob, method and effort)."""
     problem_kw = dict(problem_kw or {})
     effort = {**IPOPT_EFFORT, **{k: v for k, v in problem_kw.get("ipopt", {}).items() if k in IPOPT_EFFORT}}
+    resume = list(resume)
+    stages: list = []
 
-    def run(m, seeds, effort=effort):
-        kw = {**problem_kw, "ipopt": {**problem_kw.get("ipopt", {}), **effort}, "method": m}
-        return ray_limits(model, cfg, directions_deg, executor, kw, progress, seeds, symmetric,
-                          resolution=resolution, **ray_kw)
-
-    def done(stage):
-        stages.append(stage)
+    def stage(knob, m, seeds, e, before):
+        """The Stage of (knob, m, e), run (seeded by ``seeds``) or taken from ``resume``."""
+        if resume:
+            st = resume.pop(0)
+            if (st.knob, st.method, dict(st.effort)) != (knob, m, e):
+                raise InputError(f"the resumed stage {len(stages) + 1} is {st.knob} at {st.method.text()} "
+                                 f"(effort {st.effort}), not the {knob} stage at {m.text()} (effort {e}) "
+                                 "this study runs next")
+        else:
+            kw = {**problem_kw, "ipopt": {**problem_kw.get("ipopt", {}), **e}, "method": m}
+            rays = ray_limits(model, cfg, directions_deg, executor, kw, progress, seeds, symmetric,
+                              resolution=resolution, **ray_kw)
+            ch = float("nan") if before is None else \
+                max(abs(a.radius_deg - b.radius_deg) for a, b in zip(rays, before))
+            st = Stage(knob, m, rays, ch, e)
+        stages.append(st)
         if on_stage is not None:
-            on_stage(stage)
+            on_stage(st)
+        return st
 
-    change = lambda new, old: max(abs(a.radius_deg - b.radius_deg) for a, b in zip(new, old))
+    held = lambda st: st.change_deg <= resolution + 1e-9
     method = replace(base, horizon=base.horizon * horizon_factors[0])
-    rays = run(method, seeds)
-    stages, converged_h = [], False
-    done(Stage("horizon", method, rays, float("nan"), effort))
+    rays = stage("horizon", method, seeds, effort, None).rays
+    converged_h = False
     for f in horizon_factors[1:]:
         m2 = replace(base, horizon=base.horizon * f)
-        rays2 = run(m2, rays)
-        done(Stage("horizon", m2, rays2, change(rays2, rays), effort))
-        method, rays = m2, rays2
-        if stages[-1].change_deg <= resolution + 1e-9:
+        st = stage("horizon", m2, rays, effort, rays)
+        method, rays = m2, st.rays
+        if held(st):
             converged_h = True
             break
     ok = converged_h
     if refine:
+        for knob, halve in (("control interval", lambda m: replace(m, control_interval=m.control_interval / 2)),
+                            ("step", lambda m: replace(m, step=m.step / 2))):
+            for _ in range(max(halvings, 1)):
+                m2 = halve(method)
+                st = stage(knob, m2, rays, effort, rays)
+                method, rays = m2, st.rays
+                if held(st):
+                    break
+            ok &= held(st)
         doubled = {k: 2 * v for k, v in effort.items()}
-        for knob, m2, e2 in (("control interval", replace(method, control_interval=method.control_interval / 2), effort),
-                             ("step", replace(method, step=method.step / 2), effort),
-                             ("IPOPT effort", method, doubled)):
-            rays2 = run(m2, rays, e2)
-            done(Stage(knob, m2, rays2, change(rays2, rays), e2))
-            ok &= stages[-1].change_deg <= resolution + 1e-9
+        st = stage("IPOPT effort", method, rays, doubled, rays)
+        ok &= held(st)
+        rays = st.rays
     return LimitResult(method, rays, stages, converged_h, ok, resolution)

@@ -25,6 +25,7 @@ def settings(opts) -> dict:
     quick = opts.grid < 11  # tests and --grid < 11: 4 directions, 4 deg, one horizon, no halving
     return {"resolution_deg": 4.0 if quick else 0.25, "r_start_deg": 4.0 if quick else 2.0,
             "horizon_factors": [1.0] if quick else [1.0, 1.5, 2.0, 3.0, 4.0], "refine": not quick,
+            "halvings": 2,
             "mu": opts.settings.mu, "quick": quick, "mirror_symmetry": True}
 
 
@@ -58,6 +59,7 @@ def study_recoverable(model, cfg, opts, out):
         kw = {"admissible": ad, "ipopt": dict(IPOPT_EFFORT)}
         lim = converged_limit(model, cfg, angles, BASE, opts.executor, kw, opts.progress, resolution=res,
                               horizon_factors=tuple(st["horizon_factors"]), refine=st["refine"], seeds=seeds,
+                              halvings=st["halvings"],
                               symmetric=True, r_start=st["r_start_deg"], r_max=45.0)
         seeds = lim.rays
         problem = problem_for(model, cfg, {**kw, "method": lim.method})

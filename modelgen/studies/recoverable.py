@@ -24,6 +24,7 @@ local solver: several starts are tried before an error counts as not recoverable
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import logging
 import shutil
 import tempfile
@@ -45,6 +46,17 @@ from modelgen.symbolic.numerics import casadi_model, to_casadi
 log = logging.getLogger(__name__)
 SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 START_KINDS = ("continuation", "neighbour", "straight", "lqr")
+# the status of a start not solved again: the same problem from the same guess failed before
+# (IPOPT is deterministic: a retried ray would spend the same iterations for the same answer)
+REPEATED = "Same_start_failed_before"
+
+
+def start_key(x0, xs, ts) -> str:
+    """A start's identity: its initial state and its guess, bit for bit."""
+    h = hashlib.sha256()
+    for a in (x0, xs, ts):
+        h.update(np.ascontiguousarray(a, dtype=float).tobytes())
+    return h.hexdigest()
 # IPOPT's effort per start, a knob of the search (converged_limit doubles it): successes take
 # 30-250 iterations; a start that stalls in the restoration phase is stopped after 30 successive
 # restoration iterations (there an iteration cost ~1 s against ~0.02 s: one start took 268 s and
@@ -317,18 +329,26 @@ class RecoveryProblem:
         return xs + shift, tq
 
     # --- solves -------------------------------------------------------------------------------
-    def solve(self, x0, continuation: Recovery | None = None, neighbours=(), kinds=START_KINDS) -> Recovery:
+    def solve(self, x0, continuation: Recovery | None = None, neighbours=(), kinds=START_KINDS,
+              failed: set | None = None) -> Recovery:
         """A recovery from x0, trying the starts in order until one is verified: continuation from
         ``continuation`` (the last success along the ray), each of ``neighbours`` (recoveries of
         other directions or discretisations), the straight line, the clamped LQR's rollout. The
-        answer keeps every start's status; infeasible only when every start failed."""
+        answer keeps every start's status; infeasible only when every start failed. ``failed``:
+        the keys (start_key) of starts of this problem that failed before; such a start is not
+        solved again (its attempt says REPEATED) and each new failure's key is added."""
         attempts, last = [], None
         for kind in kinds:
             recs = ([continuation] if continuation is not None else []) if kind == "continuation" else \
                 list(neighbours) if kind == "neighbour" else [None]
             for r in recs:
+                xs, ts = self.guess(x0, kind, r)
+                key = start_key(x0, xs, ts) if failed is not None else None
+                if key is not None and key in failed:
+                    attempts.append((kind, REPEATED, 0))
+                    continue
                 t0 = time.perf_counter()
-                rec = self.solve_from(x0, *self.guess(x0, kind, r))
+                rec = self.solve_from(x0, xs, ts)
                 log.debug("%s x0=%s from %s: %s after %d iterations, %.1f s", self.method.text(), np.round(x0, 4),
                           kind, rec.status, rec.iterations, time.perf_counter() - t0)
                 attempts.append((kind, rec.status, rec.iterations))
@@ -336,6 +356,11 @@ class RecoveryProblem:
                 if rec.feasible:
                     rec.attempts = attempts
                     return rec
+                if key is not None:
+                    failed.add(key)
+        if last is None:  # every start failed before: the answer is theirs
+            xs, ts = self.guess(x0, "straight")
+            last = Recovery(np.asarray(x0, float), False, REPEATED, 0, self.t.copy(), xs, ts, self.V(xs[-1]))
         last.attempts = attempts
         return last
 
