@@ -5,7 +5,7 @@ fatrop needs the NLP stage by stage (x_k, u_k, then x_{k+1} = F(x_k, u_k), path 
 stage k alone). The study's NLP holds each torque over the RK4 steps of its control interval,
 which couples steps; here the stage is one RK4 step, its state z = [x, the torque held], its
 input the step's torque, equal to the held one inside an interval: the same feasible set and
-cost as studies.recoverable's NLP (its constraints restated here from the problem's own
+cost as design.recovery's NLP (its constraints restated here from the problem's own
 functions: rk4, grf, reach, clearances, pitch range, certificate). Both solvers get this same
 stage-wise NLP through Opti (CasADi's interpreted functions, expanded to SX), from the same starts;
 the study's own solve (IPOPT on the compiled NLP) is printed beside them.
@@ -19,7 +19,7 @@ import casadi as ca
 import numpy as np
 
 from modelgen.config import builtin
-from modelgen.studies.recoverable import CONSERVATIVE, IPOPT_EFFORT, RecoveryProblem
+from modelgen.design.recovery import CONSERVATIVE, IPOPT_EFFORT, RecoveryProblem
 from modelgen.symbolic import models
 
 TIMEOUT = 120.0   # s per solve: 10x the longest failing IPOPT start measured here

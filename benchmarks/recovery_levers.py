@@ -1,9 +1,9 @@
 """The physical limit's search levers (issue 23, section 4), each against its baseline in this script.
 
-1. IPOPT's restoration cap (studies.recoverable.IPOPT_EFFORT, 30 successive restoration
+1. IPOPT's restoration cap (design.recovery.IPOPT_EFFORT, 30 successive restoration
    iterations per start) against IPOPT's default (no cap, 3,000,000): the rays along the given
    directions, conservative set, 1 s horizon, 0.25 deg; time per ray and the radii (must agree).
-2. The mirror (studies.mirror): the rays along 45 and 225 deg searched both, against 45 searched and
+2. The mirror (design.mirror): the rays along 45 and 225 deg searched both, against 45 searched and
    225 mirrored; time and radii (must agree).
 
 Run: .venv/bin/python benchmarks/recovery_levers.py [direction ...]   (default 45 90: ~10 min on one core)
@@ -13,7 +13,7 @@ import time
 
 from modelgen.config import builtin
 from modelgen.studies.limit import problem_for, ray_limit, ray_limits
-from modelgen.studies.recoverable import CONSERVATIVE, IPOPT_EFFORT, Method, RecoveryProblem
+from modelgen.design.recovery import CONSERVATIVE, IPOPT_EFFORT, Method, RecoveryProblem
 from modelgen.symbolic import models
 
 KW = dict(r_start=2.0, resolution=0.25)

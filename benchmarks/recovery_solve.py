@@ -13,7 +13,7 @@ import tempfile
 import time
 
 from modelgen.config import builtin
-from modelgen.studies.recoverable import RecoveryProblem
+from modelgen.design.recovery import RecoveryProblem
 from modelgen.symbolic import models
 
 

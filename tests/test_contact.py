@@ -22,7 +22,7 @@ ERR_NEWTON = 2e-6   # N, of a ~50 N force: measured up to 2.3e-7 (the extrapolat
 @pytest.fixture(scope="module")
 def minitaur():
     model, cfg = models.get("minitaur"), builtin("minitaur")
-    from modelgen.studies.recoverable import RecoveryProblem   # its CasADi ground force: another route
+    from modelgen.design.recovery import RecoveryProblem   # its CasADi ground force: another route
     return model, cfg, RecoveryProblem(model, cfg, compiled=False)
 
 

@@ -71,7 +71,7 @@ def test_degrees_without_units_name_the_fix(tmp_path):
 def test_a_relative_xdg_cache_home_is_ignored(tmp_path, monkeypatch):
     """The XDG spec: a relative $XDG_CACHE_HOME is invalid and ignored (it was used, relative to
     whatever directory the command ran in)."""
-    from modelgen.sim import cache
+    from modelgen import cache
     monkeypatch.delenv("MODELGEN_CACHE", raising=False)
     monkeypatch.setenv("XDG_CACHE_HOME", "relative/cache")
     monkeypatch.setenv("HOME", str(tmp_path))

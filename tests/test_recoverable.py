@@ -8,10 +8,11 @@ import pytest
 from modelgen.config import builtin
 from modelgen.errors import InputError
 from modelgen.sim import SimSettings, program, simulate
-from modelgen.studies import limit, replay
+from modelgen.design import replay
+from modelgen.studies import limit
 from modelgen.studies.limit import RayLimit, converged_limit, mirror_sources, ray_limit, ray_limits
-from modelgen.studies.mirror import mirrored, problem_mirror
-from modelgen.studies.recoverable import CONSERVATIVE, Method, RecoveryProblem
+from modelgen.design.mirror import mirrored, problem_mirror
+from modelgen.design.recovery import CONSERVATIVE, Method, RecoveryProblem
 from modelgen.symbolic import models
 
 
@@ -274,7 +275,7 @@ def test_a_start_that_failed_is_not_solved_again_on_the_same_ray(problem):
     """Searched again under the same method, a ray does not solve the starts that failed on it
     (the same guess bit for bit: IPOPT would spend the same iterations for the same answer); a
     start it has not tried (a neighbour's recovery) is solved."""
-    from modelgen.studies.recoverable import REPEATED
+    from modelgen.design.recovery import REPEATED
 
     ray = ray_limit(problem, 90.0, r_start=4.0, resolution=2.0)
     assert np.isfinite(ray.first_failure_deg) and ray.failed_starts

@@ -52,7 +52,7 @@ def test_a_cache_owned_by_another_user_is_refused(tmp_path):
 
 
 def test_the_default_cache_is_private_and_per_user(tmp_path):
-    from modelgen.sim import cache as simulation
+    from modelgen import cache as simulation
     env = {"XDG_CACHE_HOME": str(tmp_path / "xdg")}
     old = {k: os.environ.get(k) for k in ("XDG_CACHE_HOME", "MODELGEN_CACHE")}
     try:
@@ -89,7 +89,7 @@ def test_a_planted_library_is_not_loaded(tmp_path):
 
 
 def test_the_cache_key_covers_the_compiler(tmp_path, monkeypatch):
-    from modelgen.sim import cache as simulation
+    from modelgen import cache as simulation
     monkeypatch.setenv("MODELGEN_CACHE", str(tmp_path / "c"))
     src = {"sim.c": "int mg_x(void);\nint mg_x(void) { return 1; }\n"}
     a = simulation.compile_sources(src)
@@ -225,7 +225,7 @@ def test_concurrent_builds_into_one_directory_leave_a_consistent_set(tmp_path):
 def test_a_truncated_library_with_a_matching_record_is_rebuilt(tmp_path, monkeypatch):
     """A cached library cut short (a full disk) whose record was written for the cut bytes: the
     loader refuses it, and it is rebuilt and loaded (it was an internal error)."""
-    from modelgen.sim import cache
+    from modelgen import cache
     monkeypatch.setenv("MODELGEN_CACHE", str(tmp_path / "c"))
     src = {"sim.c": "int mg_y(void);\nint mg_y(void) { return 7; }\n"}
     lib = cache.compile_sources(src)

@@ -84,7 +84,7 @@ def test_the_linearization_is_the_sampled_plants_derivative():
     entries' scale, measured; allowed 1e-7)."""
     import casadi as ca
 
-    from modelgen.studies.recoverable import RecoveryProblem   # the stance model's step in motor torques
+    from modelgen.design.recovery import RecoveryProblem   # the stance model's step in motor torques
 
     pb = RecoveryProblem(models.get("minitaur"), builtin("minitaur"), compiled=False)
     x, tq, h = ca.SX.sym("x", 6), ca.SX.sym("tq", 2), 1e-3

@@ -1,7 +1,7 @@
 """Exploratory probe for issue 24 (not a study, not the flashed step): how far around one of the
 physical limit's recoveries does time-varying LQR tracking catch the robot?
 
-The recovery (studies.recoverable, conservative set) from r deg along a direction; its nominal at
+The recovery (design.recovery, conservative set) from r deg along a direction; its nominal at
 the 1 kHz tick (each 5 ms node re-integrated by 1 ms RK4 under its held torques); design.tvlqr
 along it in motor torques (the LQR's Q sampled at the tick, R mapped from the virtual inputs to
 the motor torques at the equilibrium, the DARE's S at the end), then the default LQR's law
@@ -27,7 +27,7 @@ from modelgen.design.contact import ContactLimits, admissible_rows
 from modelgen.design.contact import project as project_torques
 from modelgen.design.lqr import c2d_lqr, dlqr
 from modelgen.design.tvlqr import linearize_along, tvlqr
-from modelgen.studies.recoverable import CONSERVATIVE, Method, RecoveryProblem
+from modelgen.design.recovery import CONSERVATIVE, Method, RecoveryProblem
 from modelgen.symbolic import models
 
 DT = 1e-3

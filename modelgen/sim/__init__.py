@@ -19,14 +19,14 @@ idealised cases only, never a design comparison.
 from __future__ import annotations
 
 # the package's names, from the module that defines each
-from modelgen.sim.cache import (COMPILE_FLAGS, NATIVE_FLAGS, cache_dir, compile_flags, compile_sources,  # noqa: F401
-                                compiler_identity, host_cpu, load_library)
-from modelgen.sim.certificate import Certificate, certificate  # noqa: F401
+from modelgen.cache import (COMPILE_FLAGS, NATIVE_FLAGS, cache_dir, compile_flags, compile_sources,  # noqa: F401
+                            compiler_identity, host_cpu, load_library)
+from modelgen.design.certificate import CONVERGED_LEVEL, Certificate, certificate  # noqa: F401
 from modelgen.sim.program import LANES, PLANT_PREFIX, SimProgram, initial_state, program, settings_layout  # noqa: F401
 from modelgen.sim.runs import (HORIZON_RANGE, HORIZON_TIME_CONSTANTS, SUBSTEP_CHOICES, SUBSTEP_TOL,  # noqa: F401
                                Trajectory, auto_horizon, choose_substeps, run_many, simulate, with_horizon,
                                with_substeps)
-from modelgen.sim.settings import (CONVERGED_LEVEL, METRICS, OUTCOMES, WARMUP_MAX, WARMUP_TIME_CONSTANTS,  # noqa: F401
+from modelgen.sim.settings import (METRICS, OUTCOMES, WARMUP_MAX, WARMUP_TIME_CONSTANTS,  # noqa: F401
                                    SimSettings, controller_config, plant_values, warmup_time)
 from modelgen.spec import (GYRO_BIAS, GYRO_NOISE_DENSITY, Sensors, estimator_sensors, gyro_sensors,  # noqa: F401
                            paper_sensors)

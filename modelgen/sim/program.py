@@ -15,8 +15,8 @@ from modelgen.codegen import c_header
 from modelgen.config import Estimator, state_value
 from modelgen.design.controller import design_controller, plant_design
 from modelgen.errors import InputError
-from modelgen.sim.cache import load_library
-from modelgen.sim.certificate import certificate
+from modelgen.cache import load_library
+from modelgen.design.certificate import certificate
 from modelgen.sim.settings import METRICS, SimSettings, controller_config, plant_values, warmup_time
 from modelgen.symbolic.linearization import equilibrium_values
 

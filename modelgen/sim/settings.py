@@ -18,7 +18,6 @@ METRICS = ("t_end", "liftoff_time", "slip_time", "saturation_time", "saturated_s
            "decided_time")
 
 
-CONVERGED_LEVEL = 0.25  # converged: V <= this fraction of the largest unsaturated LQR level, for settle_time
 
 
 def controller_config(cfg, sensors: Sensors):

@@ -1,5 +1,5 @@
 """The physical limit's search (issue 23): per direction the largest error with a verified
-recovery (studies.recoverable), found from several starts and across neighbouring directions,
+recovery (design.recovery), found from several starts and across neighbouring directions,
 and the evidence that the method's knobs do not bind it.
 
 - a ray: up in steps of 2 deg, then bisection to the resolution; at each error the starts of
@@ -9,7 +9,7 @@ and the evidence that the method's knobs do not bind it.
 - a sweep: a ray whose neighbour reached farther is tried again from the neighbour's recovery,
   until no ray moves; a start that failed on the ray before (the same guess, bit for bit) is not
   solved again (IPOPT would repeat its iterations and its answer);
-- symmetry: where the problem's mirror is proven (studies.mirror: the model's symmetry
+- symmetry: where the problem's mirror is proven (design.mirror: the model's symmetry
   shown symbolically, every constraint, the start and the target invariant), a direction whose
   mirror image is another direction of the study is not searched: its ray is the mirror of that
   one's, its recovery the mirrored recovery verified on its own adaptive replay;
@@ -30,8 +30,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from modelgen.errors import InputError
-from modelgen.studies.mirror import mirrored, problem_mirror
-from modelgen.studies.recoverable import IPOPT_EFFORT, Method, Recovery, RecoveryProblem
+from modelgen.design.mirror import mirrored, problem_mirror
+from modelgen.design.recovery import IPOPT_EFFORT, Method, Recovery, RecoveryProblem
 
 HORIZON_FACTORS = (1.0, 1.5, 2.0, 3.0, 4.0)
 

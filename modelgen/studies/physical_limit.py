@@ -1,5 +1,5 @@
 """The recoverable study: the physical limit of recovery under the motor-torque limit and the
-ground (studies.recoverable, studies.limit), for two admissible sets, beside the LQR's basin.
+ground (design.recovery, studies.limit), for two admissible sets, beside the LQR's basin.
 """
 from __future__ import annotations
 
@@ -12,10 +12,10 @@ from modelgen.sim import SimSettings, program, simulate
 from modelgen.studies import plots
 from modelgen.studies.basin import N_DIRECTIONS, PAPER_LINE_DEG, RESOLUTION_DEG, radii
 from modelgen.studies.limit import converged_limit, problem_for
-from modelgen.studies.mirror import problem_mirror
+from modelgen.design.mirror import problem_mirror
 from modelgen.studies.pages import StudyResult, claim, claims_md, criteria_text, markdown_table, write_csv
-from modelgen.studies.recoverable import ADMISSIBLE_SETS, IPOPT_EFFORT, Method
-from modelgen.studies.replay import TOLERANCES, worst_pitch_deg
+from modelgen.design.recovery import ADMISSIBLE_SETS, IPOPT_EFFORT, Method
+from modelgen.design.replay import TOLERANCES, worst_pitch_deg
 
 BASE = Method(horizon=1.0, control_interval=0.02, step=0.005)   # the first stage; then 1.5 T, 2 T, ...
 

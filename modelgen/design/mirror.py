@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from modelgen.studies.recoverable import Recovery, RecoveryProblem
+from modelgen.design.recovery import Recovery, RecoveryProblem
 from modelgen.symbolic.symmetry import Mirror, mirror
 
 _CACHE: "weakref.WeakKeyDictionary[RecoveryProblem, tuple]" = weakref.WeakKeyDictionary()

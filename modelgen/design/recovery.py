@@ -13,10 +13,10 @@ the forward dynamics from the one sympy source (numerics.casadi_model):
   5-bar's reach by a margin, the hip and the front end of the body at least a clearance above
   the ground, optionally the pitch within a range of upright;
 - start: the given initial state; end: inside the set where the simulator calls a run
-  converged, V(x) = (x - x_ss)' P (x - x_ss) <= level (sim.certificate), where the LQR takes over;
+  converged, V(x) = (x - x_ss)' P (x - x_ss) <= level (design.certificate), where the LQR takes over;
 - cost: the integral of the squared motor torques (a regulariser: the question is feasibility).
 
-A solve counts only if its adaptive replay (studies.replay) lands on every node and keeps every
+A solve counts only if its adaptive replay (design.replay) lands on every node and keeps every
 constraint between the nodes within ``replay.TOLERANCES``, whatever IPOPT's status. IPOPT is a
 local solver: several starts are tried before an error counts as not recoverable
 (``RecoveryProblem.solve``); the radius search is in studies.limit.
@@ -37,8 +37,9 @@ import sympy as sp
 
 from modelgen.design.controller import design_controller
 from modelgen.errors import InputError
-from modelgen.sim import certificate, compile_sources
-from modelgen.studies import replay
+from modelgen.cache import compile_sources
+from modelgen.design import replay
+from modelgen.design.certificate import certificate
 from modelgen.symbolic.kinematics import FiveBarLeg
 from modelgen.symbolic.model import ddot, time_derivative
 from modelgen.symbolic.numerics import casadi_model, to_casadi
@@ -133,7 +134,7 @@ class Recovery:
     torques: np.ndarray = field(repr=False)   # (intervals, 2): tau1, tau2 of each leg
     terminal_V: float = float("nan")
     attempts: list = field(default_factory=list)   # [(start, status, iterations)] in the order tried
-    margins: dict | None = None               # the replay's worst margins (studies.replay)
+    margins: dict | None = None               # the replay's worst margins (design.replay)
 
 
 class RecoveryProblem:
@@ -246,7 +247,7 @@ class RecoveryProblem:
     def _nlpsol(self):
         """IPOPT on this NLP. Compiled: CasADi's C of the NLP functions (they do not depend on
         IPOPT's options) through the system's C compiler at -O1 into the compile cache
-        (sim.cache), once per problem definition and host for every process and run; a 1 s
+        (modelgen.cache), once per problem definition and host for every process and run; a 1 s
         problem at 2.5 ms steps solved in 2.7 s instead of 19 s interpreted (IPOPT's time is then
         the Hessian and Jacobian evaluations) after 15 s of compiling; -O2 compiles 9 s longer for
         no faster solve (measured). Without gcc: interpreted (CasADi's virtual machines)."""

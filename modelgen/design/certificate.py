@@ -9,9 +9,10 @@ from scipy.linalg import solve_discrete_lyapunov
 
 from modelgen.design import lqr
 from modelgen.errors import InputError
-from modelgen.sim.settings import CONVERGED_LEVEL
 from modelgen.symbolic.kinematics import FiveBarLeg
 from modelgen.symbolic.numerics import casadi_model
+
+CONVERGED_LEVEL = 0.25  # converged: V <= this fraction of the largest unsaturated LQR level, for settle_time
 
 
 @dataclass(frozen=True)
