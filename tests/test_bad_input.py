@@ -44,6 +44,10 @@ CASES = {
     "max_rate negative": (edit("max_rate = [167.7, 167.7, 34.9]", "max_rate = [167.7, -1.0, 34.9]"),
                           "'safety.max_rate' entries must be in (0, 1e6]"),
     "hold_ticks negative": (edit("hold_ticks = 5", "hold_ticks = -1"), "'safety.hold_ticks' must be in [0, 1000]"),
+    "gate sigmas negative": (edit("hold_ticks = 5", "hold_ticks = 5\ngate_sigmas = -1.0"),
+                             "'safety.gate_sigmas' must be in [0, 100] standard deviations, got -1"),
+    "gate sigmas without gate": (edit("max_rate = [167.7, 167.7, 34.9]", "gate_sigmas = 3.0"),
+                                 "'safety.gate_sigmas' widens the rate gate, which is off"),
     "safe output beyond motor limit": (edit("safe_output = [0.0, 0.0]", "safe_output = [0.0, 4.0]"),
                                        "'safety.safe_output' (motor torques) exceeds"),
     "slew rate zero": (edit("safe_output = [0.0, 0.0]", "safe_output = [0.0, 0.0]\nslew_rate = [0.0, 1.0]"),
@@ -184,3 +188,15 @@ def test_unwritable_output(tmp_path):
     assert_one_line_error(run_build("--out", str(blocker)), "not a directory")
     assert_one_line_error(run_build("--out", str(blocker / "sub")), str(blocker / "sub"))
     assert blocker.read_text() == "x"
+
+
+def test_gate_sigmas_on_a_model_without_a_noise_statement(tmp_path, out_dir):
+    """The acrobot's config states no sensor noise: a noise allowance there would be a guess."""
+    text = (ROOT / "examples" / "acrobot.toml").read_text()
+    assert "hold_ticks = 5" in text
+    cfg = tmp_path / "acrobot.toml"
+    cfg.write_text(text.replace("hold_ticks = 5", "hold_ticks = 5\ngate_sigmas = 5.0", 1))
+    before = snapshot(out_dir)
+    r = run_build(str(cfg), "--out", str(out_dir))
+    assert_one_line_error(r, "'safety.gate_sigmas' needs the sensors' noise", "model acrobot", str(cfg))
+    assert snapshot(out_dir) == before

@@ -145,3 +145,32 @@ def test_rate_noise_formula_against_the_header_estimator(minitaur, kind):
     want = rate_noise(model, cfg, sen, cfg.velocity_filter_tau, GYRO_NOISE_DENSITY if kind == "gyro" else None)
     assert got[0] == pytest.approx(want["gamma_dot"], rel=0.05) and got[1] == pytest.approx(want["phi_dot"], rel=0.05), \
         (got, want)
+
+
+@pytest.mark.slow
+def test_the_gate_lets_the_paper_imu_noise_through_the_flashed_step():
+    """Under the paper's conditions (white IMU error 0.0723 rad, 9-bit encoders, +5 % mass, 1.2
+    mm l(0) error) a gyro design (the shipped robust weights, complementary-filtered pitch) held
+    at upright and released: with the gate's noise allowance (the default, 5 standard
+    deviations) no run falls (measured: 8 of 8 converge); without it (gate_sigmas = 0) the
+    pitch's 0.1 rad per tick trips the 0.035 rad gate and the step stops (measured: 7 of 8 fall)."""
+    from modelgen.config import load_for
+    from modelgen.sim import OUTCOMES, run_many
+    from modelgen.studies.search import Conditions, design_from
+    from modelgen.symbolic.linearization import equilibrium_values
+
+    model, cond = models.get("minitaur"), Conditions()
+    robust = load_for("examples/minitaur_robust.toml", None)[1]
+    gyro = design_from(robust, {"angles": 1.0, "angle_rates": 1.0, "leg": 1.0, "hip_torque": 1.0}, "gyro", "gyro")
+    x, _ = equilibrium_values(model, gyro.parameters)
+    x = np.array(x, float)
+    x[0] += cond.l0_error
+    fell = {}
+    for sig in (gyro.safety.gate_sigmas, 0.0):
+        cfg = dataclasses.replace(gyro, safety=dataclasses.replace(gyro.safety, gate_sigmas=sig))
+        prog = program(model, cfg, {"m": cfg.parameters["m"] * (1 + cond.mass_error)},
+                       dataclasses.replace(SimSettings(), sensors=cond.sensors(cfg)))
+        out, _ = run_many(prog, np.array([x] * 8), np.arange(8))
+        fell[sig] = int(np.sum(out == OUTCOMES.index("fell")))
+    assert gyro.safety.gate_sigmas == 5.0
+    assert fell[5.0] == 0 and fell[0.0] >= 6, fell

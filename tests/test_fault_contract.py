@@ -421,6 +421,53 @@ def test_large_glitch_rejected_and_next_tick_clean(case):
         assert b[1] == a[1] and np.allclose(a[0], b[0], rtol=0, atol=1e-6 * np.max(np.abs(a[0]) + 1))
 
 
+def test_the_gate_bound_is_max_step_plus_the_noise_allowance(case):
+    """A reading that moved (max_step + gate_noise)(1 - 1e-3) since the last one passes the
+    gate, (1 + 1e-3) is rejected, input by input, in C and in the reference: the header's gate
+    is the design's (a dropped or mis-scaled allowance fails on the stance models)."""
+    model, config, report, lib, d = case
+    if d.max_step is None:
+        pytest.skip("no rate gate in this config")
+    good = nominal(d, config.scalar, ticks=10)
+    edge = d.max_step + d.gate_noise
+    for i in range(d.n):
+        for f, rejected in ((1 - 1e-3, False), (1 + 1e-3, True)):
+            ms = [m.copy() for m in good]
+            ms[8][i] += f * edge[i]
+            if config.scalar == "float":
+                ms[8] = ms[8].astype(np.float32).astype(float)
+            out, _ = run(lib, d, ms)
+            ref = ControllerStep(d)
+            st_ref = [ref.step(m)[1] for m in ms[:9]][-1]
+            got = bool(out[8][1] & S.GLITCH_REJECTED)
+            assert got == rejected and bool(st_ref & S.GLITCH_REJECTED) == rejected, (i, f, out[8][1], st_ref)
+
+
+def test_the_noise_allowance_is_the_stated_sensors(case):
+    """gate_noise = gate_sigmas sqrt(2) sigma per reading, sigma recomputed here: the encoders by
+    Monte Carlo of the simulator's model (a 12-bit count, uniform noise over +-k counts, k = 4
+    for 9 useful bits), the pitch the IMU's 0.0723 rad RMS; none where no noise is stated."""
+    model, config, report, lib, d = case
+    if d.max_step is None:
+        pytest.skip("no rate gate in this config")
+    sig = config.safety.gate_sigmas
+    if not model.extras.get("leg"):
+        assert sig == 0 and np.all(d.gate_noise == 0)
+        return
+    assert sig == 5.0  # the default: no config of the cases sets it
+    rng = np.random.default_rng(7)
+    est = config.estimator
+    bits, k = 12, 2 ** (12 - est.encoder_useful_bits) // 2
+    lsb = 2 * np.pi / 2**bits
+    true = rng.uniform(0, 2 * np.pi, 400_000)
+    read = (np.round(true / lsb) + rng.integers(-k, k + 1, true.size)) * lsb
+    s_enc = np.std(read - true)
+    # Monte Carlo: 400k samples give the std to about 0.2 % (1 / sqrt(2 N) = 0.11 %, 2x margin)
+    assert d.gate_noise[:2] == pytest.approx(sig * np.sqrt(2) * s_enc, rel=2e-3)
+    assert d.gate_noise[2] == pytest.approx(sig * np.sqrt(2) * est.imu_noise_rms, rel=1e-12)
+    assert np.all(d.gate_noise[3:d.n] == 0)
+
+
 def test_stuck_sensor_gives_bounded_output(case):
     """A frozen sensor is plausible data: the header cannot tell it from rest (a driver that
     knows should pass NaN). The output stays finite and within limits; nothing is flagged."""

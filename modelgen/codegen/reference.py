@@ -47,6 +47,7 @@ class StepDesign:
     window: tuple | None = None      # (lo, hi) per measured input: the plausibility window, or None
     contact: object = None           # design.contact.ContactLimits: the step keeps the toe's contact
     ground_force: object = None      # with contact: (x, motor map) -> (G, g0), GRF = G tau + g0
+    gate_noise: np.ndarray | None = None   # per measured input, added to max_step * ticks (design.window)
 
     @property
     def n(self) -> int:
@@ -65,7 +66,7 @@ class StepDesign:
         is_leg = bool(model.extras.get("leg"))
         dt = config.dt
         est = config.estimator
-        extra = dict(window=design.window)
+        extra = dict(window=design.window, gate_noise=design.gate_noise)
         if config.schedule is not None:
             extra.update(schedule=design.schedule, nominal=float(config.parameters[config.schedule.parameter]))
         if design.contact is not None:
@@ -229,7 +230,8 @@ class ControllerStep:
             if q is None:
                 ok, status = False, status | S.OUT_OF_REACH
         if ok and self.started and d.max_step is not None:
-            if np.any(~(np.abs(m[:n] - self.m_prev) <= d.max_step * (self.held + 1))):
+            allow = d.max_step * (self.held + 1) + (0.0 if d.gate_noise is None else d.gate_noise)
+            if np.any(~(np.abs(m[:n] - self.m_prev) <= allow)):
                 ok, status = False, status | S.GLITCH_REJECTED
         if ok and d.gyro and d.gyro_max is not None and not abs(m[n]) <= d.gyro_max:
             ok, status = False, status | S.GLITCH_REJECTED

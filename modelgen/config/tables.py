@@ -135,6 +135,11 @@ def read_contact(table: dict, model: Model, limit, where: str) -> Contact:
     return Contact(mu, margin, floor)
 
 
+# the gate's default noise allowance: a difference of two readings beyond 5 standard deviations
+# of Gaussian noise happens once in 1.7e6 ticks (29 minutes at 1 kHz), and costs one held tick
+GATE_SIGMAS_DEFAULT = 5.0
+
+
 def read_safety(table: dict, model: Model, u_min, u_max, limit, where: str) -> Safety:
     meas, outs = measured_inputs(model), step_outputs(model)
     max_rate = None
@@ -169,7 +174,20 @@ def read_safety(table: dict, model: Model, u_min, u_max, limit, where: str) -> S
                              f"{', '.join(meas)}) about their upright values")
         if len(meas) >= 3 and model.extras.get("leg") and window[2] >= math.pi:
             raise InputError(f"{where}: 'safety.window' for phi must be below pi (half a turn either way of upright)")
-    return Safety(max_rate, int(hold), safe, slew, None if window is None else np.asarray(window, float))
+    # a stance model's sensors are noisy (its [estimator] states how): by default the gate lets
+    # through what that noise explains; a model without a noise statement gets no allowance
+    sigmas = GATE_SIGMAS_DEFAULT if model.extras.get("leg") and max_rate is not None else 0.0
+    if "gate_sigmas" in table:
+        sigmas = number(table["gate_sigmas"], where, "safety.gate_sigmas")
+        if not 0 <= sigmas <= 100:
+            raise InputError(f"{where}: 'safety.gate_sigmas' must be in [0, 100] standard deviations, got {sigmas:g}")
+        if sigmas > 0 and not model.extras.get("leg"):
+            raise InputError(f"{where}: 'safety.gate_sigmas' needs the sensors' noise, which only a stance model's "
+                             f"[estimator] states (model {model.name}); leave it out or set 0")
+        if sigmas > 0 and max_rate is None:
+            raise InputError(f"{where}: 'safety.gate_sigmas' widens the rate gate, which is off: set "
+                             "'safety.max_rate' or leave it out")
+    return Safety(max_rate, int(hold), safe, slew, None if window is None else np.asarray(window, float), sigmas)
 
 
 def read_estimator(table: dict, model: Model, where: str, encoder=None) -> Estimator:

@@ -16,7 +16,8 @@ SCHEMA = {
     "firmware": {"rate_hz": float, "scalar": str, "prefix": str, "u_min": list, "u_max": list,
                  "velocity_filter_tau": float},
     "leg": {"legs": int, "motor_torque_limit": float},
-    "safety": {"max_rate": list, "hold_ticks": int, "safe_output": list, "slew_rate": list, "window": list},
+    "safety": {"max_rate": list, "hold_ticks": int, "safe_output": list, "slew_rate": list, "window": list,
+               "gate_sigmas": float},
     "encoder": {"counts_per_rev": int, "zero_count": list, "zero_angle": list, "direction": list},
     "simulation": {"t_final": float, "settle_time": float, "tol_q": dict, "fall_q": dict, "x0": dict,
                    "substeps": object, "substep_tol": float},
@@ -77,6 +78,9 @@ class Safety:
     # no window); the stance models' default: each motor angle within half a turn, the pitch
     # within 90 deg of upright (WINDOW_DEFAULT)
     window: np.ndarray | None = None
+    # the gate's noise allowance in standard deviations of a reading's difference (design.window:
+    # times sqrt(2) times each reading's noise as the [estimator] states it; 0: no allowance)
+    gate_sigmas: float = 0.0
 
 
 @dataclass(frozen=True)

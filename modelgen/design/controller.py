@@ -15,7 +15,7 @@ from modelgen.design.gains import header_gains, linear_design
 from modelgen.design.loop import EstimatorDynamics, LoopCheck, check_loop, estimator_dynamics
 from modelgen.design.lqr import Design
 from modelgen.design.schedule import GainSchedule, design_schedule
-from modelgen.design.window import window_bounds
+from modelgen.design.window import gate_noise, window_bounds
 from modelgen.errors import UnstableLoopError
 
 
@@ -35,6 +35,7 @@ class ControllerDesign:
     window: tuple | None = None     # (lo, hi) per measured input: the plausibility window, or None
     loop: LoopCheck | None = None   # the sampled closed loop the header runs (None: not checked)
     contact: ContactLimits | None = None   # [contact]: the step keeps the toe's contact (design.contact)
+    gate_noise: np.ndarray | None = None   # per measured input, the rate gate's noise allowance (design.window)
 
     @property
     def loop_text(self) -> str:
@@ -72,7 +73,7 @@ def design_controller(model, config) -> ControllerDesign:
                                 "header's gains (set [lqr] allow_unstable = true to build it anyway)")
     return ControllerDesign(model, config, d, np.asarray(x_eq, float), np.asarray(u_eq, float), gains, safety, est,
                             kf, schedule, window_bounds(model, config, np.asarray(x_eq, float), safety), loop,
-                            contact_limits(model, config, x_eq, u_eq))
+                            contact_limits(model, config, x_eq, u_eq), gate_noise(model, config, safety))
 
 
 def plant_design(model, config, x_eq, u_eq) -> ControllerDesign:
@@ -83,4 +84,5 @@ def plant_design(model, config, x_eq, u_eq) -> ControllerDesign:
     safety = default_safety(model, config)
     return ControllerDesign(model, config, None, x_eq, u_eq, gains, safety,
                             estimator_dynamics(model, config, gains, x_eq, u_eq),
-                            window=window_bounds(model, config, x_eq, safety))
+                            window=window_bounds(model, config, x_eq, safety),
+                            gate_noise=gate_noise(model, config, safety))
