@@ -64,9 +64,21 @@ def test_cli_study_and_reproduce(tmp_path):
         assert [c["mirror_of_deg"] for c in st["cases"]] == [None, None, 0.0, None]
         assert st["convergence"][0]["ipopt_effort"] == {"max_iter": 300, "max_resto_iter": 30}
     names = [d["name"] for d in res["designs"]]
-    assert names[:4] == ["default", "gyro", "lqg", "search"]
+    assert names[:5] == ["default", "gyro", "lqg", "search", "contact"]
     for d in res["designs"]:
         assert d["radius_min_deg"] == d["radii"]["radius_min_deg"] >= 0 and d["config"]
+        assert d["cases"]["paper_pinned"]["radii"] == d["radii"]
+        # strict contact only adds ways to fail (a run that never slips or lifts off is the pinned
+        # run, same noise): direction by direction it is at most the pinned radius
+        for sensors in ("ideal", "paper"):
+            strict, pinned = (d["cases"][f"{sensors}_{c}"]["radii"]["radius_by_direction_deg"] for c in ("strict", "pinned"))
+            assert strict.keys() == pinned.keys() and all(strict[a] <= pinned[a] for a in strict), (d["name"], sensors)
+    # the default slips where [contact] holds (measured at this quick setting: 0.4 against 0.9 deg)
+    by = {d["name"]: d["cases"] for d in res["designs"]}
+    assert by["default"]["ideal_strict"]["radius_min_deg"] < by["contact"]["ideal_strict"]["radius_min_deg"]
+    for k, t in res["targets_issue24"].items():
+        best = max(c[k]["radius_min_deg"] for c in by.values())
+        assert t["best_deg"] == best and t["met"] == (best >= t["target_deg"])
     assert res["target"]["met"] == (res["target"]["best_radius_min_deg"] >= res["target"]["radius_min_deg"])
     best = load(models.get("minitaur"), (tmp_path / "r" / "designs_best.toml").read_text(), "designs_best.toml")
     assert best.estimator.kind == "kalman" and len(best.estimator.process_noise) == 3

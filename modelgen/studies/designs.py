@@ -8,7 +8,7 @@ import json
 
 from modelgen.config import load
 from modelgen.studies import plots
-from modelgen.studies.basin import PAPER_LINE_DEG
+from modelgen.studies.basin import PAPER_LINE_DEG, radii
 from modelgen.studies.pages import StudyResult, claim, claims_md, criteria_text, markdown_table, write_csv
 from modelgen.studies.physical_limit import settings, study_recoverable
 from modelgen.studies.search import GROUPS, Conditions, bryson_scales, config_text, design_from, score, weight_search
@@ -16,6 +16,29 @@ from modelgen.studies.search import GROUPS, Conditions, bryson_scales, config_te
 SEARCH_SEED = 12         # the weight search's Sobol scramble (designs study): reproducible
 SEARCH_N = 256           # Sobol candidates, then REFINE rounds of coordinate refinement
 REFINE = 2               # (4 rounds found nothing beyond 2 from the 32-candidate start)
+# issue 24's targets, worst direction: ideal sensors; the paper's conditions; ideal sensors and
+# strict contact (a run that slips at mu or lifts off fails)
+TARGETS_DEG = {"ideal_pinned": 8.0, "paper_pinned": 6.0, "ideal_strict": 5.0}
+CASES = (("ideal", "pinned"), ("ideal", "strict"), ("paper", "pinned"), ("paper", "strict"))
+
+
+def with_contact(model, cfg):
+    """``cfg`` with a [contact] table at the reader's defaults (itself if it has one)."""
+    if cfg.contact is not None:
+        return cfg
+    return dataclasses.replace(load(model, cfg.text + "\n[contact]\n", cfg.source), source=f"{cfg.source} + [contact]")
+
+
+def score_cases(model, cfg, opts, cond: Conditions) -> dict:
+    """studies.Radii of ``cfg`` per case of CASES: ideal sensors (a run counts if it converges)
+    or the paper's conditions (``cond``; converges or holds), the toe pinned or strict contact
+    (liftoff, or slip at opts.settings.mu, fails the run)."""
+    out = {}
+    for sensors, contact in CASES:
+        st = dataclasses.replace(opts.settings, strict_contact=contact == "strict")
+        out[f"{sensors}_{contact}"] = (radii(model, cfg, opts, settings=st) if sensors == "ideal" else
+                                       score(model, cfg, dataclasses.replace(opts, settings=st), cond))
+    return out
 
 
 def recoverable_min(model, cfg, opts, out) -> tuple[float, str]:
@@ -50,17 +73,24 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
                ("lqg", design_from(cfg, {**ones, "process_noise": 1.0}, "kalman", "lqg"),
                 "default weights, Kalman filter (encoders, IMU, gyro; process noise 1)"),
                ("search", search.best, f"best of {len(search.rows)} Kalman designs (Sobol seed {SEARCH_SEED}, "
-                                       f"{n_search} candidates, {refine} refinement rounds)")]
+                                       f"{n_search} candidates, {refine} refinement rounds)"),
+               ("contact", with_contact(model, cfg), "the config with [contact] (its defaults): the law's motor "
+                "torques projected to keep the toe's force inside the friction cone mu - margin")]
     designs += [(c.source, c, "given") for c in extra_configs]
-    rows, entries, radii_list = [], [], []
+    rows, entries, radii_list, cases = [], [], [], {}
     for label, c, what in designs:
-        r = score(model, c, opts, cond)
+        by_case = score_cases(model, c, opts, cond)
+        r = by_case["paper_pinned"]
+        cases[label] = by_case
         radii_list.append((label, r, c))
         entries.append({"name": label, "config": c.source, "estimator": c.estimator.kind, "description": what,
                         "weights": c.weights_rule, "radius_min_deg": round(r.radius_min, 3),
-                        "radius_paper_line_deg": round(r.radius_paper_line, 3), **{"radii": r.as_dict()}})
-        rows.append([label, c.estimator.kind, f"{r.radius_min:.1f}", f"{r.radius_paper_line:.1f}",
-                     f"{r.radius_min / limit:.2f}" if limit > 0 else "-", what])
+                        "radius_paper_line_deg": round(r.radius_paper_line, 3), **{"radii": r.as_dict()},
+                        "cases": {k: {"radius_min_deg": round(v.radius_min, 3),
+                                      "radius_paper_line_deg": round(v.radius_paper_line, 3), "radii": v.as_dict()}
+                                  for k, v in by_case.items()}})
+        rows.append([label, c.estimator.kind, *(f"{by_case[f'{a}_{b}'].radius_min:.1f}" for a, b in CASES),
+                     f"{r.radius_paper_line:.1f}", f"{r.radius_min / limit:.2f}" if limit > 0 else "-", what])
     best_label, best_r, best_cfg = max(radii_list, key=lambda lr: lr[1].radius_min)
     # the best of many noisy scores is optimistic (one noise seed per run): the winner again under
     # other seeds, and the claim judged on the spread
@@ -93,7 +123,13 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
                "judged against the paper's 3 deg floor, worst direction, resolution 0.1 deg, over 5 noise seeds "
                "(contradicted only if every seed reaches 3 deg, reproduced only if none does; straddling it is not "
                "decidable here); an LQR with a Kalman filter and a gyro is still a local linear design")]
+    best_by_case = {k: max(((lab, cs[k].radius_min) for lab, cs in cases.items()), key=lambda t: t[1])
+                    for k in TARGETS_DEG}
+    issue24 = {k: {"target_deg": t, "best": best_by_case[k][0], "best_deg": round(best_by_case[k][1], 3),
+                   "met": bool(best_by_case[k][1] >= t), "short_by_deg": round(max(t - best_by_case[k][1], 0.0), 3)}
+               for k, t in TARGETS_DEG.items()}
     results = {"study": name, "conditions": cond.text(), "recoverable_radius_min_deg": round(limit, 4),
+               "targets_issue24": issue24,
                "recoverable_source": limit_src, "designs": entries,
                "target": {"radius_min_deg": round(target, 4), "rule": "at least half the physical limit, and 9 deg "
                           "(3x the IMU floor) if the limit allows it", "best": best_label,
@@ -104,8 +140,9 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
                     "radius_paper_line_deg": rl, "linearly_stable": st} for lab, f, rm, rl, st in search.rows]},
                "claims": claims, "criteria": criteria_text(model, cfg, opts)}
     (out / "results.json").write_text(json.dumps(results, indent=2, default=float) + "\n")
-    header = ["design", "estimator", "radius, worst direction (deg)", "radius, paper's line (deg)",
-              "worst / physical limit", "what"]
+    header = ["design", "estimator", "ideal, pinned toe", "ideal, strict contact", "paper's conditions, pinned toe",
+              "paper's conditions, strict contact", "paper's line (paper's conditions, pinned)",
+              "worst (paper's, pinned) / physical limit", "what"]
     write_csv(out / f"{name}.csv", header, rows)
     dirs = radii_list[0][1].directions_deg
     plots.radius(dirs, radii_list[0][1].radius_deg, out / f"{name}.png", xlabel="direction in (gamma0, phi0 - 90) (deg)",
@@ -113,7 +150,13 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
                  label="default")
     md = [f"# {title}", "", f"Conditions: {cond.text()}. A run counts if it converges or holds (angles within "
           "tol_q of upright over the settle window); radii by bisection along 16 rays (issue 7's criteria).", "",
+          "Radii in deg, worst direction of 16 unless said; ideal: the true state's readings (a run counts if it "
+          "converges); paper's conditions: as above; strict contact: a run that lifts off or slips at "
+          f"mu = {opts.settings.mu:g} fails.", "",
           markdown_table(header, rows), "", f"![{name}]({name}.png)", "",
+          "Issue 24's targets (worst direction): " + "; ".join(
+              f"{k.replace('_', ', ')} at least {v['target_deg']:g} deg: best {v['best']} {v['best_deg']:.1f} deg, "
+              + ("met" if v["met"] else f"not met (short by {v['short_by_deg']:.1f})") for k, v in issue24.items()), "",
           f"- physical limit (any controller, ideal knowledge of the state; {limit_src}): {limit:.2f} deg worst direction",
           f"- target: {target:.2f} deg (half the limit{'; 9 deg allowed' if limit >= 18 else '; the limit is below 18 deg, so 9 deg is out of reach'}): "
           f"best design {best_label} {best_r.radius_min:.2f} deg ({min(spread):.2f}-{max(spread):.2f} over 5 noise "
