@@ -82,17 +82,10 @@ def test_the_linearization_is_the_sampled_plants_derivative():
     """CasADi's exact Jacobians of the Minitaur's RK4 step (1 ms, motor torques through the
     5-bar) along a swing, against central differences (h = 1e-6: they agree to 1.6e-9 of the
     entries' scale, measured; allowed 1e-7)."""
-    import casadi as ca
-
     from modelgen.design.recovery import RecoveryProblem   # the stance model's step in motor torques
 
     pb = RecoveryProblem(models.get("minitaur"), builtin("minitaur"), compiled=False)
-    x, tq, h = ca.SX.sym("x", 6), ca.SX.sym("tq", 2), 1e-3
-    k1 = pb.f(x, tq)
-    k2 = pb.f(x + h / 2 * k1, tq)
-    k3 = pb.f(x + h / 2 * k2, tq)
-    k4 = pb.f(x + h * k3, tq)
-    step = ca.Function("step", [x, tq], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    step = pb.step_function(1e-3)
     rng = np.random.default_rng(3)
     xs = pb.x_eq + np.linspace(0, 1, 6)[:, None] * np.array([0.01, 0.2, -0.15, 0.3, -1.0, 0.8])
     us = pb.torque_eq + rng.uniform(-2, 2, size=(5, 2))

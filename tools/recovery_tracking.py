@@ -19,7 +19,6 @@ import dataclasses
 import os
 import sys
 
-import casadi as ca
 import numpy as np
 
 from modelgen.config import builtin
@@ -35,15 +34,6 @@ KNOT = int(os.environ.get("KNOT_MS", "1"))   # ticks between the stored knots of
 JOIN = os.environ.get("JOIN") == "1"           # start at the nominal's tick of least cost-to-go
 PROJECT = os.environ.get("PROJECT") == "1"     # each tick's torque projected into the friction cone
 LQR_ONLY = os.environ.get("LQR_ONLY") == "1"   # no plan: the upright LQR from every start (the baseline)
-
-
-def rk4_step(pb, h):
-    x, tq = ca.SX.sym("x", len(pb.x_eq)), ca.SX.sym("tq", 2)
-    k1 = pb.f(x, tq)
-    k2 = pb.f(x + h / 2 * k1, tq)
-    k3 = pb.f(x + h / 2 * k2, tq)
-    k4 = pb.f(x + h * k3, tq)
-    return ca.Function("tick", [x, tq], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
 
 
 def nominal(pb, rec, step):
@@ -81,7 +71,7 @@ def main(r, direction, horizon, plan_mu=CONSERVATIVE.mu, plan_floor=CONSERVATIVE
     for rr in np.arange(2.0, r + 1e-9, 1.0):   # continuation along the ray, as the study
         rec = pb.solve(pb.initial_state(rr, direction), rec)
         assert rec.feasible, (rr, rec.attempts)
-    step = rk4_step(pb, DT)
+    step = pb.step_function(DT)
     xn, un = nominal(pb, rec, step)
     A, B = linearize_along(step, xn, un)
     d = pb.design.lqr

@@ -188,11 +188,7 @@ class RecoveryProblem:
         self.certificate = cert
         self.V = lambda xe: float((xe - cert.x_ss) @ cert.P @ (xe - cert.x_ss))
         h = method.step
-        k1 = self.f(x, tq)
-        k2 = self.f(x + h / 2 * k1, tq)
-        k3 = self.f(x + h / 2 * k2, tq)
-        k4 = self.f(x + h * k3, tq)
-        self.rk4 = ca.Function("rk4", [x, tq], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+        self.rk4 = self.step_function(h, "rk4", x, tq)
         self.t = np.arange(self.intervals * self.substeps + 1) * h
         self.x_eq, self.u_eq = design.x_eq, design.u_eq
         self.torque_eq = np.ravel(FiveBarLeg(L1, L2).motor_torques_numeric(self.u_eq[0], self.u_eq[1],
@@ -201,6 +197,20 @@ class RecoveryProblem:
         # CasADi's shell compiler calls gcc; without it the same problem runs interpreted (~7x slower)
         self._ipopt, self.compiled = dict(ipopt or {}), compiled and shutil.which("gcc") is not None
         self._build(ca, nx, L)
+
+    def step_function(self, h: float, name: str = "step", x=None, tq=None):
+        """x(t + h) from x(t) under a held motor torque (tau1, tau2), by one RK4 step of the
+        problem's forward dynamics: its nodes use h = method.step; a tracking controller at the
+        loop's tick uses h = dt. (x, tq: the SX symbols to build it on; new ones by default.)"""
+        import casadi as ca
+
+        if x is None:
+            x, tq = ca.SX.sym("x", len(self.model.states)), ca.SX.sym("tq", 2)
+        k1 = self.f(x, tq)
+        k2 = self.f(x + h / 2 * k1, tq)
+        k3 = self.f(x + h / 2 * k2, tq)
+        k4 = self.f(x + h * k3, tq)
+        return ca.Function(name, [x, tq], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
 
     def _build(self, ca, nx, L):
         ad, il, ig, ip = self.admissible, *self.index
