@@ -1,0 +1,148 @@
+"""A recovery stabilised by time-varying LQR at the loop's tick (issue 24, section 1): what one
+entry of a trajectory library holds, and the Python reference of tracking it.
+
+- the nominal: the recovery (design.recovery) re-integrated at the loop's tick dt by the problem's
+  own RK4 (``step_function(dt)``), each node's torques held over its ticks;
+- the law: design.tvlqr along the nominal in motor torques; Q the design's LQR weight sampled at
+  the tick, R its virtual-input weight mapped to the motor torques at the equilibrium (J' R J,
+  J the torques' map to (F, tau) from the two sampled B's), the DARE's S at the end, so that the
+  law hands over to the upright LQR the header runs;
+- the table a header would store: the gains and the nominal state every ``knot`` ticks in float32,
+  linearly interpolated between; the nominal torques as planned (piecewise constant over the
+  recovery's control intervals: kept exactly);
+- ``track``: the plant (the problem's model at the tick, ideal state, the motors' clamp or the
+  contact polygon of design.contact) from a start, the tracking law while the table lasts, then
+  the upright LQR (clamped); caught if it ends in the LQR's certified set.
+
+This is the design layer's model of the controller, not the flashed step: a library in the
+header is measured through ``<prefix>_controller_step`` by the simulator (not yet emitted).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from modelgen.design.contact import ContactLimits, admissible_rows, project
+from modelgen.design.lqr import c2d_lqr, dlqr
+from modelgen.design.tvlqr import linearize_along, tvlqr
+
+
+@dataclass
+class Tracking:
+    """One recovery and its TVLQR at the tick: ``torques(k, x) = tau[k] - K[k] (x - x[k])``."""
+    x0: np.ndarray                      # the recovery's start
+    dt: float                           # the tick (s)
+    x: np.ndarray = field(repr=False)   # nominal states at the ticks, (N + 1, nx)
+    tau: np.ndarray = field(repr=False)  # nominal motor torques per tick, (N, 2)
+    K: np.ndarray = field(repr=False)   # gains per tick, (N, 2, nx)
+    S: np.ndarray = field(repr=False)   # cost-to-go per tick, (N + 1, nx, nx)
+    knot: int = 1                       # ticks between the stored knots (1: every tick)
+
+    @property
+    def ticks(self) -> int:
+        return len(self.tau)
+
+    def torques(self, k: int, x) -> np.ndarray:
+        return self.tau[k] - self.K[k] @ (np.asarray(x, float) - self.x[k])
+
+    def words(self) -> int:
+        """Numbers a header stores for this entry: gains and nominal state at every knot, the
+        planned torques once per control interval (distinct consecutive rows)."""
+        knots = len(range(0, self.ticks, self.knot)) + 1
+        changes = 1 + int(np.count_nonzero(np.any(np.diff(self.tau, axis=0) != 0, axis=1)))
+        return (self.K[0].size + self.x.shape[1]) * knots + changes * self.tau.shape[1]
+
+    def stored(self, knot: int) -> "Tracking":
+        """As a table would store it: gains and nominal state every ``knot`` ticks (and the last)
+        in float32, linearly interpolated between; the torques as planned."""
+        K = _fit(self.K, knot)
+        x = np.vstack([_fit(self.x[:-1], knot), self.x[-1:].astype(np.float32).astype(float)])
+        return Tracking(self.x0, self.dt, x, self.tau.astype(np.float32).astype(float), K, self.S, knot)
+
+
+def _fit(M, knot: int) -> np.ndarray:
+    M = np.asarray(M, float)
+    idx = np.unique(np.r_[np.arange(0, len(M), knot), len(M) - 1])
+    kept = M[idx].astype(np.float32).astype(float).reshape(len(idx), -1)
+    out = np.array([np.interp(np.arange(len(M)), idx, kept[:, j]) for j in range(kept.shape[1])]).T
+    return out.reshape(M.shape)
+
+
+def tick_step(problem, dt: float):
+    """The plant a tracking law runs on: the problem's RK4 at the tick (cached per problem)."""
+    cache = problem.__dict__.setdefault("_tick_steps", {})
+    if dt not in cache:
+        cache[dt] = problem.step_function(dt, "tick")
+    return cache[dt]
+
+
+def tracking(problem, rec, dt: float | None = None) -> Tracking:
+    """TVLQR along the recovery ``rec`` of ``problem`` at the tick ``dt`` (default the config's)."""
+    dt = problem.cfg.dt if dt is None else dt
+    per = round(problem.method.step / dt)
+    if per < 1 or abs(per * dt - problem.method.step) > 1e-9 * problem.method.step:
+        raise ValueError(f"the recovery's step {problem.method.step:g} s is not a whole number of ticks of {dt:g} s")
+    step = tick_step(problem, dt)
+    xs, us = [], []
+    for j in range(len(rec.t) - 1):
+        tq = rec.torques[j // problem.substeps]
+        x = rec.x[j]
+        for _ in range(per):   # re-integrated at the tick from each node: the nominal the law tracks
+            xs.append(x)
+            us.append(tq)
+            x = np.array(step(x, tq)).ravel()
+    xs.append(rec.x[-1])
+    xn, un = np.array(xs), np.array(us)
+    A, B = linearize_along(step, xn, un)
+    d = problem.design.lqr
+    Ad, Bd, Qd, Rd, Nd = c2d_lqr(d.A, d.B, d.Q, d.R, dt)
+    _, S_N, _ = dlqr(Ad, Bd, Qd, Rd, Nd)
+    # the motor torques' map to the virtual inputs at the equilibrium, from the two sampled B's
+    _, Bu = linearize_along(step, np.array([problem.certificate.x_ss] * 2), np.array([problem.torque_eq]))
+    J = np.linalg.lstsq(Bd, Bu[0], rcond=None)[0]
+    law = tvlqr(A, B, Qd, J.T @ Rd @ J, S_N)
+    return Tracking(np.asarray(rec.x0, float), dt, xn, un, law.K, law.S)
+
+
+@dataclass
+class Run:
+    caught: bool              # ended inside the LQR's certified set
+    strict: bool              # caught, and the toe's force kept in the cone and above zero throughout
+    least_normal_N: float
+    least_friction_margin_N: float   # min of mu GRF_y - |GRF_x| over the run (negative: it slipped)
+
+
+def track(problem, tr: Tracking | None, x0, t_total: float, contact: ContactLimits | None = None,
+          mu: float | None = None) -> Run:
+    """The plant from ``x0`` under ``tr``'s law while its table lasts, then the upright LQR
+    (``tr`` None: the LQR alone); each tick's torque clamped to the motors or, with ``contact``,
+    projected onto the polygon keeping the toe's force inside mu - margin and above the floor
+    (unless none exists: then clamped). ``mu``: the friction the run is judged at (default the
+    problem's admissible set's)."""
+    lim = problem.cfg.motor_torque_limit
+    dt = problem.cfg.dt if tr is None else tr.dt
+    step = tick_step(problem, dt)
+    mu = problem.admissible.mu if mu is None else mu
+    il, lo, hi = problem.index[0], *problem.reach
+    x = np.array(x0, float)
+    worst_n = worst_f = np.inf
+    for k in range(round(t_total / dt)):
+        tq = tr.torques(k, x) if tr is not None and k < tr.ticks else problem.lqr_torques(x)
+        if contact is not None:
+            g0 = np.array(problem.grf(x, np.zeros(2))).ravel()
+            G = np.array([np.array(problem.grf(x, e)).ravel() - g0 for e in np.eye(2)]).T
+            out, ok = project(tq, *admissible_rows(G, g0, contact))
+            tq = out if ok else np.clip(tq, -lim, lim)
+        else:
+            tq = np.clip(tq, -lim, lim)
+        g = np.array(problem.grf(x, tq)).ravel()
+        worst_n, worst_f = min(worst_n, g[1]), min(worst_f, mu * g[1] - abs(g[0]))
+        if not lo < x[il] < hi:
+            return Run(False, False, worst_n, worst_f)
+        with np.errstate(all="ignore"):
+            x = np.array(step(x, tq)).ravel()
+        if not np.all(np.isfinite(x)):
+            return Run(False, False, worst_n, worst_f)
+    caught = problem.V(x) <= problem.certificate.level
+    return Run(caught, caught and worst_n >= 0 and worst_f >= 0, worst_n, worst_f)
