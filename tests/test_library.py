@@ -8,7 +8,7 @@ import pytest
 
 from modelgen.config import builtin
 from modelgen.design.contact import ContactLimits
-from modelgen.design.library import Tracking, track, tracking
+from modelgen.design.library import Entry, Tracking, select, track, tracking
 from modelgen.design.recovery import CONSERVATIVE, Method, RecoveryProblem
 from modelgen.symbolic import models
 
@@ -78,3 +78,39 @@ def test_a_stored_table_is_float32_at_its_knots_and_linear_between():
     np.testing.assert_array_equal(st.tau, tau.astype(np.float32).astype(float))
     assert st.words() == (12 + 6) * (150 + 1) + 75 * 2
     assert 4 * st.words() / 1024 == pytest.approx(11.2, abs=0.1)
+
+
+def _entry(x0, S, rho):
+    nx = len(x0)
+    tr = Tracking(np.asarray(x0, float), 1e-3, np.tile(x0, (3, 1)), np.zeros((2, 2)), np.zeros((2, 2, nx)),
+                  np.tile(S, (3, 1, 1)))
+    return Entry(tr, rho)
+
+
+def test_select_takes_the_deepest_funnel_or_none():
+    """A start joins the entry whose funnel (cost-to-go <= rho) holds it most deeply, relative to
+    rho; outside every funnel, or in one whose level is 0 (no sampled start caught), none."""
+    S = np.eye(2)
+    a, b, c = _entry([0.0, 0.0], S, 1.0), _entry([1.0, 0.0], S, 4.0), _entry([0.5, 0.0], S, 0.0)
+    assert select([a, b, c], [0.2, 0.0]) == 0          # 0.04 / 1 against 0.64 / 4
+    assert select([a, b, c], [0.9, 0.0]) == 1          # 0.81 / 1 against 0.01 / 4
+    assert select([a, b, c], [0.5, 0.0]) == 1          # c holds nothing: rho 0
+    assert select([a, b, c], [5.0, 0.0]) is None       # outside both
+
+
+def test_the_funnel_level_stops_at_the_first_failure(monkeypatch):
+    """funnel_level: the starts by cost-to-go; rho is the last caught cost before the nearest
+    failure, not the largest caught one (a caught start beyond a failure does not widen it)."""
+    import modelgen.design.library as lib
+
+    S = np.eye(1)
+    e = _entry([0.0], S, 0.0).tracking
+    caught_at = {0.1: True, 0.2: True, 0.3: False, 0.4: True}
+    monkeypatch.setattr(lib, "track", lambda pb, tr, x0, t, contact=None: lib.Run(
+        caught_at[round(float(x0[0]), 6)], caught_at[round(float(x0[0]), 6)], 1.0, 1.0))
+    starts = [np.array([v]) for v in (0.4, 0.1, 0.3, 0.2)]
+    assert lib.funnel_level(None, e, starts, 1.0) == pytest.approx(0.2**2)
+    caught_at[0.3] = True
+    assert lib.funnel_level(None, e, starts, 1.0) == pytest.approx(0.4**2)
+    caught_at[0.1] = False
+    assert lib.funnel_level(None, e, starts, 1.0) == 0.0

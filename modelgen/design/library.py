@@ -146,3 +146,45 @@ def track(problem, tr: Tracking | None, x0, t_total: float, contact: ContactLimi
             return Run(False, False, worst_n, worst_f)
     caught = problem.V(x) <= problem.certificate.level
     return Run(caught, caught and worst_n >= 0 and worst_f >= 0, worst_n, worst_f)
+
+
+def cost_to_go(tr: Tracking, x, k: int = 0) -> float:
+    """The TVLQR's cost-to-go of x at tick k: (x - x_k)' S_k (x - x_k)."""
+    d = np.asarray(x, float) - tr.x[k]
+    return float(d @ tr.S[k] @ d)
+
+
+@dataclass
+class Entry:
+    """A library entry: a tracked recovery and its funnel, the starts x with cost_to_go(x) <= rho
+    (estimated by simulation: every sampled start below rho was caught)."""
+    tracking: Tracking
+    rho: float
+    samples: int = 0           # starts simulated to estimate rho
+    source: tuple = ()         # (r_deg, direction_deg) of the recovery
+
+
+def funnel_level(problem, tr: Tracking, starts, t_total: float, contact: ContactLimits | None = None,
+                 strict: bool = True) -> float:
+    """The largest level below which every sampled start (``starts``) is caught (strictly, by
+    default): the starts sorted by cost-to-go, rho the cost of the last one before the first
+    failure (0: the nearest fails; the largest sampled cost if none fails)."""
+    costs = sorted((cost_to_go(tr, x), i) for i, x in enumerate(starts))
+    rho = 0.0
+    for c, i in costs:
+        run = track(problem, tr, starts[i], t_total, contact)
+        if not (run.strict if strict else run.caught):
+            break
+        rho = c
+    return rho
+
+
+def select(entries, x) -> int | None:
+    """The entry whose funnel holds x most deeply (least cost-to-go over rho), or None."""
+    best, best_q = None, 1.0
+    for i, e in enumerate(entries):
+        if e.rho > 0:
+            q = cost_to_go(e.tracking, x) / e.rho
+            if q <= best_q:
+                best, best_q = i, q
+    return best
