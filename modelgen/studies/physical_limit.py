@@ -14,7 +14,7 @@ from modelgen.studies.basin import N_DIRECTIONS, PAPER_LINE_DEG, RESOLUTION_DEG,
 from modelgen.studies.limit import converged_limit, problem_for
 from modelgen.design.mirror import problem_mirror
 from modelgen.studies.pages import StudyResult, claim, claims_md, criteria_text, markdown_table, write_csv
-from modelgen.design.recovery import ADMISSIBLE_SETS, IPOPT_EFFORT, Method
+from modelgen.design.recovery import ADMISSIBLE_SETS, IPOPT_EFFORT, REPEATED, Method
 from modelgen.design.replay import TOLERANCES, worst_pitch_deg
 
 BASE = Method(horizon=1.0, control_interval=0.02, step=0.005)   # the first stage; then 1.5 T, 2 T, ...
@@ -120,7 +120,8 @@ def study_recoverable(model, cfg, opts, out):
                         f"simulator (the generated C controller) started where it ends: **{handover}**.", ""]
         for ray in lim.rays:
             fail = "none up to 45" if not np.isfinite(ray.first_failure_deg) else f"{ray.first_failure_deg:.2f}"
-            starts = sum(len(s["attempts"]) for s in ray.solves)
+            # starts IPOPT ran (a repeat of a failed one is kept in the record, not solved again)
+            starts = sum(a[1] != REPEATED for s in ray.solves for a in s["attempts"])
             where = f"{ray.direction_deg:g}" + (f" (mirror of {ray.mirror_of:g})" if ray.mirror_of is not None else "")
             rows.append([set_name, where, f"{ray.radius_deg:.2f}", fail,
                          f"{lqr_at[ray.direction_deg]:.1f}", len(ray.solves), starts])
