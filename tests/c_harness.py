@@ -35,7 +35,7 @@ def wrapper_source(header: Path, prefix: str, functions: list[str]) -> str:
         "estimator_reset": ("void w_estimator_reset(void *est)", f"{prefix}_estimator_reset(({prefix}_estimator *)est);"),
         "kalman": (f"void w_kalman_tick({r} *xhat, const {r} *m, const {r} *u)",
                    f"{{ {r} y[{prefix.upper()}_KF_NY]; {prefix}_kalman_measurement(m[0], m[1], m[2], m[3], y); "
-                   f"{prefix}_kalman_correct(xhat, y); {prefix}_kalman_predict(xhat, u); }}"),
+                   f"{prefix}_kalman_correct(xhat, y, {prefix}_kf_L); {prefix}_kalman_predict(xhat, u); }}"),
         "estimator_state": (f"int w_estimator_state(void *est, {r} *x)",
                             f"return {prefix}_estimator_state((const {prefix}_estimator *)est, x);"),
         "controller_step_leg": (f"int w_controller_step(void *est, const {r} *m, {r} *out)",

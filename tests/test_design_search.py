@@ -69,7 +69,9 @@ def test_robust_example_builds_with_its_estimator_reported(minitaur, tmp_path):
     files, report = build_outputs(model, c)
     est = report["estimator"]
     assert est["in_header"] is True and est["separation_spectral_radius"] < 1
-    assert "#define MINITAUR_HAS_GYRO 1" in files["minitaur.h"] and "minitaur_kalman_correct(est->xhat, y);" in files["minitaur.h"]
+    header = files["minitaur.h"]
+    assert "#define MINITAUR_HAS_GYRO 1" in header and "minitaur_kalman_correct(est->xhat, y, minitaur_kf_L);" in header
+    assert "minitaur_kalman_transient_gain(est->kf_ticks, Lk);" in header   # the transient after a seed
 
 
 def test_estimator_refused_for_a_model_without_the_stance_sensors():

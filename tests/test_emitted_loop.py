@@ -250,11 +250,13 @@ def test_bad_loop_option_refused():
 
 
 def test_kalman_after_a_sensor_freeze_the_driver_resets():
-    """All readings frozen for 100 ms while standing (minitaur_robust, its gyro's bias): the
+    """All readings frozen for 150 ms while standing (minitaur_robust, its gyro's bias): the
     Kalman step keeps correcting with stale readings, and when they move again its estimate is
     off and the robot falls; a driver that calls estimator_reset() when they move again stands
-    (measured: no reset survives <= 50 ms, falls at 100 and 150 ms; with the reset it survives
-    up to 150 ms; 200 ms falls either way). The differences design survives 200 ms."""
+    (measured with the filter's transient after a seed: no reset survives <= 100 ms, falls at
+    150 ms; with the reset, which restarts the transient, it survives 150 ms; 200 ms falls either
+    way; with the steady-state gain only, no reset fell from 100 ms). The differences design
+    survives 200 ms."""
     from modelgen import ROOT
     from modelgen.sim import Sensors, estimator_sensors
     model, cfg = load_for(str(ROOT / "examples/minitaur_robust.toml"), None)
@@ -262,7 +264,7 @@ def test_kalman_after_a_sensor_freeze_the_driver_resets():
     x0 = initial_state(model, cfg, {"gamma": 0.0, "phi": 0.0})
     out = {}
     for reset in (False, True):
-        st = SimSettings(t_final=4.0, sensors=sen, freeze=(0.5, 0.1), reset_after_freeze=reset)
+        st = SimSettings(t_final=4.0, sensors=sen, freeze=(0.5, 0.15), reset_after_freeze=reset)
         out[reset] = simulate(program(model, cfg, settings=st), x0).outcome
     assert out == {False: "fell", True: "converged"}, out
     tr = simulate(program(model, cfg, settings=SimSettings(t_final=4.0, sensors=sen)), x0)

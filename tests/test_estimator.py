@@ -75,7 +75,8 @@ def test_lqg_with_exact_sensors_recovers_the_ideal_loop(minitaur):
 
 def test_lqg_estimate_error_matches_its_predicted_covariance(minitaur):
     """IMU pitch noise and a biased, noisy gyro, no encoder quantisation (not white at rest), no
-    disturbance on the plant: the estimate's error e+ = x - x+ obeys e+_k+1 = (I - L C) Ad e+_k - L v,
+    disturbance on the plant: the estimate's error e+ = x - x+ obeys e+_k = (I - L_k C) Ad e+_k-1 - L_k v,
+    L_k the header's gain of correction k after the seed (the transient's, then the steady state's),
     started where the step seeds it at the release (measured positions, so gamma and phi carry the
     same IMU error; zero rates at rest; the bias's offset is deterministic and leaves the spread
     alone). Its covariance after 1000 ticks by that
@@ -92,13 +93,16 @@ def test_lqg_estimate_error_matches_its_predicted_covariance(minitaur):
     from modelgen.design.estimator import header_filter
     from modelgen.sim import controller_config
     kf = header_filter(model, controller_config(cfg, sen), d.Ad, d.Bd, d.K_discrete)
-    F = (np.eye(len(kf.Ad)) - kf.L @ kf.C) @ kf.Ad
+    from modelgen.codegen.reference import transient_gain
+
     V = np.diag([0.0, 0.0, sen.imu_noise_rms ** 2, sen.gyro_noise_density ** 2 / cfg.dt])
     v0 = np.zeros(len(kf.Ad))
     v0[1] = v0[2] = 1.0
     S = sen.imu_noise_rms ** 2 * np.outer(v0, v0)
-    for _ in range(1000):
-        S = F @ S @ F.T + kf.L @ V @ kf.L.T
+    for k in range(1, 1001):   # the gain of each correction: the transient's after the seed
+        L = transient_gain(kf, k)
+        F = (np.eye(len(kf.Ad)) - L @ kf.C) @ kf.Ad
+        S = F @ S @ F.T + L @ V @ L.T
     x0 = x0_grid(model, cfg, [0.0], [0.0])[0]
     errs = np.array([(lambda tr: tr.x_est[1000] - tr.x[1000])(simulate(prog, x0, seed)) for seed in range(200)])
     want = np.sqrt(np.diag(S))[:6]
@@ -174,3 +178,80 @@ def test_the_gate_lets_the_paper_imu_noise_through_the_flashed_step():
         fell[sig] = int(np.sum(out == OUTCOMES.index("fell")))
     assert gyro.safety.gate_sigmas == 5.0
     assert fell[5.0] == 0 and fell[0.0] >= 6, fell
+
+
+@pytest.fixture(scope="module")
+def robust_filter():
+    from modelgen.config import load_for
+    from modelgen.design.controller import design_controller
+
+    model = models.get("minitaur")
+    cfg = load_for("examples/minitaur_robust.toml", None)[1]
+    return model, cfg, design_controller(model, cfg).kalman
+
+
+def test_the_transient_starts_from_the_seed_and_settles_on_the_steady_gain(robust_filter):
+    """After a seed the header's gain is the time-varying Kalman gain from the seed's error
+    covariance (the stationary posterior plus the IMU's variance on the seeded pitch and gamma):
+    its first knot is P1 C' (C P1 C' + V)^-1 with P1 = Ad P_seed Ad' + W, recomputed here with
+    numpy's inverse; its last is within 1 % of the steady-state L in every column; in between it
+    matches numpy's recursion (1e-6: the table is rounded to the gains' digits)."""
+    model, cfg, kf = robust_filter
+    s2 = cfg.estimator.imu_noise_rms ** 2
+    extra = kf.P_seed - kf.P_post
+    np.testing.assert_allclose(extra[1:3, 1:3], np.full((2, 2), s2), rtol=1e-12)
+    assert np.count_nonzero(np.abs(extra) > 1e-15) == 4
+    Ad, C, V, W = kf.Ad, kf.C, kf.V, kf.W
+    P = Ad @ kf.P_seed @ Ad.T + W
+    ref = {}
+    for k in range(1, kf.L_ticks[-1] + 1):
+        L = P @ C.T @ np.linalg.inv(C @ P @ C.T + V)
+        ref[k] = L
+        IKC = np.eye(len(P)) - L @ C
+        P = Ad @ (IKC @ P @ IKC.T + L @ V @ L.T) @ Ad.T + W
+    assert kf.L_ticks[0] == 1 and np.all(np.diff(kf.L_ticks) > 0)
+    for k, g in zip(kf.L_ticks, kf.L_table):
+        np.testing.assert_allclose(g, ref[int(k)], rtol=0, atol=1e-6 * np.abs(ref[int(k)]).max())
+    col = np.linalg.norm(kf.L_table[-1] - kf.L, axis=0) / np.linalg.norm(kf.L, axis=0)
+    assert np.all(col <= 1e-2)
+    # the transient matters: the first correction weighs the IMU about 1700x the steady state
+    assert kf.L_table[0][2, 2] > 100 * kf.L[2, 2]
+
+
+def test_the_steps_transient_gain_is_linear_between_the_knots(robust_filter):
+    """codegen.reference.transient_gain (as the header computes it): the table at its knots,
+    linear between, the steady-state L before the first correction and from the last knot on."""
+    from modelgen.codegen.reference import transient_gain
+
+    _, _, kf = robust_filter
+    t = kf.L_ticks
+    j = int(np.flatnonzero(np.diff(t) > 2)[0])
+    mid = (t[j] + t[j + 1]) // 2
+    w = (mid - t[j]) / (t[j + 1] - t[j])
+    np.testing.assert_array_equal(transient_gain(kf, int(t[j])), kf.L_table[j])
+    np.testing.assert_allclose(transient_gain(kf, int(mid)), (1 - w) * kf.L_table[j] + w * kf.L_table[j + 1],
+                               rtol=0, atol=1e-15)
+    for k in (0, int(t[-1]), int(t[-1]) + 100):
+        np.testing.assert_array_equal(transient_gain(kf, k), kf.L)
+
+
+@pytest.mark.slow
+def test_the_kalman_design_stands_under_the_paper_conditions_from_upright():
+    """The shipped LQG (examples/minitaur_robust.toml) under the paper's conditions through the
+    flashed step, released at upright (l(0) 1.2 mm off), 8 noise seeds: no run falls (measured:
+    6 converge, 2 stand without settling; with the steady-state gain from the seed 5 of 8 fell,
+    the pitch seeded from one IMU reading, 0.07 rad RMS off, and corrected at 3e-4 a tick)."""
+    from modelgen.config import load_for
+    from modelgen.sim import OUTCOMES, run_many
+    from modelgen.studies.search import Conditions
+    from modelgen.symbolic.linearization import equilibrium_values
+
+    model, cond = models.get("minitaur"), Conditions()
+    cfg = load_for("examples/minitaur_robust.toml", None)[1]
+    prog = program(model, cfg, {"m": cfg.parameters["m"] * (1 + cond.mass_error)},
+                   dataclasses.replace(SimSettings(), sensors=cond.sensors(cfg)))
+    x, _ = equilibrium_values(model, cfg.parameters)
+    x = np.array(x, float)
+    x[0] += cond.l0_error
+    out, _ = run_many(prog, np.array([x] * 8), np.arange(8))
+    assert not np.any(out == OUTCOMES.index("fell")), [OUTCOMES[o] for o in out]

@@ -27,7 +27,7 @@ from modelgen.symbolic.model import Model, ddot, time_derivative
 # (gyro_prev; rates of (l, gamma_est, phi_est)), a schedule's ramped setpoint (target), and
 # <prefix>_estimator_state. 6: STATUS_CONTACT_LIMITED (0x200) and STATUS_CONTACT_LOST (0x400) with
 # <prefix>_keep_contact, in a header built with [contact].
-ABI_VERSION = 6
+ABI_VERSION = 7
 
 
 def model_hash(model: Model) -> str:
@@ -184,7 +184,9 @@ def _estimator_context(design, lit) -> dict:
     if kalman is not None:
         rows = lambda a: [[lit(v) for v in row] for row in np.asarray(a, float)]
         out.update(kf_n=kalman.Ad.shape[0], kf_ny=kalman.C.shape[0], kf_Ad=rows(kalman.Ad), kf_Bd=rows(kalman.Bd),
-                   kf_C=rows(kalman.C), kf_L=rows(kalman.L),
+                   kf_C=rows(kalman.C), kf_L=rows(kalman.L), kf_m=len(kalman.L_ticks),
+                   kf_ticks=[str(int(k)) for k in kalman.L_ticks], kf_end=int(kalman.L_ticks[-1]),
+                   kf_table=[rows(g) for g in kalman.L_table],
                    kalman_text=", ".join(f"{v:g}" for v in est.process_noise) + " m/s^2 or rad/s^2")
     return out
 

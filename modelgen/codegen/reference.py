@@ -125,6 +125,7 @@ class ControllerStep:
         n, n_out = self.d.n, len(self.d.safe_output)
         self.m_prev, self.q_prev, self.v = np.zeros(n), np.zeros(n), np.zeros(n)
         self.xhat = np.zeros(0 if self.d.kf is None else self.d.kf.Ad.shape[0])
+        self.kf_ticks = 0
         self.gyro_prev = 0.0
         self.out_prev = np.zeros(n_out)
         self.started, self.held = False, 0
@@ -190,10 +191,11 @@ class ControllerStep:
                 if seed:  # measured positions, zero rates, zero bias
                     self.xhat = np.zeros(kf.Ad.shape[0])
                     self.xhat[:n] = q - d.x_eq[:n]
+                    self.kf_ticks = 0
                 else:
                     y = np.array([q[0] - d.x_eq[0], (q[1] - m[2]) - (d.x_eq[1] - d.x_eq[2]), m[2] - d.x_eq[2],
                                   m[3] - d.x_eq[n + 2]])
-                    self.xhat = self.xhat + kf.L @ (y - kf.C @ self.xhat)
+                    self.xhat = self.xhat + transient_gain(kf, self.kf_ticks) @ (y - kf.C @ self.xhat)
                 ok = np.all(np.isfinite(self.xhat))
             elif d.estimator == "gyro":
                 beta, gyro = q[1] - m[2], m[3]
@@ -275,10 +277,24 @@ class ControllerStep:
             with np.errstate(over="ignore", invalid="ignore"):
                 delivered = np.linalg.solve(M, out)
                 self.xhat = d.kf.Ad @ self.xhat + d.kf.Bd @ (delivered - d.u_eq)
+            self.kf_ticks = min(self.kf_ticks + 1, int(d.kf.L_ticks[-1]))
             if not np.all(np.isfinite(self.xhat)):
                 return self._safe(status | S.NUMERIC_FAULT)
         self.out_prev = out.copy()
         return out, status
+
+
+def transient_gain(kf, k: int) -> np.ndarray:
+    """The header's corrector gain at correction k after a seed: linear between the transient's
+    knots for 1 <= k < its last tick, else the steady state's L."""
+    ticks = kf.L_ticks
+    if not (len(ticks) and 1 <= k < ticks[-1]):
+        return kf.L
+    j = 0
+    while j + 2 < len(ticks) and ticks[j + 1] <= k:
+        j += 1
+    w = (k - ticks[j]) / (ticks[j + 1] - ticks[j])
+    return kf.L_table[j] + w * (kf.L_table[j + 1] - kf.L_table[j])
 
 
 def keep_contact(d: StepDesign, x, M, out) -> tuple[np.ndarray, int]:

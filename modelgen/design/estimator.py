@@ -22,7 +22,7 @@ pitch makes observable; an unestimated bias walks the stance along the LQR's wea
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import SimpleNamespace
 
 import numpy as np
@@ -51,6 +51,11 @@ class KalmanDesign:
     P_post: np.ndarray      # stationary a-posteriori error covariance (I - L C) P_prior
     eig_estimator: np.ndarray   # eig((I - L C) Ad)
     eig_controller: np.ndarray  # eig(Ad - Bd K)
+    # the transient after a seed (transient_gains): the time-varying gain at the knots
+    # L_ticks (corrections since the seed, from 1), linear between, L from L_ticks[-1] on
+    L_ticks: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    L_table: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 0)))
+    P_seed: np.ndarray | None = None   # the seeded estimate's error covariance the transient starts from
 
     @property
     def spectral_radius(self) -> float:
@@ -182,7 +187,96 @@ def header_filter(model, cfg, Ad, Bd, gains) -> KalmanDesign:
     est = cfg.estimator
     d = SimpleNamespace(Ad=round_sig(Ad), Bd=round_sig(Bd), K_discrete=np.asarray(gains, float))
     kf = kalman(model, cfg, d, noise_sensors(cfg), est.gyro_noise_density, est.process_noise)
-    return dataclasses.replace(kf, Ad=round_sig(kf.Ad), Bd=round_sig(kf.Bd), L=round_sig(kf.L))
+    kf = dataclasses.replace(kf, Ad=round_sig(kf.Ad), Bd=round_sig(kf.Bd), L=round_sig(kf.L))
+    P_seed = seed_covariance(model, cfg, kf)
+    ticks, table = transient_gains(kf, P_seed)
+    return dataclasses.replace(kf, L_ticks=ticks, L_table=np.array([round_sig(g) for g in table]), P_seed=P_seed)
+
+
+# the transient ends where every column of the time-varying gain is within this of L's
+TRANSIENT_TOL = 1e-2
+TRANSIENT_MAX_TICKS = 100_000
+TRANSIENT_GROWTH = 1.25   # knots: every tick up to 8, then each at most 1.25 times the one before
+
+
+def _mm(A, B) -> np.ndarray:
+    """A B by elementwise products summed in a fixed order (no BLAS: the same bits on every
+    host, as the header's bytes need)."""
+    out = A[:, :1] * B[:1, :]
+    for k in range(1, A.shape[1]):
+        out = out + A[:, k:k + 1] * B[k:k + 1, :]
+    return out
+
+
+def _spd_solve_right(M, S) -> np.ndarray:
+    """M S^-1 for a symmetric positive definite S, by Cholesky (S = Lc Lc'), substituting column
+    by column with elementwise operations (the same bits on every host)."""
+    n = S.shape[0]
+    Lc = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            acc = float(S[i, j])
+            for k in range(j):
+                acc -= Lc[i][k] * Lc[j][k]
+            Lc[i][j] = float(np.sqrt(acc)) if i == j else acc / Lc[j][j]
+    Z = np.empty_like(M)
+    for i in range(n):      # Z Lc' = M
+        acc = M[:, i].copy()
+        for k in range(i):
+            acc = acc - Lc[i][k] * Z[:, k]
+        Z[:, i] = acc / Lc[i][i]
+    X = np.empty_like(M)
+    for i in reversed(range(n)):   # X Lc = Z
+        acc = Z[:, i].copy()
+        for k in range(i + 1, n):
+            acc = acc - Lc[k][i] * X[:, k]
+        X[:, i] = acc / Lc[i][i]
+    return X
+
+
+def seed_covariance(model, cfg, kf) -> np.ndarray:
+    """The error covariance of the estimate a seed makes (the measured coordinates, zero rates and
+    bias): the filter's stationary posterior, plus the IMU's variance on the pitch and on gamma
+    (gamma = beta + phi: it inherits the pitch's error, fully correlated)."""
+    names = [q.name for q in model.coordinates]
+    ig, ip = (names.index(model.extras[k]) for k in ("leg_angle", "pitch"))
+    P = np.array(kf.P_post, float)
+    s2 = cfg.estimator.imu_noise_rms ** 2
+    for i in (ig, ip):
+        for j in (ig, ip):
+            P[i, j] += s2
+    return P
+
+
+def transient_gains(kf, P_seed) -> tuple[np.ndarray, np.ndarray]:
+    """The Kalman filter's time-varying gains after a seed with error covariance P_seed: the
+    a-priori P_k = Ad P_post Ad' + W, L_k = P_k C' (C P_k C' + V)^-1, Joseph's posterior, for
+    k = 1, 2, ... until every column of L_k is within TRANSIENT_TOL of the steady-state L's
+    (relative); returned at the knots (every tick to 8, then geometric) with the last tick."""
+    Ad, C, V, W = (np.asarray(a, float) for a in (kf.Ad, kf.C, kf.V, kf.W))
+    L_ss = np.asarray(kf.L, float)
+    I = np.eye(len(Ad))
+    P = _mm(_mm(Ad, np.asarray(P_seed, float)), Ad.T) + W
+    gains, end = [], None
+    for k in range(1, TRANSIENT_MAX_TICKS + 1):
+        S = _mm(_mm(C, P), C.T) + V
+        L = _spd_solve_right(_mm(P, C.T), (S + S.T) / 2)
+        gains.append(L)
+        col = np.sqrt(np.sum((L - L_ss) ** 2, axis=0)) / np.sqrt(np.sum(L_ss**2, axis=0))
+        if np.all(col <= TRANSIENT_TOL):
+            end = k
+            break
+        IKC = I - _mm(L, C)
+        Pp = _mm(_mm(IKC, P), IKC.T) + _mm(_mm(L, V), L.T)
+        P = _mm(_mm(Ad, (Pp + Pp.T) / 2), Ad.T) + W
+    if end is None:
+        raise InputError(f"the Kalman filter's gain has not settled within {TRANSIENT_MAX_TICKS} ticks of a seed")
+    knots, k = [], 1
+    while k < end:
+        knots.append(k)
+        k = k + 1 if k < 8 else max(k + 1, int(np.ceil(k * TRANSIENT_GROWTH)))
+    knots.append(end)
+    return np.array(knots, int), np.array([gains[k - 1] for k in knots])
 
 
 def differenced_rate_noise(sigma: float, tau: float, dt: float) -> float:
