@@ -130,7 +130,12 @@ def estimator_report(model, config, kf) -> dict:
                 "noise_model": noise_text,
                 "L": _rows(kf.L), "V": _rows(kf.V), "eig_estimator": _eig(kf.eig_estimator),
                 "eig_controller": _eig(kf.eig_controller),
-                "separation_spectral_radius": _num(kf.spectral_radius)})
+                "separation_spectral_radius": _num(kf.spectral_radius),
+                # after a seed the header corrects with the time-varying gain (design.estimator)
+                "transient": {"end_tick": int(kf.L_ticks[-1]), "knot_ticks": [int(k) for k in kf.L_ticks],
+                              "first_gain": _rows(kf.L_table[0]),
+                              "seed_covariance": "the stationary posterior plus the IMU's variance on the seeded "
+                                                 "pitch and gamma"}})
     return out
 
 
@@ -162,7 +167,8 @@ def summary(report: dict, files: dict, out: Path) -> str:
         extra = (f", separation spectral radius {est['separation_spectral_radius']:.6f}"
                  if "separation_spectral_radius" in est else "")
         what = {"gyro": "pitch rate from the gyro, pitch by a complementary filter",
-                "kalman": "steady-state Kalman filter of encoders, IMU pitch and gyro"}[est["kind"]]
+                "kalman": "Kalman filter of encoders, IMU pitch and gyro (time-varying after a seed, then "
+                          "steady-state)"}[est["kind"]]
         lines.append(f"  estimator: {est['kind']} ({what}; in the header's controller step, which takes the gyro "
                      f"rate){extra}")
     return "\n".join(lines)
