@@ -27,9 +27,9 @@ CASES = [(4.0, 45.0), (6.0, 45.0), (6.5, 45.0)]   # deg, deg: inside, at and jus
 
 
 def stagewise(pb, solver):
-    ad, (il, ig, ip) = pb.admissible, pb.index
+    ad = pb.admissible
     N, s, nx = pb.intervals * pb.substeps, pb.substeps, len(pb.x_eq)
-    lim, L = pb.cfg.motor_torque_limit, pb.body_length
+    lim = pb.cfg.motor_torque_limit
     opti = ca.Opti()
     X0 = opti.parameter(nx)
     Z, U = [], []
@@ -39,13 +39,7 @@ def stagewise(pb, solver):
             U.append(opti.variable(2))
 
     def node(x):
-        l, g, p = x[il], x[ig], x[ip]
-        opti.subject_to(opti.bounded(pb.reach[0] + ad.reach_margin, l, pb.reach[1] - ad.reach_margin))
-        opti.subject_to(l * ca.cos(g) >= ad.body_clearance)
-        opti.subject_to(l * ca.cos(g) + L * ca.sin(p) >= ad.body_clearance)
-        if ad.max_pitch_deg is not None:
-            w = np.radians(ad.max_pitch_deg)
-            opti.subject_to(opti.bounded(np.pi / 2 - w, p, np.pi / 2 + w))
+        pb.keep_admissible(opti, x)
 
     cost = 0
     for j in range(N):

@@ -143,7 +143,7 @@ class RecoveryProblem:
         self._leg = FiveBarLeg(L1, L2)
         # CasADi's shell compiler calls gcc; without it the same problem runs interpreted (~7x slower)
         self._ipopt, self.compiled = dict(ipopt or {}), compiled and shutil.which("gcc") is not None
-        self._build(ca, nx, L)
+        self._build(ca, nx)
 
     def step_function(self, h: float, name: str = "step", x=None, tq=None):
         """x(t + h) from x(t) under a held motor torque (tau1, tau2), by one RK4 step of the
@@ -159,8 +159,23 @@ class RecoveryProblem:
         k4 = self.f(x + h * k3, tq)
         return ca.Function(name, [x, tq], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
 
-    def _build(self, ca, nx, L):
-        ad, il, ig, ip = self.admissible, *self.index
+    def keep_admissible(self, opti, X):
+        """The admissible set's state constraints on ``X`` (a node, or nodes as columns): the
+        leg inside its reach by the margin, hip and body front end above the clearance, the
+        pitch in its range."""
+        import casadi as ca
+
+        ad, (il, ig, ip) = self.admissible, self.index
+        l, g, p = X[il, :], X[ig, :], X[ip, :]
+        opti.subject_to(opti.bounded(self.reach[0] + ad.reach_margin, l, self.reach[1] - ad.reach_margin))
+        opti.subject_to(l * ca.cos(g) >= ad.body_clearance)
+        opti.subject_to(l * ca.cos(g) + self.body_length * ca.sin(p) >= ad.body_clearance)
+        if ad.max_pitch_deg is not None:
+            w = np.radians(ad.max_pitch_deg)
+            opti.subject_to(opti.bounded(np.pi / 2 - w, p, np.pi / 2 + w))
+
+    def _build(self, ca, nx):
+        ad = self.admissible
         N, s = self.intervals * self.substeps, self.substeps
         opti = ca.Opti()
         X = opti.variable(nx, N + 1)
@@ -181,13 +196,7 @@ class RecoveryProblem:
             G = self.grf.map(N)(Xe, Ts)
             opti.subject_to(G[1, :] >= ad.normal_floor)
             opti.subject_to(opti.bounded(-ad.mu * G[1, :], G[0, :], ad.mu * G[1, :]))
-        lk, gk, pk = X[il, :], X[ig, :], X[ip, :]
-        opti.subject_to(opti.bounded(self.reach[0] + ad.reach_margin, lk, self.reach[1] - ad.reach_margin))
-        opti.subject_to(lk * ca.cos(gk) >= ad.body_clearance)
-        opti.subject_to(lk * ca.cos(gk) + L * ca.sin(pk) >= ad.body_clearance)
-        if ad.max_pitch_deg is not None:
-            w = np.radians(ad.max_pitch_deg)
-            opti.subject_to(opti.bounded(np.pi / 2 - w, pk, np.pi / 2 + w))
+        self.keep_admissible(opti, X)
         dx = X[:, -1] - self.certificate.x_ss
         opti.subject_to(ca.bilin(ca.DM(self.certificate.P), dx, dx) <= self.certificate.level)
         opti.minimize(ca.sumsqr(T) * self.method.control_interval / lim**2)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from modelgen.config import measured_inputs
 from modelgen.design.estimator import encoder_noise_std, noise_sensors
 from modelgen.symbolic.kinematics import FiveBarLeg
 
@@ -21,7 +22,7 @@ def gate_noise(model, config, safety) -> np.ndarray | None:
     if not (model.extras.get("leg") and safety.gate_sigmas > 0):
         return np.zeros(meas)
     sensors = noise_sensors(config)
-    names = ["theta1", "theta2"] + [q.name for q in model.coordinates][2:]
+    names = measured_inputs(model)
     sigma = np.array([encoder_noise_std(sensors) if k < 2 else
                       sensors.imu_noise_rms if name == model.extras["pitch"] else 0.0
                       for k, name in enumerate(names)])

@@ -34,6 +34,7 @@ from modelgen.design.mirror import mirrored, problem_mirror
 from modelgen.design.recovery import IPOPT_EFFORT, Method, Recovery, RecoveryProblem
 
 HORIZON_FACTORS = (1.0, 1.5, 2.0, 3.0, 4.0)
+HALVINGS = 2   # at most this many halvings of the control interval, then of the step
 
 
 @dataclass
@@ -248,7 +249,7 @@ class LimitResult:
 
 def converged_limit(model, cfg, directions_deg, base: Method = Method(), executor=None, problem_kw=None,
                     progress=None, resolution: float = 0.25, horizon_factors=HORIZON_FACTORS, refine=True,
-                    seeds=None, symmetric: bool = False, on_stage=None, halvings: int = 2, resume=(),
+                    seeds=None, symmetric: bool = False, on_stage=None, halvings: int = HALVINGS, resume=(),
                     **ray_kw) -> LimitResult:
     """The limit per direction at the shortest horizon of ``horizon_factors`` x base.horizon
     beyond which no direction moves by more than the resolution, then (``refine``) the control

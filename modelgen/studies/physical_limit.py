@@ -11,7 +11,7 @@ import numpy as np
 from modelgen.sim import SimSettings, program, simulate
 from modelgen.studies import plots
 from modelgen.studies.basin import N_DIRECTIONS, PAPER_LINE_DEG, RESOLUTION_DEG, radii
-from modelgen.studies.limit import converged_limit, problem_for
+from modelgen.studies.limit import HALVINGS, converged_limit, problem_for
 from modelgen.design.mirror import problem_mirror
 from modelgen.studies.pages import StudyResult, claim, claims_md, criteria_text, markdown_table, write_csv
 from modelgen.design.recovery import ADMISSIBLE_SETS, IPOPT_EFFORT, REPEATED, Method
@@ -25,7 +25,7 @@ def settings(opts) -> dict:
     quick = opts.grid < 11  # tests and --grid < 11: 4 directions, 4 deg, one horizon, no halving
     return {"resolution_deg": 4.0 if quick else 0.25, "r_start_deg": 4.0 if quick else 2.0,
             "horizon_factors": [1.0] if quick else [1.0, 1.5, 2.0, 3.0, 4.0], "refine": not quick,
-            "halvings": 2,
+            "halvings": HALVINGS,
             "mu": opts.settings.mu, "quick": quick, "mirror_symmetry": True}
 
 
