@@ -2,11 +2,8 @@
 templates/c_header.h.j2, with the dynamics' functions (functions) and the self-test (selftest)."""
 from __future__ import annotations
 
-import hashlib
-
 import jinja2
 import numpy as np
-import sympy as sp
 
 from modelgen.about import TEMPLATES, __version__
 from modelgen.codegen.c_printer import CPrinter, c_literal
@@ -16,7 +13,7 @@ from modelgen.codegen.selftest import self_test_source
 from modelgen.codegen.text import c_comment
 from modelgen.config import measured_inputs, step_outputs
 from modelgen.symbolic.kinematics import FiveBarLeg
-from modelgen.symbolic.model import Model, ddot, time_derivative
+from modelgen.symbolic.model import ddot, model_hash, time_derivative  # noqa: F401 (model_hash re-exported)
 
 # The header's compile-time ABI: signatures, status bits and estimator layout. 2: the fault
 # contract (status bits, estimator with gate and hold, int-returning lqr_control/forward_dynamics).
@@ -28,16 +25,6 @@ from modelgen.symbolic.model import Model, ddot, time_derivative
 # <prefix>_estimator_state. 6: STATUS_CONTACT_LIMITED (0x200) and STATUS_CONTACT_LOST (0x400) with
 # <prefix>_keep_contact, in a header built with [contact].
 ABI_VERSION = 7
-
-
-def model_hash(model: Model) -> str:
-    """A stable hash of the model declaration (sympy's printing is canonical)."""
-    parts = [model.name, repr([s.name for s in model.coordinates]), repr([u.name for u in model.inputs]),
-             repr([(p.name, p.unit) for p in model.parameters])]
-    parts += [sp.srepr(sp.sympify(e)) for e in (model.kinetic, model.potential, model.power, model.dissipation)]
-    parts += [sp.srepr(d) for d in model.definitions]
-    parts += [f"{s.name}={sp.srepr(v)}" for s, v in model.equilibrium]
-    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
 
 
 def c_header(design, lanes: int = 0) -> tuple[str, dict]:

@@ -10,6 +10,7 @@ expressions stay ordinary functions of (q, q', q'') and differentiate fast.
 """
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 from typing import Mapping
 
@@ -235,3 +236,13 @@ class Model:
             if s.name == name:
                 return s
         raise KeyError(name)
+
+
+def model_hash(model: Model) -> str:
+    """A stable hash of the model declaration (sympy's printing is canonical)."""
+    parts = [model.name, repr([s.name for s in model.coordinates]), repr([u.name for u in model.inputs]),
+             repr([(p.name, p.unit) for p in model.parameters])]
+    parts += [sp.srepr(sp.sympify(e)) for e in (model.kinetic, model.potential, model.power, model.dissipation)]
+    parts += [sp.srepr(d) for d in model.definitions]
+    parts += [f"{s.name}={sp.srepr(v)}" for s, v in model.equilibrium]
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
