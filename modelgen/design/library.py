@@ -188,3 +188,71 @@ def select(entries, x) -> int | None:
             if q <= best_q:
                 best, best_q = i, q
     return best
+
+
+# the plan settings of [library] and their defaults (config.types.Library)
+FUNNEL_OFFSETS = ((-1.5, -1.0, -0.5, 0.0, 0.5, 1.0), (-10.0, -5.0, 0.0, 5.0, 10.0))  # (deg along, deg across)
+FUNNEL_RUN = 3.0   # s: a funnel start's run (the plan's horizon, then the LQR)
+
+
+def table_tracking(table, e: int, mirrored: bool = False) -> Tracking:
+    """The law the header runs for entry e of ``table`` (design.library_table), tick by tick,
+    as a Tracking (its S only at the start: the funnel's)."""
+    rows = [table.nominal(e, k) for k in range(table.ticks)]
+    x = np.array([r[0] for r in rows] + [table.entries[e].x[-1]])
+    K, tau = np.array([r[1] for r in rows]), np.array([r[2] for r in rows])
+    S = np.array([table.entries[e].S0])
+    if mirrored:
+        s, c, P = table.mirror
+        x, K, tau = x * s + c, np.einsum("ij,kjl->kil", P, K) * s, tau @ P.T
+        S = S * np.outer(s, s)
+    return Tracking(x[0], table.dt, x, tau, K, S, table.knot_ticks)
+
+
+def make_library(model, cfg, design, settings: dict, progress=lambda text: None):
+    """The library of ``settings`` (config [library]): per direction (deg in (gamma0, phi0 - 90))
+    and radius, a recovery of the conservative problem planned with headroom (the plan's motor
+    limit, mu and normal-force floor), tracked by TVLQR at the tick, stored as the header stores
+    it (design.library_table), its funnel level from FUNNEL_OFFSETS' starts run on the problem's
+    plant with the config's [contact] polygon, judged strictly. With a proven mirror
+    (design.mirror) the mirrored directions are the stored entries used mirrored."""
+    import dataclasses
+
+    from modelgen.design.library_table import LibraryEntry, LibraryTable, f32, fingerprint
+    from modelgen.design.mirror import problem_mirror
+    from modelgen.design.recovery import CONSERVATIVE, Method, RecoveryProblem
+
+    s = settings
+    method = Method(horizon=s["horizon"])
+    plan = RecoveryProblem(model, dataclasses.replace(cfg, motor_torque_limit=s["plan_torque_limit"]), method,
+                           dataclasses.replace(CONSERVATIVE, mu=s["plan_mu"], normal_floor=s["plan_normal_floor"]))
+    judge = RecoveryProblem(model, cfg, method, CONSERVATIVE)
+    c = cfg.contact
+    polygon = ContactLimits(c.mu, c.margin, c.normal_floor, cfg.motor_torque_limit)
+    pm, _ = problem_mirror(plan)
+    dt, kt = cfg.dt, int(s["knot_ticks"])
+    tt = round(method.control_interval / dt)
+    ticks = round(method.horizon / dt)
+    if ticks % kt or ticks % tt:
+        raise ValueError(f"the horizon's {ticks} ticks are not a whole number of knots ({kt}) and intervals ({tt})")
+    cert = judge.certificate
+    mirror = None if pm is None else (pm.model.state_sign, np.array(pm.model.q_offset + (0.0,) * len(pm.model.q_sign)), pm.P)
+    entries = []
+    for d in s["directions"]:
+        prev = None
+        for r in s["radii"]:
+            rec = plan.solve(plan.initial_state(r, d), prev, kinds=("continuation", "straight", "lqr"))
+            if not rec.feasible:
+                progress(f"no plan from {r:g} deg along {d:g} deg ({rec.attempts})")
+                continue
+            prev = rec
+            tr = tracking(plan, rec, dt)
+            K = np.vstack([tr.K[::kt], tr.K[-1:]])
+            entry = LibraryEntry((float(r), float(d)), 0.0, 0, f32(tr.x[::kt]), f32(K), f32(rec.torques), f32(tr.S[0]))
+            one = LibraryTable("", dt, ticks, kt, tt, cert.x_ss, cert.P, cert.level, mirror, (entry,), s)
+            starts = [judge.initial_state(r + a, d + b) for a in FUNNEL_OFFSETS[0] for b in FUNNEL_OFFSETS[1]]
+            rho = funnel_level(judge, table_tracking(one, 0), starts, FUNNEL_RUN, polygon)
+            entries.append(dataclasses.replace(entry, rho=float(f32([rho])[0]), samples=len(starts)))
+            progress(f"entry {r:g} deg along {d:g} deg: funnel level {rho:.4g}")
+    return LibraryTable(fingerprint(design, s), dt, ticks, kt, tt, f32(cert.x_ss), f32(cert.P), float(f32([cert.level])[0]),
+                        None if mirror is None else tuple(f32(m) for m in mirror), tuple(entries), s)

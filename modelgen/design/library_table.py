@@ -1,0 +1,177 @@
+"""A trajectory library as the header stores it (issue 24): the file `modelgen library` writes
+(design.library.make_library, IPOPT and simulations: slow, made once) and a build reads and
+emits. The build does not plan again: the file is the design, handed down; it carries the
+fingerprint of the design it was made for, and a build of another design refuses it.
+
+Per entry (a recovery tracked by TVLQR at the loop's tick dt, ``ticks`` long):
+- ``x[j]``, ``K[j]``: the nominal state and the gain at tick j * knot_ticks (j = 0 .. ticks /
+  knot_ticks; the gain at the last knot is the last tick's), linear between knots;
+- ``tau[i]``: the planned motor torques of control interval i (tau_ticks ticks each), exact;
+- ``S0``, ``rho``: the funnel at the start, (x - x[0])' S0 (x - x[0]) <= rho (by simulation).
+The law at tick k < ticks: tau = tau[k / tau_ticks] - K(k) (x - x(k)). With a proven mirror
+(design.mirror) every entry is also used mirrored: x -> s x + c, torques -> P torques.
+Every number is float32 (the firmware's scalar), so a double header holds the same values.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from modelgen.errors import InputError
+from modelgen.symbolic.model import model_hash
+
+FORMAT = "modelgen-library/1"
+
+
+def f32(a) -> np.ndarray:
+    """Rounded to float32, held as float64 (what the header's literals hold)."""
+    return np.asarray(a, float).astype(np.float32).astype(float)
+
+
+@dataclass(frozen=True)
+class LibraryEntry:
+    source: tuple            # (r_deg, direction_deg) of the planned start
+    rho: float               # funnel level (0: no funnel found; the entry is never selected)
+    samples: int             # starts simulated to estimate rho
+    x: np.ndarray = field(repr=False)     # (knots, nx)
+    K: np.ndarray = field(repr=False)     # (knots, 2, nx)
+    tau: np.ndarray = field(repr=False)   # (intervals, 2)
+    S0: np.ndarray = field(repr=False)    # (nx, nx)
+
+
+@dataclass(frozen=True)
+class LibraryTable:
+    fingerprint: str
+    dt: float
+    ticks: int
+    knot_ticks: int
+    tau_ticks: int
+    x_ss: np.ndarray          # the LQR's certified set: V(x) = (x - x_ss)' P (x - x_ss) <= level
+    P: np.ndarray
+    level: float
+    mirror: tuple | None      # (state_sign, state_offset, motor map P) or None
+    entries: tuple
+    settings: dict            # the [library] plan settings it was made with
+
+    @property
+    def knots(self) -> int:
+        return self.ticks // self.knot_ticks + 1
+
+    @property
+    def floats(self) -> int:
+        """Numbers the header's tables hold (x, K, tau, S0, rho per entry)."""
+        e = self.entries[0]
+        return len(self.entries) * (e.x.size + e.K.size + e.tau.size + e.S0.size + 1)
+
+    def nominal(self, e: int, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x(k), K(k), tau(k)) of entry e at tick k < ticks, as the header interpolates them."""
+        en = self.entries[e]
+        j, r = divmod(k, self.knot_ticks)
+        w = r / self.knot_ticks
+        x = en.x[j] + w * (en.x[j + 1] - en.x[j])
+        K = en.K[j] + w * (en.K[j + 1] - en.K[j])
+        return x, K, en.tau[k // self.tau_ticks]
+
+    def mirror_state(self, x) -> np.ndarray:
+        s, c, _ = self.mirror
+        return s * np.asarray(x, float) + c
+
+    def torques(self, code: int, k: int, x) -> np.ndarray:
+        """The law of the selected entry (code = e + 1, or -(e + 1) mirrored) at tick k."""
+        e = abs(code) - 1
+        xm = self.mirror_state(x) if code < 0 else np.asarray(x, float)
+        xk, K, tau = self.nominal(e, k)
+        out = tau - K @ (xm - xk)
+        return self.mirror[2] @ out if code < 0 else out
+
+    def V(self, x) -> float:
+        d = np.asarray(x, float) - self.x_ss
+        return float(d @ self.P @ d)
+
+    def select(self, x) -> int:
+        """The entry whose funnel holds x most deeply: e + 1, -(e + 1) mirrored, 0 none (the
+        first of equal depths, stored before mirrored)."""
+        best, best_q = 0, 1.0
+        for mirrored in ((False, True) if self.mirror is not None else (False,)):
+            xm = self.mirror_state(x) if mirrored else np.asarray(x, float)
+            for e, en in enumerate(self.entries):
+                if en.rho > 0:
+                    d = xm - en.x[0]
+                    q = float(d @ en.S0 @ d) / en.rho
+                    if q <= best_q and (best == 0 or q < best_q):
+                        best, best_q = (-(e + 1) if mirrored else e + 1), q
+        return best
+
+    # the document ------------------------------------------------------------------------
+    def document(self) -> dict:
+        num = lambda a: [float(f"{v:.9g}") for v in np.ravel(np.asarray(a, np.float32))]
+        return {
+            "format": FORMAT, "fingerprint": self.fingerprint, "settings": self.settings,
+            "dt": self.dt, "ticks": self.ticks, "knot_ticks": self.knot_ticks, "tau_ticks": self.tau_ticks,
+            "lqr_set": {"x_ss": num(self.x_ss), "P": num(self.P), "level": num([self.level])[0]},
+            "mirror": None if self.mirror is None else {"state_sign": [int(v) for v in self.mirror[0]],
+                                                        "state_offset": num(self.mirror[1]), "P": num(self.mirror[2])},
+            "entries": [{"source": [float(v) for v in e.source], "rho": num([e.rho])[0], "samples": e.samples,
+                         "x": num(e.x), "K": num(e.K), "tau": num(e.tau), "S0": num(e.S0)} for e in self.entries],
+        }
+
+    def text(self) -> str:
+        return json.dumps(self.document(), indent=None, separators=(",", ":")) + "\n"
+
+
+def fingerprint(design, settings: dict) -> str:
+    """What a library was made for: the model, its parameter values, the tick, the motors, the
+    header's LQR (its gains as emitted, which the tracking hands over to) and the plan settings."""
+    cfg = design.config
+    parts = {"model": model_hash(design.model), "parameters": {k: repr(float(v)) for k, v in sorted(cfg.parameters.items())},
+             "rate_hz": repr(float(cfg.rate_hz)), "legs": cfg.legs, "motor": repr(float(cfg.motor_torque_limit)),
+             "gains": [repr(float(v)) for v in np.ravel(design.gains)], "x_eq": [repr(float(v)) for v in design.x_eq],
+             "settings": settings}
+    return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def read_table(path: Path, design, settings: dict) -> LibraryTable:
+    """The library file at ``path`` for ``design``, checked: its format, that it was made for
+    this design (fingerprint), shapes and finite numbers. Errors name the file and the fault."""
+    where = str(path)
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(f"{where}: [library] file not found (make it: modelgen library {design.config.source})") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{where}: not a library file: {exc}") from None
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise InputError(f"{where}: not a library file (format must be {FORMAT!r})")
+    want = fingerprint(design, settings)
+    if doc.get("fingerprint") != want:
+        raise InputError(f"{where}: made for another design (fingerprint {doc.get('fingerprint')!r}, this config's "
+                         f"{want!r}): make it again with modelgen library {design.config.source}")
+    nx = len(design.x_eq)
+    try:
+        dt, ticks, kt, tt = float(doc["dt"]), int(doc["ticks"]), int(doc["knot_ticks"]), int(doc["tau_ticks"])
+        if abs(dt - design.config.dt) > 1e-12 or ticks <= 0 or kt <= 0 or tt <= 0 or ticks % kt or ticks % tt:
+            raise ValueError("dt, ticks, knot_ticks or tau_ticks inconsistent")
+        knots, intervals = ticks // kt + 1, ticks // tt
+        arr = lambda v, shape: _finite(np.asarray(v, float).reshape(shape))
+        s = doc["lqr_set"]
+        x_ss, P, level = arr(s["x_ss"], (nx,)), arr(s["P"], (nx, nx)), float(s["level"])
+        m = doc["mirror"]
+        mirror = None if m is None else (arr(m["state_sign"], (nx,)), arr(m["state_offset"], (nx,)), arr(m["P"], (2, 2)))
+        entries = tuple(LibraryEntry(tuple(float(v) for v in e["source"]), float(e["rho"]), int(e["samples"]),
+                                     arr(e["x"], (knots, nx)), arr(e["K"], (knots, 2, nx)), arr(e["tau"], (intervals, 2)),
+                                     arr(e["S0"], (nx, nx))) for e in doc["entries"])
+        if not entries or not np.isfinite(level) or level <= 0 or any(not (e.rho >= 0) for e in entries):
+            raise ValueError("no entries, or a level or rho that is not a positive number")
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{where}: malformed library file: {exc}") from None
+    return LibraryTable(doc["fingerprint"], dt, ticks, kt, tt, x_ss, P, level, mirror, entries, doc["settings"])
+
+
+def _finite(a: np.ndarray) -> np.ndarray:
+    if not np.all(np.isfinite(a)):
+        raise ValueError("a number that is not finite")
+    return a
