@@ -8,7 +8,7 @@ import tempfile
 import traceback
 
 from modelgen.about import __version__
-from modelgen.cli.commands import cmd_build, cmd_derive, cmd_examples, cmd_schema, cmd_simulate, cmd_verify
+from modelgen.cli.commands import cmd_build, cmd_derive, cmd_examples, cmd_library, cmd_schema, cmd_simulate, cmd_verify
 from modelgen.cli.studies import cmd_reproduce, cmd_study, parse_seed, scale_options
 from modelgen.errors import InputError
 
@@ -44,6 +44,11 @@ def _parser() -> argparse.ArgumentParser:
                         "filter's matrices) for MATLAB (scipy.io, MAT 5)")
     b.add_argument("--report", action="store_true",
                    help="also write resources.json: Cortex-M4F flash/RAM, stack, instructions per call (emulated)")
+
+    lb = sub.add_parser("library", help="make the config's [library] file: recoveries planned, tracked and their funnels (slow)")
+    lb.add_argument("config", help="TOML config with a [library] table")
+    lb.add_argument("--model", dest="model_file", help="a Python model file defining MODEL")
+    lb.add_argument("--workers", type=int, default=1, help="processes, one direction each (default 1)")
 
     def sim_options(q):
         q.add_argument("config", nargs="?", help="TOML config (default: built-in Minitaur)")
@@ -87,7 +92,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 COMMANDS = {"schema": cmd_schema, "verify": cmd_verify, "derive": cmd_derive, "build": cmd_build, "simulate": cmd_simulate,
-            "study": cmd_study, "reproduce": cmd_reproduce, "examples": cmd_examples}
+            "study": cmd_study, "library": cmd_library, "reproduce": cmd_reproduce, "examples": cmd_examples}
 
 
 def _one_line(text: str) -> str:

@@ -48,6 +48,31 @@ def out_path(text: str, what: str):
     return p
 
 
+def cmd_library(args) -> int:
+    """Make the trajectory library of the config's [library] (slow: IPOPT and funnel simulations)
+    and write its file, whole or not at all."""
+    import time
+
+    from modelgen.design.controller import design_controller
+    from modelgen.design.library import make_library
+
+    model, cfg = load_for(args.config, args.model_file)
+    if cfg.library is None:
+        raise InputError(f"{cfg.source}: no [library] table: no library to make")
+    if not 1 <= args.workers <= 64:
+        raise InputError(f"--workers must be in [1, 64], got {args.workers}")
+    design = design_controller(model, dataclasses.replace(cfg, library=None))
+    t0 = time.perf_counter()
+    table = make_library(model, cfg, design, cfg.library.settings, workers=args.workers,
+                         progress=lambda text: print(f"modelgen library: {text}", file=sys.stderr, flush=True))
+    path = Path(cfg.library.path)
+    write_file_atomically(path, table.text())
+    funnels = sum(e.rho > 0 for e in table.entries)
+    print(f"wrote {path}: {len(table.entries)} entries ({funnels} with a funnel), {4 * table.floats} bytes of tables "
+          f"as float, in {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
 def cmd_verify(args) -> int:
 
     if args.config is not None:

@@ -143,7 +143,7 @@ def c_header(design, lanes: int = 0) -> tuple[str, dict]:
         self_test=self_test_source(design), **leg_doc,
         loop_text=design.loop_text, half_dt=lit(0.5 * config.dt), **_window_context(model, design, lit),
         **_estimator_context(design, lit),
-        **_schedule_context(config, schedule, lit), **_contact_context(design, lit))
+        **_schedule_context(config, schedule, lit), **_contact_context(design, lit), **_library_context(design, lit))
     return text, {function_name(f): {k: v for k, v in sorted(f.ops.items()) if v} for f in funcs + leg}
 
 
@@ -157,6 +157,34 @@ def _contact_context(design, lit) -> dict:
             "contact_mu_lit": lit(c.mu - c.margin), "contact_floor_lit": lit(c.floor), "one": lit(1.0),
             # inside the polygon to rounding: relative 1e-9 in double, 1e-5 in float
             "contact_tol": lit(1e-9 if double else 1e-5), "contact_det": lit(1e-12 if double else 1e-7)}
+
+
+def _library_context(design, lit) -> dict:
+    t = design.library
+    if t is None:
+        return {"library": False}
+    if design.contact is None:
+        raise ValueError("c_header: a trajectory library goes with [contact]")
+    vec = lambda a: ", ".join(lit(v) for v in np.ravel(a))
+    nest = lambda a: ",\n".join("    { " + ", ".join("{ " + vec(row) + " }" for row in m) + " }" for m in a)
+    nest3 = lambda a: ",\n".join("    { " + ", ".join("{ " + ", ".join("{ " + vec(r) + " }" for r in row) + " }"
+                                                    for row in m) + " }" for m in a)
+    E = t.entries
+    st = t.settings
+    out = dict(library=True, lib_E=len(E), lib_ticks=t.ticks, lib_knot=t.knot_ticks, lib_tau_ticks=t.tau_ticks,
+               lib_knots=t.knots, lib_intervals=t.ticks // t.tau_ticks, lib_file=design.config.library.file,
+               lib_sources=", ".join(f"({r:g}, {d:g})" for r, d in (e.source for e in E)),
+               lib_plan_text=(f"{st['plan_torque_limit']:g} N m per motor, mu {st['plan_mu']:g}, normal force "
+                              f">= {st['plan_normal_floor']:g} N, {st['horizon']:g} s"),
+               lib_samples=E[0].samples, lib_bytes=4 * t.floats,
+               lib_x_ss=vec(t.x_ss), lib_P=", ".join("{ " + vec(r) + " }" for r in t.P), lib_level=lit(t.level),
+               lib_rho=vec([e.rho for e in E]), lib_S0=nest([e.S0 for e in E]), lib_x=nest([e.x for e in E]),
+               lib_K=nest3([e.K for e in E]), lib_tau=nest([e.tau for e in E]), lib_mirror=t.mirror is not None)
+    if t.mirror is not None:
+        sign, off, P = t.mirror
+        out.update(lib_mirror_sign=vec(sign), lib_mirror_offset=vec(off), lib_mirror_P=", ".join("{ " + vec(r) + " }" for r in P),
+                   lib_mirror_text="x -> s x + c, torques -> P torques: the model's proven mirror, design.mirror")
+    return out
 
 
 def _estimator_context(design, lit) -> dict:

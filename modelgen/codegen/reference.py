@@ -16,7 +16,8 @@ from modelgen.design.contact import admissible_rows, ground_force_in_torques, pr
 
 STATUS = {"OK": 0x00, "SATURATED": 0x01, "SLEW_LIMITED": 0x02, "INPUT_NONFINITE": 0x04, "OUT_OF_REACH": 0x08,
           "GLITCH_REJECTED": 0x10, "ESTIMATOR_RESET": 0x20, "SAFE_OUTPUT": 0x40, "NUMERIC_FAULT": 0x80,
-          "IMPLAUSIBLE": 0x100, "CONTACT_LIMITED": 0x200, "CONTACT_LOST": 0x400}
+          "IMPLAUSIBLE": 0x100, "CONTACT_LIMITED": 0x200, "CONTACT_LOST": 0x400,
+          "LIBRARY_TRACKING": 0x800, "LIBRARY_NONE": 0x1000}
 S = type("S", (), STATUS)  # S.SATURATED etc.
 
 
@@ -48,6 +49,7 @@ class StepDesign:
     contact: object = None           # design.contact.ContactLimits: the step keeps the toe's contact
     ground_force: object = None      # with contact: (x, motor map) -> (G, g0), GRF = G tau + g0
     gate_noise: np.ndarray | None = None   # per measured input, added to max_step * ticks (design.window)
+    library: object = None           # design.library_table.LibraryTable: tracked outside the LQR's set
 
     @property
     def n(self) -> int:
@@ -66,7 +68,7 @@ class StepDesign:
         is_leg = bool(model.extras.get("leg"))
         dt = config.dt
         est = config.estimator
-        extra = dict(window=design.window, gate_noise=design.gate_noise)
+        extra = dict(window=design.window, gate_noise=design.gate_noise, library=design.library)
         if config.schedule is not None:
             extra.update(schedule=design.schedule, nominal=float(config.parameters[config.schedule.parameter]))
         if design.contact is not None:
@@ -129,6 +131,7 @@ class ControllerStep:
         self.gyro_prev = 0.0
         self.out_prev = np.zeros(n_out)
         self.started, self.held = False, 0
+        self.lib_code, self.lib_tick = 0, 0
 
     def set_setpoint(self, value) -> int:
         """The header's set_<parameter>: 0, or -1 (unchanged) outside the schedule; the setpoint
@@ -247,14 +250,28 @@ class ControllerStep:
                 return self._safe(status)
         x = self._state()
         self.last_x = x
-        value = None if d.schedule is None else self.ramp_setpoint()
-        u, st = lqr_control(d, x, value)
-        status |= st
-        if status & S.NUMERIC_FAULT:
-            return self._safe(status)
+        tracked = None
+        if d.library is not None:  # outside the LQR's set: the entry whose funnel holds x, to its end
+            t = d.library
+            if self.lib_code == 0 and t.V(x) > t.level:
+                self.lib_code, self.lib_tick = t.select(x), 0
+                if self.lib_code == 0:
+                    status |= S.LIBRARY_NONE
+            if self.lib_code != 0:
+                tracked = t.torques(self.lib_code, self.lib_tick, x)
+                status |= S.LIBRARY_TRACKING
+                self.lib_tick += 1
+                if self.lib_tick >= t.ticks:
+                    self.lib_code = 0
+        if tracked is None:
+            value = None if d.schedule is None else self.ramp_setpoint()
+            u, st = lqr_control(d, x, value)
+            status |= st
+            if status & S.NUMERIC_FAULT:
+                return self._safe(status)
         if d.leg is not None:
             M = motor_map(d, x[0])
-            out = M @ u
+            out = M @ u if tracked is None else tracked
             clipped = np.clip(out, -d.motor_limit, d.motor_limit)
             if np.any(clipped != out):
                 status |= S.SATURATED

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from modelgen.config.tables import (check_parameters, measured_inputs, read_contact, read_encoder,  # noqa: F401
+from modelgen.config.tables import (check_parameters, measured_inputs, read_contact, read_encoder, read_library,  # noqa: F401
                                     read_estimator, read_safety, read_schedule, read_simulation, step_outputs)
 from modelgen.config.types import (ESTIMATORS, FALL_MULTIPLE, FLOAT_SAFE, HOLD_FRACTION, PITCH_FILTER_TAU,  # noqa: F401
                                    SCHEMA, WINDOW_DEFAULT, Config, Encoder, Estimator, Safety, Schedule, Simulation)
@@ -110,6 +110,7 @@ def load_data(model: Model, data: dict, where: str, text: str) -> Config:
         raise InputError(f"{where}: [leg] given but model {model.name} has no 5-bar leg")
     safety = read_safety(data.get("safety", {}), model, u_min, u_max, limit, where)
     contact = read_contact(data["contact"], model, limit, where) if "contact" in data else None
+    library = read_library(data["library"], model, limit, contact, where) if "library" in data else None
     encoder = read_encoder(data["encoder"], model, legs, where) if "encoder" in data else None
     simulation = read_simulation(data.get("simulation", {}), model, lqr, Q, where)
     estimator = read_estimator(data.get("estimator", {}), model, where, encoder)
@@ -130,7 +131,7 @@ def load_data(model: Model, data: dict, where: str, text: str) -> Config:
                   None if cap is None else float(cap), apply_cap, gains, rate, fw["scalar"], prefix,
                   u_min, u_max, legs, None if limit is None else float(limit), tau_f, safety=safety, encoder=encoder,
                   derivative_cap_coordinates=cap_coords, simulation=simulation, estimator=estimator, schedule=schedule,
-                  allow_unstable=bool(allow_unstable), contact=contact)
+                  allow_unstable=bool(allow_unstable), contact=contact, library=library)
 
 
 def model_name_in(text: str, where: str) -> str | None:

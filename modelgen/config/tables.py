@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from modelgen.config.types import (ESTIMATORS, FALL_MULTIPLE, HOLD_FRACTION, PITCH_FILTER_TAU, WINDOW_DEFAULT, Contact,
+from modelgen.config.types import (ESTIMATORS, FALL_MULTIPLE, HOLD_FRACTION, PITCH_FILTER_TAU, WINDOW_DEFAULT, Contact, Library,
                                    Encoder, Estimator, Safety, Schedule, Simulation)
 from modelgen.config.values import number, quoted, state_value, vector
 from modelgen.errors import InputError
@@ -133,6 +133,48 @@ def read_contact(table: dict, model: Model, limit, where: str) -> Contact:
     if not 0 <= floor <= 1e4:
         raise InputError(f"{where}: 'contact.normal_floor' must be in [0, 1e4] N, got {floor:g}")
     return Contact(mu, margin, floor)
+
+
+def read_library(table: dict, model: Model, limit, contact, where: str) -> Library:
+    """[library]: the trajectory library's file and its plan settings. Needs [contact] (the
+    funnels are judged, and the step tracks, with the toe's contact kept) and the motors' limit."""
+    from pathlib import Path
+
+    if contact is None or limit is None:
+        raise InputError(f"{where}: [library] needs [contact] and 'leg.motor_torque_limit' (its plans and funnels keep the toe's contact)")
+    file = table.get("file")
+    if not isinstance(file, str) or not file.strip():
+        raise InputError(f"{where}: 'library.file' must name the library file (e.g. \"minitaur_recovery.library.json\")")
+    base = Path(where).parent if Path(where).is_file() else Path.cwd()
+    dirs = [number(v, where, "library.directions") for v in table.get("directions", [22.5 * i for i in range(8)])]
+    radii = [number(v, where, "library.radii") for v in table.get("radii", [3.0, 5.0])]
+    if not dirs or len(dirs) > 64 or any(not 0 <= d < 360 for d in dirs):
+        raise InputError(f"{where}: 'library.directions' must be 1 to 64 angles in [0, 360) deg")
+    if not radii or len(radii) > 8 or any(not 0 < r <= 45 for r in radii) or radii != sorted(set(radii)):
+        raise InputError(f"{where}: 'library.radii' must be 1 to 8 increasing radii in (0, 45] deg")
+    horizon = number(table.get("horizon", 1.5), where, "library.horizon")
+    if not 0.1 <= horizon <= 5.0:
+        raise InputError(f"{where}: 'library.horizon' must be in [0.1, 5] s, got {horizon:g}")
+    knot = table.get("knot_ticks", 20)
+    if isinstance(knot, bool) or not isinstance(knot, int) or not 1 <= knot <= 100:
+        raise InputError(f"{where}: 'library.knot_ticks' must be an integer in [1, 100], got {str(knot)[:20]}")
+    torque = number(table.get("plan_torque_limit", 0.85 * limit), where, "library.plan_torque_limit")
+    if not 0 < torque <= limit:
+        raise InputError(f"{where}: 'library.plan_torque_limit' must be in (0, leg.motor_torque_limit = {limit:g}] N m, got {torque:g}")
+    mu = number(table.get("plan_mu", 0.75 * contact.mu), where, "library.plan_mu")
+    if not 0 < mu <= contact.mu:
+        raise InputError(f"{where}: 'library.plan_mu' must be in (0, contact.mu = {contact.mu:g}], got {mu:g}")
+    floor = number(table.get("plan_normal_floor", 10.0), where, "library.plan_normal_floor")
+    if not contact.normal_floor <= floor <= 1e4:
+        raise InputError(f"{where}: 'library.plan_normal_floor' must be in [contact.normal_floor = {contact.normal_floor:g}, 1e4] N, got {floor:g}")
+    # the simulator calls a run fallen 1 cm inside the 5-bar's reach (fall_q l = 9 cm of its 10): the
+    # plans keep 1.5 cm, where the tracking law still has leg force to act with
+    reach = number(table.get("plan_reach_margin", 0.015), where, "library.plan_reach_margin")
+    if not 0 <= reach <= 0.05:
+        raise InputError(f"{where}: 'library.plan_reach_margin' must be in [0, 0.05] m, got {reach:g}")
+    settings = {"directions": dirs, "radii": radii, "horizon": horizon, "knot_ticks": knot,
+                "plan_torque_limit": torque, "plan_mu": mu, "plan_normal_floor": floor, "plan_reach_margin": reach}
+    return Library(file, str(base / file), settings)
 
 
 # the gate's default noise allowance: a difference of two readings beyond 5 standard deviations

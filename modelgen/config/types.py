@@ -25,6 +25,8 @@ SCHEMA = {
                   "gyro_bias": float, "imu_noise_rms": float, "encoder_useful_bits": int},
     "schedule": {"parameter": str, "values": list, "checks_between": int, "max_rate": float},
     "contact": {"mu": float, "margin": float, "normal_floor": float},
+    "library": {"file": str, "directions": list, "radii": list, "horizon": float, "knot_ticks": int,
+                "plan_torque_limit": float, "plan_mu": float, "plan_normal_floor": float, "plan_reach_margin": float},
 }
 
 
@@ -65,6 +67,15 @@ class Contact:
     mu: float
     margin: float
     normal_floor: float
+
+
+@dataclass(frozen=True)
+class Library:
+    """The [library] table: the trajectory library's file (design.library_table), resolved
+    against the config's folder, and the plan settings `modelgen library` makes it with."""
+    file: str                 # as written
+    path: str                 # resolved
+    settings: dict            # directions, radii (deg), horizon (s), knot_ticks, plan_torque_limit (N m), plan_mu, plan_normal_floor (N), plan_reach_margin (m)
 
 
 @dataclass(frozen=True)
@@ -151,6 +162,7 @@ class Config:
     schedule: Schedule | None = None
     allow_unstable: bool = False      # [lqr] allow_unstable: build a header whose sampled loop is unstable
     contact: Contact | None = None    # [contact]: the step keeps the toe's contact (None: it does not)
+    library: Library | None = None    # [library]: the step tracks a trajectory library outside the LQR's set
 
     @property
     def rate_int(self) -> int:

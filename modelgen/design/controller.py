@@ -4,7 +4,7 @@ simulator and the studies, none of which designs again.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -12,6 +12,7 @@ from modelgen.config import Safety, step_outputs
 from modelgen.design.contact import ContactLimits, contact_limits
 from modelgen.design.estimator import KalmanDesign, header_filter
 from modelgen.design.gains import header_gains, linear_design
+from modelgen.design.library_table import LibraryTable, read_table
 from modelgen.design.loop import EstimatorDynamics, LoopCheck, check_loop, estimator_dynamics
 from modelgen.design.lqr import Design
 from modelgen.design.schedule import GainSchedule, design_schedule
@@ -36,6 +37,7 @@ class ControllerDesign:
     loop: LoopCheck | None = None   # the sampled closed loop the header runs (None: not checked)
     contact: ContactLimits | None = None   # [contact]: the step keeps the toe's contact (design.contact)
     gate_noise: np.ndarray | None = None   # per measured input, the rate gate's noise allowance (design.window)
+    library: LibraryTable | None = None    # [library]: the trajectory library the step tracks (design.library_table)
 
     @property
     def loop_text(self) -> str:
@@ -71,9 +73,13 @@ def design_controller(model, config) -> ControllerDesign:
         raise UnstableLoopError(f"{config.source}: the sampled closed loop the header runs is unstable: spectral radius "
                                 f"{loop.spectral_radius:.6f} with the {config.estimator.kind} estimator and the "
                                 "header's gains (set [lqr] allow_unstable = true to build it anyway)")
-    return ControllerDesign(model, config, d, np.asarray(x_eq, float), np.asarray(u_eq, float), gains, safety, est,
-                            kf, schedule, window_bounds(model, config, np.asarray(x_eq, float), safety), loop,
-                            contact_limits(model, config, x_eq, u_eq), gate_noise(model, config, safety))
+    design = ControllerDesign(model, config, d, np.asarray(x_eq, float), np.asarray(u_eq, float), gains, safety, est,
+                              kf, schedule, window_bounds(model, config, np.asarray(x_eq, float), safety), loop,
+                              contact_limits(model, config, x_eq, u_eq), gate_noise(model, config, safety))
+    if config.library is None:
+        return design
+    # the library is made once (`modelgen library`, slow) and read here, checked against this design
+    return replace(design, library=read_table(config.library.path, design, config.library.settings))
 
 
 def plant_design(model, config, x_eq, u_eq) -> ControllerDesign:

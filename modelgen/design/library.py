@@ -209,23 +209,36 @@ def table_tracking(table, e: int, mirrored: bool = False) -> Tracking:
     return Tracking(x[0], table.dt, x, tau, K, S, table.knot_ticks)
 
 
-def make_library(model, cfg, design, settings: dict, progress=lambda text: None):
+def make_library(model, cfg, design, settings: dict, progress=lambda text: None, workers: int = 1):
     """The library of ``settings`` (config [library]): per direction (deg in (gamma0, phi0 - 90))
     and radius, a recovery of the conservative problem planned with headroom (the plan's motor
-    limit, mu and normal-force floor), tracked by TVLQR at the tick, stored as the header stores
+    limit, mu, normal-force floor and reach margin), tracked by TVLQR at the tick, stored as the header stores
     it (design.library_table), its funnel level from FUNNEL_OFFSETS' starts run on the problem's
     plant with the config's [contact] polygon, judged strictly. With a proven mirror
     (design.mirror) the mirrored directions are the stored entries used mirrored."""
     import dataclasses
 
     from modelgen.design.library_table import LibraryEntry, LibraryTable, f32, fingerprint
+
+    if workers > 1 and len(settings["directions"]) > 1:  # one direction per task, merged in the settings' order
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(min(workers, len(settings["directions"]))) as ex:
+            parts = list(ex.map(_library_part, *zip(*[(model, cfg, design, dict(settings, directions=[d]))
+                                                      for d in settings["directions"]])))
+        for p in parts:
+            for line in p[1]:
+                progress(line)
+        return dataclasses.replace(parts[0][0], entries=tuple(e for p in parts for e in p[0].entries), settings=settings,
+                                   fingerprint=fingerprint(design, settings))
     from modelgen.design.mirror import problem_mirror
     from modelgen.design.recovery import CONSERVATIVE, Method, RecoveryProblem
 
     s = settings
     method = Method(horizon=s["horizon"])
     plan = RecoveryProblem(model, dataclasses.replace(cfg, motor_torque_limit=s["plan_torque_limit"]), method,
-                           dataclasses.replace(CONSERVATIVE, mu=s["plan_mu"], normal_floor=s["plan_normal_floor"]))
+                           dataclasses.replace(CONSERVATIVE, mu=s["plan_mu"], normal_floor=s["plan_normal_floor"],
+                                               reach_margin=max(CONSERVATIVE.reach_margin, s["plan_reach_margin"])))
     judge = RecoveryProblem(model, cfg, method, CONSERVATIVE)
     c = cfg.contact
     polygon = ContactLimits(c.mu, c.margin, c.normal_floor, cfg.motor_torque_limit)
@@ -256,3 +269,8 @@ def make_library(model, cfg, design, settings: dict, progress=lambda text: None)
             progress(f"entry {r:g} deg along {d:g} deg: funnel level {rho:.4g}")
     return LibraryTable(fingerprint(design, s), dt, ticks, kt, tt, f32(cert.x_ss), f32(cert.P), float(f32([cert.level])[0]),
                         None if mirror is None else tuple(f32(m) for m in mirror), tuple(entries), s)
+
+
+def _library_part(model, cfg, design, settings):
+    lines = []
+    return make_library(model, cfg, design, settings, lines.append), lines
