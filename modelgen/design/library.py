@@ -235,6 +235,7 @@ def make_library(model, cfg, design, settings: dict, progress=lambda text: None,
     from modelgen.design.recovery import CONSERVATIVE, Method, RecoveryProblem
 
     s = settings
+    cfg = dataclasses.replace(cfg, library=None)   # the plans' problems design the LQR, not the library
     method = Method(horizon=s["horizon"])
     plan = RecoveryProblem(model, dataclasses.replace(cfg, motor_torque_limit=s["plan_torque_limit"]), method,
                            dataclasses.replace(CONSERVATIVE, mu=s["plan_mu"], normal_floor=s["plan_normal_floor"],
