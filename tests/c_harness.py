@@ -51,6 +51,10 @@ def wrapper_source(header: Path, prefix: str, functions: list[str]) -> str:
                            f"return {prefix}_lqr_control_at(value, x, u);"),
         "set_delta": (f"int w_set_delta(void *est, {r} value)",
                       f"return {prefix}_set_delta(({prefix}_estimator *)est, value);"),
+        "library_select": (f"int w_library_select(const {r} *x)", f"return (int){prefix}_library_select(x);"),
+        "library_torques": (f"void w_library_torques(int code, int k, const {r} *x, {r} *out)",
+                            f"{prefix}_library_torques((int32_t)code, (int32_t)k, x, out);"),
+        "library_lqr_cost": (f"{r} w_library_lqr_cost(const {r} *x)", f"return {prefix}_library_lqr_cost(x);"),
         "encoder_angle": (f"int w_encoder_angle(unsigned int count, int k, {r} *angle)",
                           f"return {prefix}_encoder_angle((uint32_t)count, &{prefix}_encoder_calibration_default[k], "
                           "angle);"),
@@ -171,6 +175,18 @@ class CLib:
 
     def set_delta(self, est, value) -> int:
         return int(self.lib.w_set_delta(est, self.ct(value)))
+
+    def library_select(self, x) -> int:
+        return int(self.lib.w_library_select(self._ptr(self.arr(x))))
+
+    def library_torques(self, code, k, x):
+        out = np.full(2, np.nan, self.dtype)
+        self.lib.w_library_torques(ctypes.c_int(code), ctypes.c_int(k), self._ptr(self.arr(x)), self._ptr(out))
+        return out.astype(float)
+
+    def library_lqr_cost(self, x) -> float:
+        self.lib.w_library_lqr_cost.restype = self.ct
+        return float(self.lib.w_library_lqr_cost(self._ptr(self.arr(x))))
 
     def encoder_angle(self, count, k):
         out = np.full(1, np.nan, self.dtype)

@@ -221,14 +221,15 @@ def make_library(model, cfg, design, settings: dict, progress=lambda text: None,
     from modelgen.design.library_table import LibraryEntry, LibraryTable, f32, fingerprint
 
     if workers > 1 and len(settings["directions"]) > 1:  # one direction per task, merged in the settings' order
-        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures import ProcessPoolExecutor, as_completed
 
         with ProcessPoolExecutor(min(workers, len(settings["directions"]))) as ex:
-            parts = list(ex.map(_library_part, *zip(*[(model, cfg, design, dict(settings, directions=[d]))
-                                                      for d in settings["directions"]])))
-        for p in parts:
-            for line in p[1]:
-                progress(line)
+            futures = [ex.submit(_library_part, model, cfg, design, dict(settings, directions=[d]))
+                       for d in settings["directions"]]
+            for f in as_completed(futures):   # progress as each direction ends; the merge in order
+                for line in f.result()[1]:
+                    progress(line)
+            parts = [f.result() for f in futures]
         return dataclasses.replace(parts[0][0], entries=tuple(e for p in parts for e in p[0].entries), settings=settings,
                                    fingerprint=fingerprint(design, settings))
     from modelgen.design.mirror import problem_mirror
@@ -253,13 +254,19 @@ def make_library(model, cfg, design, settings: dict, progress=lambda text: None,
     mirror = None if pm is None else (pm.model.state_sign, np.array(pm.model.q_offset + (0.0,) * len(pm.model.q_sign)), pm.P)
     entries = []
     for d in s["directions"]:
-        prev = None
+        prev, plans = None, {}
         for r in s["radii"]:
             rec = plan.solve(plan.initial_state(r, d), prev, kinds=("continuation", "straight", "lqr"))
-            if not rec.feasible:
-                progress(f"no plan from {r:g} deg along {d:g} deg ({rec.attempts})")
-                continue
-            prev = rec
+            if rec.feasible:
+                plans[r] = prev = rec
+        for r in s["radii"]:   # a radius that failed: from the direction's other plans (IPOPT is local)
+            if r not in plans:
+                rec = plan.solve(plan.initial_state(r, d), neighbours=list(plans.values()), kinds=("neighbour",))
+                if rec.feasible:
+                    plans[r] = rec
+                else:
+                    progress(f"no plan from {r:g} deg along {d:g} deg ({rec.attempts})")
+        for r, rec in sorted(plans.items()):
             tr = tracking(plan, rec, dt)
             K = np.vstack([tr.K[::kt], tr.K[-1:]])
             entry = LibraryEntry((float(r), float(d)), 0.0, 0, f32(tr.x[::kt]), f32(K), f32(rec.torques), f32(tr.S[0]))
