@@ -1,0 +1,213 @@
+"""The trajectory library in the header (issue 24): examples/minitaur_recovery.toml with its
+library file, as a build emits it. The header's tables and functions against the file's own
+numbers (design.library_table, numpy double), the step through the library against its
+Python reference, the simulator running the flashed step against the same design without the
+library, and the file refused for another design."""
+import json
+
+import numpy as np
+import pytest
+from c_harness import CLib, compile_library
+from test_c_header import functions_of
+from test_fault_contract import STEP_BOUND
+
+from modelgen import ROOT
+from modelgen.build import build_outputs
+from modelgen.codegen.reference import ControllerStep, S, StepDesign
+from modelgen.config import load, read_text
+from modelgen.design.controller import design_controller
+from modelgen.errors import InputError
+from modelgen.symbolic import models
+
+RECOVERY = ROOT / "examples" / "minitaur_recovery.toml"
+LIBRARY_FUNCTIONS = ["library_select", "library_torques", "library_lqr_cost"]
+# C library_torques against the double table, relative to the summed terms |tau| + |K| |d| of
+# the entry's law at the sample: measured over 16 entries x 2 frames x 40 ticks x 5 states,
+# float 3.9e-8, double 1.8e-17; allowed about 10x
+TORQUE_BOUND = {"float": 4e-7, "double": 2e-16}
+# library_lqr_cost against V, relative to |d|' |P| |d| (d = x - x_ss): measured over 640 states
+# float 1.2e-7, double 3.0e-16; allowed about 10x
+COST_BOUND = {"float": 1.5e-6, "double": 3e-15}
+
+
+def recovery_config(scalar="float", text=None):
+    return load(models.get("minitaur"), text or read_text(RECOVERY), str(RECOVERY)).with_scalar(scalar)
+
+
+@pytest.fixture(scope="module", params=["float", "double"])
+def built(request, tmp_path_factory):
+    scalar = request.param
+    model, cfg = models.get("minitaur"), recovery_config(scalar)
+    files, _ = build_outputs(model, cfg)
+    d = tmp_path_factory.mktemp(f"library_{scalar}")
+    (d / "minitaur.h").write_text(files["minitaur.h"])
+    lib = CLib(compile_library(d / "minitaur.h", "minitaur", functions_of(model, cfg) + LIBRARY_FUNCTIONS, d), scalar)
+    design = design_controller(model, cfg)
+    return scalar, lib, design
+
+
+def _samples(table, rng):
+    """(code, tick, x): each entry in both frames at knots, between knots and at the last tick,
+    x the entry's nominal there (in the code's frame) moved by a small random error."""
+    codes = [e + 1 for e in range(len(table.entries))]
+    codes += [-c for c in codes] if table.mirror is not None else []
+    ticks = [0, 1, table.knot_ticks - 1, table.knot_ticks, table.knot_ticks + 7, table.ticks - 1]
+    ticks += list(rng.integers(0, table.ticks, 34))
+    for code in codes:
+        for k in ticks:
+            for _ in range(5):
+                xk = table.nominal(abs(code) - 1, int(k))[0]
+                x = xk + rng.normal(0, 1, len(xk)) * np.r_[0.005, 0.02, 0.02, 0.05, 0.2, 0.2]
+                yield code, int(k), table.mirror_state(x) if code < 0 else x
+
+
+def test_the_header_tracks_the_table(built):
+    """library_torques at every sample equals the file's law tau(k) - K(k) (x - x(k)), linear
+    between the knots, mirrored where the code says, to the scalar's rounding."""
+    scalar, lib, design = built
+    t = design.library
+    rng, worst, n = np.random.default_rng(3), 0.0, 0
+    for code, k, x in _samples(t, rng):
+        xs = lib.arr(x).astype(float)   # the C sees x in its scalar
+        want = t.torques(code, k, xs)
+        xm = t.mirror_state(xs) if code < 0 else xs
+        xk, K, tau = t.nominal(abs(code) - 1, k)
+        scale = float(np.max(np.abs(tau) + np.abs(K) @ (np.abs(xm) + np.abs(xk))))
+        worst = max(worst, float(np.max(np.abs(lib.library_torques(code, k, x) - want))) / scale)
+        n += 1
+    print(f"{scalar}: library_torques worst {worst:.2e} of the summed terms over {n} samples")
+    assert n >= 16 * 2 * 40 * 5 and worst <= TORQUE_BOUND[scalar], worst
+
+
+def test_the_header_selects_as_the_table(built):
+    """library_select and library_lqr_cost against the file's select and V: the starts of the
+    plans and of their mirrors, and random errors around them (a sample whose depth q = cost /
+    rho is within 1e-4 of 1 or of another entry's is skipped: float may order those otherwise).
+    Most samples land in some funnel, some in none."""
+    scalar, lib, design = built
+    t = design.library
+    rng = np.random.default_rng(11)
+    hits = misses = 0
+    worst_v = 0.0
+    for e in t.entries:
+        for mirrored in (False, True):
+            for k in range(20):
+                x = e.x[0] + (0 if k == 0 else 1) * rng.normal(0, 1, 6) * np.r_[0.002, 0.03, 0.03, 0.1, 0.3, 0.3]
+                x = t.mirror_state(x) if mirrored else x
+                x = lib.arr(x).astype(float)
+                d = x - t.x_ss
+                worst_v = max(worst_v, abs(lib.library_lqr_cost(x) - t.V(x)) / float(np.abs(d) @ np.abs(t.P) @ np.abs(d)))
+                qs = sorted(_depths(t, x))
+                if any(abs(q - 1) < 1e-4 for q in qs) or (len(qs) > 1 and qs[1] - qs[0] < 1e-4 * qs[0]):
+                    continue
+                want = t.select(x)
+                assert lib.library_select(x) == want, (want, qs[:2])
+                hits, misses = hits + (want != 0), misses + (want == 0)
+    print(f"{scalar}: library_lqr_cost worst {worst_v:.2e} of |d|' |P| |d|; {hits} samples in a funnel, {misses} in none")
+    assert worst_v <= COST_BOUND[scalar], worst_v
+    assert hits >= 100 and misses >= 20, (hits, misses)
+
+
+def _depths(t, x):
+    for mirrored in (False, True):
+        xm = t.mirror_state(x) if mirrored else x
+        for e in t.entries:
+            if e.rho > 0:
+                d = xm - e.x[0]
+                yield float(d @ e.S0 @ d) / e.rho
+
+
+def test_the_step_tracks_an_entry_as_its_reference(built):
+    """The C step and its Python reference, ticked on the measurements of the reference's own
+    closed loop (the design layer's plant) from each plan's start and its mirror: the same status
+    bits, LIBRARY_TRACKING from the first tick to the entry's last (then the LQR), and the same
+    torques to the fault contract's STEP_BOUND of the law's summed terms."""
+    from modelgen.design.library import tick_step
+    from modelgen.design.recovery import CONSERVATIVE, Method, RecoveryProblem
+
+    scalar, lib, design = built
+    t, d = design.library, StepDesign.from_design(design)
+    problem = RecoveryProblem(design.model, design.config, Method(horizon=t.settings["horizon"]), CONSERVATIVE)
+    step = tick_step(problem, design.config.dt)
+    worst = 0.0
+    for e in (0, 5, 11):
+        for mirrored in (False, True):
+            x = problem.initial_state(*t.entries[e].source)
+            x = t.mirror_state(x) if mirrored else x
+            ref, est = ControllerStep(d), lib.new_estimator()
+            code = -(e + 1) if mirrored else e + 1
+            for k in range(t.ticks + 5):
+                th = np.ravel(d.leg.inverse_numeric(x[0], x[1], x[2]))
+                m = lib.arr([th[0], th[1], x[2]]).astype(float)
+                want, st_ref = ref.step(m)
+                got, st = lib.controller_step(est, m, 2)
+                assert st == st_ref, (e, mirrored, k, hex(st), hex(st_ref))
+                tracking = bool(st & S.LIBRARY_TRACKING)
+                assert tracking == (k < t.ticks), (e, mirrored, k, hex(st))
+                if k == 0:
+                    assert ref.lib_code == (-(e + 1) if mirrored else e + 1)
+                if tracking:
+                    worst = max(worst, float(np.max(np.abs(got - want))) / _law_scale(t, code, k, ref.last_x, d))
+                else:
+                    assert np.max(np.abs(got - want)) <= 1e-3 * d.motor_limit, (k, got, want)  # the LQR's (test_fault_contract)
+                x = np.array(step(x, want)).ravel()
+            assert ref.lib_code == 0 and bool(st & S.LIBRARY_TRACKING) is False
+    print(f"{scalar}: controller_step while tracking, worst {worst:.2e} of the law's summed terms")
+    assert worst <= STEP_BOUND[scalar], worst
+
+
+def _law_scale(t, code, k, x, d):
+    """The summed terms behind the tracking law's torques at tick k, the rates' differences
+    included (each of two rounded angles amplified by the rate, as test_fault_contract.step_scale)."""
+    xm = t.mirror_state(x) if code < 0 else x
+    xk, K, tau = t.nominal(abs(code) - 1, k)
+    return float(np.max(np.abs(tau) + np.abs(K) @ (np.abs(xm) + np.abs(xk)) + np.abs(K[:, d.n:]) @ (d.rate * np.abs(xm[:d.n]))))
+
+
+def test_the_library_is_refused_for_another_design():
+    """The file carries the fingerprint of the design it was made for: a build with another body
+    mass, or other plan settings, refuses it in one line naming the file and the command that
+    makes it again; a malformed file is refused too."""
+    text = read_text(RECOVERY)
+    for edit in (("m = 5.0 ", "m = 5.1 "), ("radii = [3.0, 5.0]", "radii = [3.0, 5.5]")):
+        assert edit[0] in text
+        cfg = recovery_config(text=text.replace(*edit))
+        with pytest.raises(InputError, match=r"minitaur_recovery\.library\.json: made for another design .* "
+                                             r"modelgen library .*minitaur_recovery\.toml"):
+            design_controller(models.get("minitaur"), cfg)
+
+
+def test_a_malformed_library_is_refused(tmp_path):
+    doc = json.loads((ROOT / "examples" / "minitaur_recovery.library.json").read_text())
+    cfg_path = tmp_path / "minitaur_recovery.toml"
+    cfg_path.write_text(read_text(RECOVERY))
+    model = models.get("minitaur")
+    for what, change in (("a number that is not finite", lambda d: d["entries"][3]["K"].__setitem__(7, float("nan"))),
+                         ("cannot reshape", lambda d: d["entries"][0]["x"].pop()),
+                         ("format must be", lambda d: d.__setitem__("format", "other/1"))):
+        bad = json.loads(json.dumps(doc))
+        change(bad)
+        (tmp_path / "minitaur_recovery.library.json").write_text(json.dumps(bad))
+        cfg = load(model, cfg_path.read_text(), str(cfg_path))
+        with pytest.raises(InputError, match=what):
+            design_controller(model, cfg)
+
+
+@pytest.mark.parametrize("direction", [0.0, 45.0, 90.0, 225.0])
+def test_the_flashed_step_recovers_where_the_lqr_falls(direction):
+    """The simulator running the header's controller_step (ideal sensors, strict contact: a slip
+    at mu = 0.8 or a liftoff fails the run), from 4 deg along the direction: the same design
+    without the library ([contact] only) fails, with it the run converges."""
+    from modelgen.sim import SimSettings, program, simulate
+    from modelgen.symbolic.linearization import equilibrium_values
+
+    model = models.get("minitaur")
+    contact = load(model, read_text(ROOT / "examples" / "minitaur_contact.toml"), "minitaur_contact.toml")
+    outcome = {}
+    for name, cfg in (("contact", contact), ("library", recovery_config())):
+        prog = program(model, cfg, settings=SimSettings(t_final=3.0, strict_contact=True))
+        x0 = np.array(equilibrium_values(model, cfg.parameters)[0], float)
+        x0[1] += np.radians(4.0 * np.cos(np.radians(direction)))
+        x0[2] += np.radians(4.0 * np.sin(np.radians(direction)))
+        outcome[name] = simulate(prog, x0, 0).outcome
+    assert outcome["library"] == "converged" and outcome["contact"] != "converged", outcome

@@ -1,0 +1,41 @@
+"""Measurement for issue 24 (not a test): the worst-direction radius through the flashed step
+(studies.basin.radii: 16 directions, 0.1 deg, the first failure along each ray bounds it) of
+the [contact] design and of the same design with its trajectory library
+(examples/minitaur_recovery.toml), with ideal sensors, the toe pinned and with strict contact,
+and under the paper's conditions (studies.search.score: 9-bit encoders, IMU error, 5 % mass,
+1.2 mm l error).
+
+Run: .venv/bin/python tools/library_radii.py [CONFIG ...]   (default: the two examples; 2 workers)
+"""
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+from modelgen import ROOT
+from modelgen.config import load, read_text
+from modelgen.sim import SimSettings
+from modelgen.studies.basin import StudyOptions, radii
+from modelgen.studies.search import Conditions, score
+from modelgen.symbolic import models
+
+T_FINAL = float(os.environ.get("T_FINAL", "3.0"))   # s per run (the library's entries last 1.5 s)
+
+
+def main():
+    paths = sys.argv[1:] or [ROOT / "examples" / "minitaur_contact.toml", ROOT / "examples" / "minitaur_recovery.toml"]
+    model = models.get("minitaur")
+    with ProcessPoolExecutor(2) as ex:
+        for p in paths:
+            cfg = load(model, read_text(p), str(p))
+            for case in ("ideal_pinned", "ideal_strict", "paper_pinned", "paper_strict"):
+                t0 = time.time()
+                opts = StudyOptions(executor=ex, settings=SimSettings(t_final=T_FINAL, strict_contact=case.endswith("strict")))
+                r = radii(model, cfg, opts) if case.startswith("ideal") else score(model, cfg, opts, Conditions())
+                by = ", ".join(f"{a:g}: {v:.1f}" for a, v in zip(r.directions_deg, r.radius_deg))
+                print(f"{p.name if hasattr(p, 'name') else p} {case}: worst {r.radius_min:.2f} deg; {by} ({time.time() - t0:.0f} s)",
+                      flush=True)
+
+
+if __name__ == "__main__":
+    main()
