@@ -35,6 +35,7 @@ ESTIMATOR_CASES = {
     "minitaur_robust": (None, ROOT / "examples" / "minitaur_robust.toml"),
     "minitaur_schedule": (None, ROOT / "examples" / "minitaur.toml", SCHEDULE_TABLE),  # gains over delta
     "minitaur_contact": (None, ROOT / "examples" / "minitaur_contact.toml"),   # the toe's contact kept
+    "minitaur_recovery": (None, ROOT / "examples" / "minitaur_recovery.toml"),  # and a trajectory library
 }
 STEP_CASES = {**CASES, **ESTIMATOR_CASES}
 N_SAMPLES = 1000

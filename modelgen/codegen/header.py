@@ -23,8 +23,10 @@ from modelgen.symbolic.model import ddot, model_hash, time_derivative  # noqa: F
 # 5: STATUS_IMPLAUSIBLE (0x100, the plausibility window), the gyro estimator's new memory
 # (gyro_prev; rates of (l, gamma_est, phi_est)), a schedule's ramped setpoint (target), and
 # <prefix>_estimator_state. 6: STATUS_CONTACT_LIMITED (0x200) and STATUS_CONTACT_LOST (0x400) with
-# <prefix>_keep_contact, in a header built with [contact].
-ABI_VERSION = 7
+# <prefix>_keep_contact, in a header built with [contact]. 7: the Kalman filter's transient gains
+# (the estimator's kf_ticks). 8: a [library] header's STATUS_LIBRARY_TRACKING (0x800) and
+# STATUS_LIBRARY_NONE (0x1000), the estimator's lib_code and lib_tick.
+ABI_VERSION = 8
 
 
 def c_header(design, lanes: int = 0) -> tuple[str, dict]:
@@ -177,7 +179,7 @@ def _library_context(design, lit) -> dict:
                lib_plan_text=(f"{st['plan_torque_limit']:g} N m per motor, mu {st['plan_mu']:g}, normal force "
                               f">= {st['plan_normal_floor']:g} N, {st['horizon']:g} s"),
                lib_samples=E[0].samples, lib_bytes=4 * t.floats,
-               lib_x_ss=vec(t.x_ss), lib_P=", ".join("{ " + vec(r) + " }" for r in t.P), lib_level=lit(t.level),
+               lib_x_ss=vec(t.x_ss), lib_P=", ".join("{ " + vec(r) + " }" for r in t.P), lib_lqr_rho=lit(t.lqr_rho), lib_level_text=f"{t.level:.6g}",
                lib_rho=vec([e.rho for e in E]), lib_S0=nest([e.S0 for e in E]), lib_x=nest([e.x for e in E]),
                lib_K=nest3([e.K for e in E]), lib_tau=nest([e.tau for e in E]), lib_mirror=t.mirror is not None)
     if t.mirror is not None:

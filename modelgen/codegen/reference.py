@@ -251,9 +251,9 @@ class ControllerStep:
         x = self._state()
         self.last_x = x
         tracked = None
-        if d.library is not None:  # outside the LQR's set: the entry whose funnel holds x, to its end
+        if d.library is not None:  # outside the LQR's funnel: the entry whose funnel holds x, to its end
             t = d.library
-            if self.lib_code == 0 and t.V(x) > t.level:
+            if self.lib_code == 0 and t.V(x) > t.lqr_rho:
                 self.lib_code, self.lib_tick = t.select(x), 0
                 if self.lib_code == 0:
                     status |= S.LIBRARY_NONE

@@ -193,6 +193,23 @@ def select(entries, x) -> int | None:
 # the plan settings of [library] and their defaults (config.types.Library)
 FUNNEL_OFFSETS = ((-1.5, -1.0, -0.5, 0.0, 0.5, 1.0), (-10.0, -5.0, 0.0, 5.0, 10.0))  # (deg along, deg across)
 FUNNEL_RUN = 3.0   # s: a funnel start's run (the plan's horizon, then the LQR)
+# the LQR's own funnel: starts every LQR_FUNNEL_STEP deg up to LQR_FUNNEL_MAX in 16 directions
+LQR_FUNNEL_STEP, LQR_FUNNEL_MAX = 0.25, 4.0
+
+
+def lqr_funnel(problem, contact: ContactLimits, progress=lambda text: None) -> float:
+    """The LQR's funnel level in the metric of its certified set, V <= rho (by simulation: the
+    largest V below which every sampled start is caught strictly; the starts sorted by V, the
+    first failure ends it). The root of the tree: a library acts outside it."""
+    starts = [problem.initial_state(r, d) for r in np.arange(LQR_FUNNEL_STEP, LQR_FUNNEL_MAX + 1e-9, LQR_FUNNEL_STEP)
+              for d in np.arange(0.0, 360.0, 22.5)]
+    rho = problem.certificate.level
+    for v, i in sorted((problem.V(x), i) for i, x in enumerate(starts)):
+        if not track(problem, None, starts[i], FUNNEL_RUN, contact).strict:
+            break
+        rho = max(rho, v)
+    progress(f"the LQR's funnel: V <= {rho:.4g} (its certified set: {problem.certificate.level:.4g})")
+    return rho
 
 
 def table_tracking(table, e: int, mirrored: bool = False) -> Tracking:
@@ -209,7 +226,8 @@ def table_tracking(table, e: int, mirrored: bool = False) -> Tracking:
     return Tracking(x[0], table.dt, x, tau, K, S, table.knot_ticks)
 
 
-def make_library(model, cfg, design, settings: dict, progress=lambda text: None, workers: int = 1):
+def make_library(model, cfg, design, settings: dict, progress=lambda text: None, workers: int = 1,
+                 with_lqr_funnel: bool = True):
     """The library of ``settings`` (config [library]): per direction (deg in (gamma0, phi0 - 90))
     and radius, a recovery of the conservative problem planned with headroom (the plan's motor
     limit, mu, normal-force floor and reach margin), tracked by TVLQR at the tick, stored as the header stores
@@ -226,12 +244,15 @@ def make_library(model, cfg, design, settings: dict, progress=lambda text: None,
         with ProcessPoolExecutor(min(workers, len(settings["directions"]))) as ex:
             futures = [ex.submit(_library_part, model, cfg, design, dict(settings, directions=[d]))
                        for d in settings["directions"]]
+            root = ex.submit(_library_root, model, cfg, settings)
             for f in as_completed(futures):   # progress as each direction ends; the merge in order
                 for line in f.result()[1]:
                     progress(line)
             parts = [f.result() for f in futures]
+            lqr_rho, line = root.result()
+            progress(line)
         return dataclasses.replace(parts[0][0], entries=tuple(e for p in parts for e in p[0].entries), settings=settings,
-                                   fingerprint=fingerprint(design, settings))
+                                   fingerprint=fingerprint(design, settings), lqr_rho=lqr_rho)
     from modelgen.design.mirror import problem_mirror
     from modelgen.design.recovery import CONSERVATIVE, Method, RecoveryProblem
 
@@ -270,15 +291,31 @@ def make_library(model, cfg, design, settings: dict, progress=lambda text: None,
             tr = tracking(plan, rec, dt)
             K = np.vstack([tr.K[::kt], tr.K[-1:]])
             entry = LibraryEntry((float(r), float(d)), 0.0, 0, f32(tr.x[::kt]), f32(K), f32(rec.torques), f32(tr.S[0]))
-            one = LibraryTable("", dt, ticks, kt, tt, cert.x_ss, cert.P, cert.level, mirror, (entry,), s)
+            one = LibraryTable("", dt, ticks, kt, tt, cert.x_ss, cert.P, cert.level, cert.level, mirror, (entry,), s)
             starts = [judge.initial_state(r + a, d + b) for a in FUNNEL_OFFSETS[0] for b in FUNNEL_OFFSETS[1]]
             rho = funnel_level(judge, table_tracking(one, 0), starts, FUNNEL_RUN, polygon)
             entries.append(dataclasses.replace(entry, rho=float(f32([rho])[0]), samples=len(starts)))
             progress(f"entry {r:g} deg along {d:g} deg: funnel level {rho:.4g}")
+    lqr_rho = lqr_funnel(judge, polygon, progress) if with_lqr_funnel else cert.level
     return LibraryTable(fingerprint(design, s), dt, ticks, kt, tt, f32(cert.x_ss), f32(cert.P), float(f32([cert.level])[0]),
-                        None if mirror is None else tuple(f32(m) for m in mirror), tuple(entries), s)
+                        float(f32([lqr_rho])[0]), None if mirror is None else tuple(f32(m) for m in mirror),
+                        tuple(entries), s)
 
 
 def _library_part(model, cfg, design, settings):
     lines = []
-    return make_library(model, cfg, design, settings, lines.append), lines
+    return make_library(model, cfg, design, settings, lines.append, with_lqr_funnel=False), lines
+
+
+def _library_root(model, cfg, settings):
+    import dataclasses
+
+    from modelgen.design.library_table import f32
+    from modelgen.design.recovery import CONSERVATIVE, Method, RecoveryProblem
+
+    cfg = dataclasses.replace(cfg, library=None)
+    c = cfg.contact
+    lines = []
+    rho = lqr_funnel(RecoveryProblem(model, cfg, Method(horizon=settings["horizon"]), CONSERVATIVE),
+                     ContactLimits(c.mu, c.margin, c.normal_floor, cfg.motor_torque_limit), lines.append)
+    return float(f32([rho])[0]), lines[0]

@@ -8,7 +8,9 @@ Per entry (a recovery tracked by TVLQR at the loop's tick dt, ``ticks`` long):
   knot_ticks; the gain at the last knot is the last tick's), linear between knots;
 - ``tau[i]``: the planned motor torques of control interval i (tau_ticks ticks each), exact;
 - ``S0``, ``rho``: the funnel at the start, (x - x[0])' S0 (x - x[0]) <= rho (by simulation).
-The law at tick k < ticks: tau = tau[k / tau_ticks] - K(k) (x - x(k)). With a proven mirror
+The law at tick k < ticks: tau = tau[k / tau_ticks] - K(k) (x - x(k)). The LQR's own funnel
+(the root of an LQR-tree) is V(x) <= lqr_rho in the metric of its certified set: the step
+selects an entry only outside it. With a proven mirror
 (design.mirror) every entry is also used mirrored: x -> s x + c, torques -> P torques.
 Every number is float32 (the firmware's scalar), so a double header holds the same values.
 """
@@ -53,6 +55,7 @@ class LibraryTable:
     x_ss: np.ndarray          # the LQR's certified set: V(x) = (x - x_ss)' P (x - x_ss) <= level
     P: np.ndarray
     level: float
+    lqr_rho: float            # the LQR's funnel, V <= lqr_rho (by simulation): the library acts outside it
     mirror: tuple | None      # (state_sign, state_offset, motor map P) or None
     entries: tuple
     settings: dict            # the [library] plan settings it was made with
@@ -112,7 +115,8 @@ class LibraryTable:
         return {
             "format": FORMAT, "fingerprint": self.fingerprint, "settings": self.settings,
             "dt": self.dt, "ticks": self.ticks, "knot_ticks": self.knot_ticks, "tau_ticks": self.tau_ticks,
-            "lqr_set": {"x_ss": num(self.x_ss), "P": num(self.P), "level": num([self.level])[0]},
+            "lqr_set": {"x_ss": num(self.x_ss), "P": num(self.P), "level": num([self.level])[0],
+                        "rho": num([self.lqr_rho])[0]},
             "mirror": None if self.mirror is None else {"state_sign": [int(v) for v in self.mirror[0]],
                                                         "state_offset": num(self.mirror[1]), "P": num(self.mirror[2])},
             "entries": [{"source": [float(v) for v in e.source], "rho": num([e.rho])[0], "samples": e.samples,
@@ -158,17 +162,19 @@ def read_table(path: Path, design, settings: dict) -> LibraryTable:
         knots, intervals = ticks // kt + 1, ticks // tt
         arr = lambda v, shape: _finite(np.asarray(v, float).reshape(shape))
         s = doc["lqr_set"]
-        x_ss, P, level = arr(s["x_ss"], (nx,)), arr(s["P"], (nx, nx)), float(s["level"])
+        x_ss, P, level, lqr_rho = arr(s["x_ss"], (nx,)), arr(s["P"], (nx, nx)), float(s["level"]), float(s["rho"])
         m = doc["mirror"]
         mirror = None if m is None else (arr(m["state_sign"], (nx,)), arr(m["state_offset"], (nx,)), arr(m["P"], (2, 2)))
         entries = tuple(LibraryEntry(tuple(float(v) for v in e["source"]), float(e["rho"]), int(e["samples"]),
                                      arr(e["x"], (knots, nx)), arr(e["K"], (knots, 2, nx)), arr(e["tau"], (intervals, 2)),
                                      arr(e["S0"], (nx, nx))) for e in doc["entries"])
-        if not entries or not np.isfinite(level) or level <= 0 or any(not (e.rho >= 0) for e in entries):
-            raise ValueError("no entries, or a level or rho that is not a positive number")
+        if (not entries or not (np.isfinite(level) and level > 0) or not (np.isfinite(lqr_rho) and lqr_rho >= level)
+                or any(not (e.rho >= 0) for e in entries)):
+            raise ValueError("no entries, a level that is not a positive number, an LQR funnel not around its "
+                             "certified set (rho < level), or a negative rho")
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{where}: malformed library file: {exc}") from None
-    return LibraryTable(doc["fingerprint"], dt, ticks, kt, tt, x_ss, P, level, mirror, entries, doc["settings"])
+    return LibraryTable(doc["fingerprint"], dt, ticks, kt, tt, x_ss, P, level, lqr_rho, mirror, entries, doc["settings"])
 
 
 def _finite(a: np.ndarray) -> np.ndarray:
