@@ -164,6 +164,34 @@ def self_test_source(design) -> str:
                                 f"for (i = 0; i < {nk}; ++i) got[i] = K[i / {nx}][i % {nx}];",
                                 e.close("got", "want", len(want), scale)])
 
+    t = design.library
+    if t is not None:  # every entry's law at a knot and between knots (one in its mirror), and a selection
+        rows = []
+        for j, en in enumerate(t.entries):
+            for k, mirrored in ((t.knot_ticks * (1 + j % (t.knots - 2)), False), (7 + t.knot_ticks * (j % (t.knots - 2)), True)):
+                code = -(j + 1) if mirrored and t.mirror is not None else j + 1
+                xk = t.nominal(j, k)[0]
+                x = rnd(xk + rng.normal(0, 1, nx) * np.r_[0.002, 0.01, 0.01, 0.02, 0.1, 0.1])
+                x = rnd(t.mirror_state(x)) if code < 0 else x
+                xm = t.mirror_state(x) if code < 0 else x
+                _, K, tau = t.nominal(j, k)
+                scale = float(np.max(np.abs(tau) + np.abs(K) @ (np.abs(xm) + np.abs(xk))))
+                rows.append((code, k, x, t.torques(code, k, x), scale))
+        e.start()
+        e.block(f"library_torques: each of the {len(t.entries)} entries at a knot and between knots",
+                [f"static const int32_t code[{len(rows)}] = {{ {', '.join(str(r[0]) for r in rows)} }};",
+                 f"static const int32_t tick[{len(rows)}] = {{ {', '.join(str(r[1]) for r in rows)} }};",
+                 e.arr("x", [r[2] for r in rows]), e.arr("want", [r[3] for r in rows]),
+                 e.arr("scale", [r[4] for r in rows]), f"{real} got[2];", "int k;",
+                 f"for (k = 0; k < {len(rows)}; ++k) {{",
+                 f"    {P}_library_torques(code[k], tick[k], &x[{nx} * k], got);",
+                 f"    if (!{P}_self_test_close(got, &want[2 * k], 2, scale[k])) return {e.check};", "}"])
+        j = len(t.entries) // 2
+        x0 = rnd(t.entries[j].x[0])
+        want = t.select(x0)
+        e.start()
+        e.block("library_select at an entry's start", [e.arr("x", x0), f"if ({P}_library_select(x) != {want}) return {e.check};"])
+
     # Controller step: seed, a small move, non-finite samples held then the safe output, re-seed;
     # then a saturated tick on a fresh estimator.
     nm = n + d.gyro  # measured inputs, the gyro's rate last
@@ -213,6 +241,9 @@ def self_test_source(design) -> str:
     sat = x_eq.copy()
     sat[1 if n > 1 else 0] += 0.2
     sequence("controller_step: saturated", [sat])
+    if t is not None:
+        start = t.entries[len(t.entries) // 2].x[0]
+        sequence("controller_step: from a library entry's start, tracked", [start] * 3)
 
     bound = _lit(SELF_TEST_BOUND[scalar], scalar)
     fabs = "fabsf" if scalar == "float" else "fabs"

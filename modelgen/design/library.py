@@ -242,9 +242,9 @@ def make_library(model, cfg, design, settings: dict, progress=lambda text: None,
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         with ProcessPoolExecutor(min(workers, len(settings["directions"]))) as ex:
+            root = ex.submit(_library_root, model, cfg, settings)   # first: it runs longest
             futures = [ex.submit(_library_part, model, cfg, design, dict(settings, directions=[d]))
                        for d in settings["directions"]]
-            root = ex.submit(_library_root, model, cfg, settings)
             for f in as_completed(futures):   # progress as each direction ends; the merge in order
                 for line in f.result()[1]:
                     progress(line)
