@@ -76,7 +76,8 @@ def run_build(config_path, model_file, out, check: bool, resources: bool = False
             print(f"  firmware tick (examples/firmware, {tick['ticks']} emulated SysTicks): instructions "
                   f"{i['min']}/{i['median']}/{i['max']} (min/median/max), modelled cycles {c['min']}/{c['median']}/"
                   f"{c['max']} of {tick['cycle_budget_per_tick']} per tick at {tick['boot']['core_hz'] // 10**6} MHz "
-                  f"({100 * tick['utilisation_max']:.1f} %)")
+                  f"({100 * tick['utilisation_max']:.1f} %); image {tick['image_bytes']['text'] + tick['image_bytes']['data']} B "
+                  f"flash, {tick['image_bytes']['data'] + tick['image_bytes']['bss']} B static RAM")
         else:
             print("  firmware tick: not measured (examples/firmware is written for the minitaur prefix and its encoders)")
     return 0

@@ -211,3 +211,54 @@ def test_the_flashed_step_recovers_where_the_lqr_falls(direction):
         x0[2] += np.radians(4.0 * np.sin(np.radians(direction)))
         outcome[name] = simulate(prog, x0, 0).outcome
     assert outcome["library"] == "converged" and outcome["contact"] != "converged", outcome
+
+
+def test_the_library_fits_the_target(tmp_path):
+    """Section 2 on the emulated STM32F303VC (examples/firmware, the build's float header): the
+    self-test passes at boot; the library's tables (the ELF's minitaur_library_* symbols) take at
+    most 128 kB and the whole image at most 256 kB of flash, its RAM at most 40 kB; and over a
+    sweep of errors that makes the step select, track, find no funnel and limit the contact
+    (16 directions x 2, 4, 6 deg, each reached by a jump), no tick uses more than half of its
+    72,000 cycles (the estimator and the board's glue included)."""
+    import subprocess
+
+    from modelgen.codegen.emulator import Firmware
+    from modelgen.codegen.firmware import build_example_firmware, toolchain_missing
+    from modelgen.symbolic.kinematics import FiveBarLeg
+
+    missing = toolchain_missing()
+    if missing:
+        pytest.fail(missing + " (tools/apt-packages.txt lists them)")
+    model, cfg = models.get("minitaur"), recovery_config()
+    files, _ = build_outputs(model, cfg)
+    (tmp_path / "gen").mkdir()
+    (tmp_path / "gen" / "minitaur.h").write_text(files["minitaur.h"])
+    elf = build_example_firmware(tmp_path / "gen", tmp_path / "build")
+    text, data, bss = (int(v) for v in subprocess.run(["arm-none-eabi-size", str(elf)], capture_output=True, text=True,
+                                                       check=True).stdout.splitlines()[1].split()[:3])
+    nm = subprocess.run(["arm-none-eabi-nm", "-S", str(elf)], capture_output=True, text=True, check=True).stdout
+    tables = sum(int(p[1], 16) for p in (line.split() for line in nm.splitlines())
+                 if len(p) == 4 and p[3].startswith("minitaur_library_"))
+    t = design_controller(model, cfg).library
+    assert tables >= 4 * t.floats, (tables, t.floats)   # the tables are in the image, once
+    assert tables <= 128 * 1024 and text + data <= 256 * 1024 and data + bss <= 40 * 1024, (tables, text, data, bss)
+    fw = Firmware(elf)
+    assert fw.boot()["self_test"] == 0
+    leg, enc, x_eq = FiveBarLeg(cfg.parameters["L1"], cfg.parameters["L2"]), cfg.encoder, t.x_ss
+
+    def counts(l, g, phi):
+        th = np.ravel(leg.inverse_numeric(l, g, phi))
+        return [[(enc.zero_count[2 * j + i] + int(round(enc.direction[2 * j + i] * (th[i] - enc.zero_angle[2 * j + i])
+                                                        * enc.counts_per_rev / (2 * np.pi)))) % enc.counts_per_rev
+                 for i in range(2)] for j in range(cfg.legs)]
+
+    worst, seen = 0, 0
+    for d in np.arange(0.0, 360.0, 22.5):
+        for r in (2.0, 4.0, 6.0):
+            g, p = np.radians(r * np.cos(np.radians(d))), x_eq[2] + np.radians(r * np.sin(np.radians(d)))
+            for _ in range(3):
+                tick = fw.tick(counts(x_eq[0], g, p), float(p))
+                worst, seen = max(worst, tick["cycles"]), seen | tick["status"]
+    print(f"tables {tables} B, image {text + data} B flash, {data + bss} B RAM; worst tick {worst} cycles")
+    assert seen & S.LIBRARY_TRACKING and seen & S.LIBRARY_NONE and seen & S.CONTACT_LIMITED, hex(seen)
+    assert worst <= 36_000, worst

@@ -128,7 +128,10 @@ def firmware_tick_report(header_text: str, config, x_eq, ticks: int = 1000) -> d
         tmp = Path(tmp)
         (tmp / "gen").mkdir()
         (tmp / "gen" / "minitaur.h").write_text(header_text)
-        fw = Firmware(build_example_firmware(tmp / "gen", tmp / "build"))
+        elf = build_example_firmware(tmp / "gen", tmp / "build")
+        size = subprocess.run(["arm-none-eabi-size", str(elf)], capture_output=True, text=True, check=True).stdout
+        text_b, data_b, bss_b = (int(v) for v in size.splitlines()[1].split()[:3])
+        fw = Firmware(elf)
         boot = fw.boot()
         leg = FiveBarLeg(config.parameters["L1"], config.parameters["L2"])
         enc = config.encoder
@@ -147,6 +150,8 @@ def firmware_tick_report(header_text: str, config, x_eq, ticks: int = 1000) -> d
     stats = lambda v: {"min": int(np.min(v)), "median": int(np.median(v)), "max": int(np.max(v))}
     return {"ticks": ticks, "instructions_per_tick": stats(n_i), "cycles_per_tick": stats(n_c),
             "cycle_budget_per_tick": int(budget), "utilisation_max": round(float(np.max(n_c)) / budget, 5),
+            # the whole example firmware (its one translation unit with the header: tables once)
+            "image_bytes": {"text": text_b, "data": data_b, "bss": bss_b},
             "boot": {"instructions": boot["instructions"], "cycles": boot["cycles"], "self_test": boot["self_test"],
                      "core_hz": boot["core_hz"]},
             "cycle_model": CYCLE_MODEL}

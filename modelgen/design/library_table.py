@@ -68,7 +68,7 @@ class LibraryTable:
     def floats(self) -> int:
         """Numbers the header's tables hold (x, K, tau, S0, rho per entry)."""
         e = self.entries[0]
-        return len(self.entries) * (e.x.size + e.K.size + e.tau.size + e.S0.size + 1)
+        return len(self.entries) * (e.x.size + e.K.size + e.tau.size + e.S0.size + 1)   # U in S0's place
 
     def nominal(self, e: int, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x(k), K(k), tau(k)) of entry e at tick k < ticks, as the header interpolates them."""
@@ -91,6 +91,19 @@ class LibraryTable:
         out = tau - K @ (xm - xk)
         return self.mirror[2] @ out if code < 0 else out
 
+    def funnel_factor(self, e: int) -> np.ndarray:
+        """U with U' U = S0 of entry e (upper triangular, float32), as the header stores it."""
+        if not hasattr(self, "_factors"):
+            object.__setattr__(self, "_factors", {})
+        if e not in self._factors:
+            self._factors[e] = f32(cholesky_upper(self.entries[e].S0))
+        return self._factors[e]
+
+    def depth(self, e: int, x) -> float:
+        """(x - x0)' S0 (x - x0) / rho of entry e, as the header computes it: |U (x - x0)|^2 / rho."""
+        d = np.asarray(x, float) - self.entries[e].x[0]
+        return float(np.sum((self.funnel_factor(e) @ d) ** 2)) / self.entries[e].rho
+
     def V(self, x) -> float:
         d = np.asarray(x, float) - self.x_ss
         return float(d @ self.P @ d)
@@ -103,8 +116,7 @@ class LibraryTable:
             xm = self.mirror_state(x) if mirrored else np.asarray(x, float)
             for e, en in enumerate(self.entries):
                 if en.rho > 0:
-                    d = xm - en.x[0]
-                    q = float(d @ en.S0 @ d) / en.rho
+                    q = self.depth(e, xm)
                     if q <= best_q and (best == 0 or q < best_q):
                         best, best_q = (-(e + 1) if mirrored else e + 1), q
         return best
@@ -168,6 +180,8 @@ def read_table(path: Path, design, settings: dict) -> LibraryTable:
         entries = tuple(LibraryEntry(tuple(float(v) for v in e["source"]), float(e["rho"]), int(e["samples"]),
                                      arr(e["x"], (knots, nx)), arr(e["K"], (knots, 2, nx)), arr(e["tau"], (intervals, 2)),
                                      arr(e["S0"], (nx, nx))) for e in doc["entries"])
+        for e in entries:
+            cholesky_upper(e.S0)
         if (not entries or not (np.isfinite(level) and level > 0) or not (np.isfinite(lqr_rho) and lqr_rho >= level)
                 or any(not (e.rho >= 0) for e in entries)):
             raise ValueError("no entries, a level that is not a positive number, an LQR funnel not around its "
@@ -175,6 +189,27 @@ def read_table(path: Path, design, settings: dict) -> LibraryTable:
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{where}: malformed library file: {exc}") from None
     return LibraryTable(doc["fingerprint"], dt, ticks, kt, tt, x_ss, P, level, lqr_rho, mirror, entries, doc["settings"])
+
+
+def cholesky_upper(S) -> np.ndarray:
+    """U upper triangular with U' U = S, in a fixed order without BLAS (the header's numbers
+    are the same on every host). ValueError if S is not positive definite."""
+    S = np.asarray(S, float)
+    n = len(S)
+    U = np.zeros((n, n))
+    for i in range(n):
+        acc = float(S[i, i])
+        for k in range(i):
+            acc -= U[k, i] * U[k, i]
+        if not acc > 0:
+            raise ValueError("a funnel's S0 that is not positive definite")
+        U[i, i] = acc ** 0.5
+        for j in range(i + 1, n):
+            acc = float(S[i, j])
+            for k in range(i):
+                acc -= U[k, i] * U[k, j]
+            U[i, j] = acc / U[i, i]
+    return U
 
 
 def _finite(a: np.ndarray) -> np.ndarray:
