@@ -6,6 +6,8 @@ and under the paper's conditions (studies.search.score: 9-bit encoders, IMU erro
 1.2 mm l error).
 
 Run: .venv/bin/python tools/library_radii.py [CONFIG ...]   (default: the two examples; 2 workers)
+Knobs (environment): T_FINAL (s, default 3), SCAN_STEP and RESOLUTION (deg, basin's 1.0 and 0.1), DIRECTIONS
+(default 16, the plans' directions and their mirrors; 32 adds those halfway between), CASES.
 """
 import os
 import sys
@@ -15,11 +17,17 @@ from concurrent.futures import ProcessPoolExecutor
 from modelgen import ROOT
 from modelgen.config import load, read_text
 from modelgen.sim import SimSettings
+from modelgen.studies import basin
 from modelgen.studies.basin import StudyOptions, radii
 from modelgen.studies.search import Conditions, score
 from modelgen.symbolic import models
 
 T_FINAL = float(os.environ.get("T_FINAL", "3.0"))   # s per run (the library's entries last 1.5 s)
+CASES = os.environ.get("CASES", "ideal_pinned ideal_strict paper_pinned paper_strict").split()
+# the method's knobs, to show the radii do not move when they do (halve, double)
+basin.SCAN_STEP_DEG = float(os.environ.get("SCAN_STEP", basin.SCAN_STEP_DEG))
+basin.RESOLUTION_DEG = float(os.environ.get("RESOLUTION", basin.RESOLUTION_DEG))
+basin.N_DIRECTIONS = int(os.environ.get("DIRECTIONS", basin.N_DIRECTIONS))   # 32: between the plans too
 
 
 def main():
@@ -28,7 +36,7 @@ def main():
     with ProcessPoolExecutor(2) as ex:
         for p in paths:
             cfg = load(model, read_text(p), str(p))
-            for case in ("ideal_pinned", "ideal_strict", "paper_pinned", "paper_strict"):
+            for case in CASES:
                 t0 = time.time()
                 opts = StudyOptions(executor=ex, settings=SimSettings(t_final=T_FINAL, strict_contact=case.endswith("strict")))
                 r = radii(model, cfg, opts) if case.startswith("ideal") else score(model, cfg, opts, Conditions())
