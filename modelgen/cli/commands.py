@@ -8,6 +8,7 @@ import math
 import os
 import shutil
 import sys
+import time
 from pathlib import Path
 
 import sympy as sp
@@ -16,6 +17,8 @@ from modelgen.about import EXAMPLES
 from modelgen.build import run_build
 from modelgen.config import load_for
 from modelgen.config.schema import schema_text
+from modelgen.design.controller import design_controller
+from modelgen.design.library import make_library
 from modelgen.errors import InputError
 from modelgen.output import check_out_dir, write_file_atomically
 from modelgen.sim import (HORIZON_RANGE, HORIZON_TIME_CONSTANTS, SUBSTEP_TOL, Sensors, SimSettings, auto_horizon,
@@ -51,11 +54,6 @@ def out_path(text: str, what: str):
 def cmd_library(args) -> int:
     """Make the trajectory library of the config's [library] (slow: IPOPT and funnel simulations)
     and write its file, whole or not at all."""
-    import time
-
-    from modelgen.design.controller import design_controller
-    from modelgen.design.library import make_library
-
     model, cfg = load_for(args.config, args.model_file)
     if cfg.library is None:
         raise InputError(f"{cfg.source}: no [library] table: no library to make")

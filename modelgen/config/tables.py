@@ -3,6 +3,7 @@ parameters, each checked against the model."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -138,8 +139,6 @@ def read_contact(table: dict, model: Model, limit, where: str) -> Contact:
 def read_library(table: dict, model: Model, limit, contact, where: str) -> Library:
     """[library]: the trajectory library's file and its plan settings. Needs [contact] (the
     funnels are judged, and the step tracks, with the toe's contact kept) and the motors' limit."""
-    from pathlib import Path
-
     if contact is None or limit is None:
         raise InputError(f"{where}: [library] needs [contact] and 'leg.motor_torque_limit' (its plans and funnels keep the toe's contact)")
     file = table.get("file")

@@ -19,12 +19,17 @@ header is measured through ``<prefix>_controller_step`` by the simulator (not ye
 """
 from __future__ import annotations
 
+import dataclasses
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from modelgen.design.contact import ContactLimits, admissible_rows, project
+from modelgen.design.library_table import LibraryEntry, LibraryTable, f32, fingerprint
 from modelgen.design.lqr import c2d_lqr, dlqr
+from modelgen.design.mirror import problem_mirror
+from modelgen.design.recovery import CONSERVATIVE, Method, RecoveryProblem
 from modelgen.design.tvlqr import linearize_along, tvlqr
 
 
@@ -234,13 +239,8 @@ def make_library(model, cfg, design, settings: dict, progress=lambda text: None,
     it (design.library_table), its funnel level from FUNNEL_OFFSETS' starts run on the problem's
     plant with the config's [contact] polygon, judged strictly. With a proven mirror
     (design.mirror) the mirrored directions are the stored entries used mirrored."""
-    import dataclasses
-
-    from modelgen.design.library_table import LibraryEntry, LibraryTable, f32, fingerprint
 
     if workers > 1 and len(settings["directions"]) > 1:  # one direction per task, merged in the settings' order
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
         with ProcessPoolExecutor(min(workers, len(settings["directions"]))) as ex:
             root = ex.submit(_library_root, model, cfg, settings)   # first: it runs longest
             futures = [ex.submit(_library_part, model, cfg, design, dict(settings, directions=[d]))
@@ -253,8 +253,6 @@ def make_library(model, cfg, design, settings: dict, progress=lambda text: None,
             progress(line)
         return dataclasses.replace(parts[0][0], entries=tuple(e for p in parts for e in p[0].entries), settings=settings,
                                    fingerprint=fingerprint(design, settings), lqr_rho=lqr_rho)
-    from modelgen.design.mirror import problem_mirror
-    from modelgen.design.recovery import CONSERVATIVE, Method, RecoveryProblem
 
     s = settings
     cfg = dataclasses.replace(cfg, library=None)   # the plans' problems design the LQR, not the library
@@ -308,10 +306,6 @@ def _library_part(model, cfg, design, settings):
 
 
 def _library_root(model, cfg, settings):
-    import dataclasses
-
-    from modelgen.design.library_table import f32
-    from modelgen.design.recovery import CONSERVATIVE, Method, RecoveryProblem
 
     cfg = dataclasses.replace(cfg, library=None)
     c = cfg.contact
