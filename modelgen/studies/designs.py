@@ -6,7 +6,8 @@ from __future__ import annotations
 import dataclasses
 import json
 
-from modelgen.config import load
+from modelgen.about import EXAMPLES
+from modelgen.config import load, read_text
 from modelgen.studies import plots
 from modelgen.studies.basin import PAPER_LINE_DEG, radii
 from modelgen.studies.pages import StudyResult, claim, claims_md, criteria_text, markdown_table, write_csv
@@ -27,6 +28,18 @@ def with_contact(model, cfg):
     if cfg.contact is not None:
         return cfg
     return dataclasses.replace(load(model, cfg.text + "\n[contact]\n", cfg.source), source=f"{cfg.source} + [contact]")
+
+
+# the shipped design beyond LQR: [contact] with a trajectory library (its file beside it)
+LIBRARY_EXAMPLE = "minitaur_recovery.toml"
+
+
+def shipped_library(model):
+    """The shipped library design for ``model`` (its config), or None (another model)."""
+    path = EXAMPLES / LIBRARY_EXAMPLE
+    if model.name != "minitaur" or not path.is_file():
+        return None
+    return load(model, read_text(path), str(path))
 
 
 def score_cases(model, cfg, opts, cond: Conditions) -> dict:
@@ -76,6 +89,10 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
                                        f"{n_search} candidates, {refine} refinement rounds)"),
                ("contact", with_contact(model, cfg), "the config with [contact] (its defaults): the law's motor "
                 "torques projected to keep the toe's force inside the friction cone mu - margin")]
+    library = shipped_library(model)
+    if library is not None:
+        designs.append(("library", library, f"examples/{LIBRARY_EXAMPLE}: [contact] and a trajectory library (TVLQR "
+                        "along planned recoveries, selected by funnel outside the LQR's), rates filtered at 1 ms"))
     designs += [(c.source, c, "given") for c in extra_configs]
     rows, entries, radii_list, cases = [], [], [], {}
     for label, c, what in designs:
