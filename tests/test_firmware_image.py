@@ -43,7 +43,8 @@ def _header(tmp_path, edit=None, config_file=None):
     return model, cfg, report, gen
 
 
-@pytest.fixture(scope="module", params=[None, "minitaur_robust.toml"], ids=["default", "robust"])
+@pytest.fixture(scope="module", params=[None, "minitaur_robust.toml", "minitaur_recovery.toml"],
+                ids=["default", "robust", "recovery"])
 def firmware(request, tmp_path_factory):
     """The example firmware on the built-in design, and on examples/minitaur_robust.toml (the
     Kalman filter reading the gyro)."""

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from c_harness import CLib, compile_library
 from test_c_header import functions_of
-from test_fault_contract import STEP_BOUND
+from test_fault_contract import STEP_BOUND, measurement
 
 from modelgen import ROOT
 from modelgen.build import build_outputs
@@ -137,8 +137,7 @@ def test_the_step_tracks_an_entry_as_its_reference(built):
             ref, est = ControllerStep(d), lib.new_estimator()
             code = -(e + 1) if mirrored else e + 1
             for k in range(t.ticks + 5):
-                th = np.ravel(d.leg.inverse_numeric(x[0], x[1], x[2]))
-                m = lib.arr([th[0], th[1], x[2]]).astype(float)
+                m = measurement(d, x, scalar)   # the motor angles, the pitch and (a gyro design) its rate
                 want, st_ref = ref.step(m)
                 got, st = lib.controller_step(est, m, 2)
                 assert st == st_ref, (e, mirrored, k, hex(st), hex(st_ref))
@@ -262,3 +261,30 @@ def test_the_library_fits_the_target(tmp_path):
     print(f"tables {tables} B, image {text + data} B flash, {data + bss} B RAM; worst tick {worst} cycles")
     assert seen & S.LIBRARY_TRACKING and seen & S.LIBRARY_NONE and seen & S.CONTACT_LIMITED, hex(seen)
     assert worst <= 36_000, worst
+
+
+@pytest.mark.slow
+def test_modelgen_library_makes_the_shipped_file_again(tmp_path):
+    """`modelgen library` on the example's settings restricted to two directions, on 2 workers:
+    the file it writes is accepted by a build, and its entries are the shipped file's for those
+    directions (IPOPT's and numpy's last bits may differ by host: the plans to 1e-4 of their
+    scale, the funnel levels to 2 %, the LQR's funnel the same level)."""
+    from cli_runner import run_cli
+
+    text = read_text(RECOVERY).replace("directions = [0.0, 22.5, 45.0, 67.5, 90.0, 112.5, 135.0, 157.5]",
+                                      "directions = [0.0, 45.0]")
+    assert "directions = [0.0, 45.0]" in text
+    cfg_path = tmp_path / "minitaur_recovery.toml"
+    cfg_path.write_text(text)
+    r = run_cli("library", cfg_path, "--workers", "2")
+    assert r.returncode == 0, r.stderr
+    made = design_controller(models.get("minitaur"), load(models.get("minitaur"), text, str(cfg_path))).library
+    shipped = design_controller(models.get("minitaur"), recovery_config()).library
+    assert made.lqr_rho == pytest.approx(shipped.lqr_rho, rel=1e-6)
+    by = {e.source: e for e in shipped.entries}
+    assert [e.source for e in made.entries] == [(3.0, 0.0), (5.0, 0.0), (3.0, 45.0), (5.0, 45.0)]
+    for e in made.entries:
+        s = by[e.source]
+        for a, b in ((e.x, s.x), (e.K, s.K), (e.tau, s.tau)):
+            assert np.max(np.abs(a - b)) <= 1e-4 * np.max(np.abs(b)), e.source
+        assert e.rho == pytest.approx(s.rho, rel=0.02), e.source

@@ -200,7 +200,8 @@ def _estimator_context(design, lit) -> dict:
         out.update(pitch_b=lit(b), pitch_1mb=lit(1 - b))
     if kalman is not None:
         rows = lambda a: [[lit(v) for v in row] for row in np.asarray(a, float)]
-        out.update(kf_n=kalman.Ad.shape[0], kf_ny=kalman.C.shape[0], kf_Ad=rows(kalman.Ad), kf_Bd=rows(kalman.Bd),
+        out.update(kf_nonlinear=est.predict == "nonlinear", sixth_dt=lit(design.config.dt / 6), two=lit(2.0),
+                   kf_n=kalman.Ad.shape[0], kf_ny=kalman.C.shape[0], kf_Ad=rows(kalman.Ad), kf_Bd=rows(kalman.Bd),
                    kf_C=rows(kalman.C), kf_L=rows(kalman.L), kf_m=len(kalman.L_ticks),
                    kf_ticks=[str(int(k)) for k in kalman.L_ticks], kf_end=int(kalman.L_ticks[-1]),
                    kf_table=[rows(g) for g in kalman.L_table],

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from modelgen.design.contact import admissible_rows, ground_force_in_torques, project
+from modelgen.symbolic.numerics import casadi_model
 
 STATUS = {"OK": 0x00, "SATURATED": 0x01, "SLEW_LIMITED": 0x02, "INPUT_NONFINITE": 0x04, "OUT_OF_REACH": 0x08,
           "GLITCH_REJECTED": 0x10, "ESTIMATOR_RESET": 0x20, "SAFE_OUTPUT": 0x40, "NUMERIC_FAULT": 0x80,
@@ -50,6 +51,7 @@ class StepDesign:
     ground_force: object = None      # with contact: (x, motor map) -> (G, g0), GRF = G tau + g0
     gate_noise: np.ndarray | None = None   # per measured input, added to max_step * ticks (design.window)
     library: object = None           # design.library_table.LibraryTable: tracked outside the LQR's set
+    forward: object = None           # kalman, predict "nonlinear": (x, u) -> x' of the model, the predictor's RK4
 
     @property
     def n(self) -> int:
@@ -69,6 +71,10 @@ class StepDesign:
         dt = config.dt
         est = config.estimator
         extra = dict(window=design.window, gate_noise=design.gate_noise, library=design.library)
+        if est.kind == "kalman" and est.predict == "nonlinear":
+            cm = casadi_model(model)
+            p = [float(config.parameters[k]) for k in cm.parameter_names]
+            extra.update(forward=lambda x, u: np.array(cm.forward_dynamics(x, u, p), dtype=float).ravel())
         if config.schedule is not None:
             extra.update(schedule=design.schedule, nominal=float(config.parameters[config.schedule.parameter]))
         if design.contact is not None:
@@ -293,12 +299,25 @@ class ControllerStep:
         if d.kf is not None:  # predict with the input the motors deliver (as the header computes it)
             with np.errstate(over="ignore", invalid="ignore"):
                 delivered = np.linalg.solve(M, out)
-                self.xhat = d.kf.Ad @ self.xhat + d.kf.Bd @ (delivered - d.u_eq)
+                if d.forward is None:
+                    self.xhat = d.kf.Ad @ self.xhat + d.kf.Bd @ (delivered - d.u_eq)
+                else:
+                    self.xhat = self.xhat.copy()
+                    self.xhat[: 2 * d.n] = rk4_tick(d.forward, d.x_eq + self.xhat[: 2 * d.n], delivered, 1.0 / d.rate) - d.x_eq
             self.kf_ticks = min(self.kf_ticks + 1, int(d.kf.L_ticks[-1]))
             if not np.all(np.isfinite(self.xhat)):
                 return self._safe(status | S.NUMERIC_FAULT)
         self.out_prev = out.copy()
         return out, status
+
+
+def rk4_tick(f, x, u, h: float) -> np.ndarray:
+    """One classical RK4 step of x' = f(x, u) with u held (the header's nonlinear predictor)."""
+    k1 = f(x, u)
+    k2 = f(x + 0.5 * h * k1, u)
+    k3 = f(x + 0.5 * h * k2, u)
+    k4 = f(x + h * k3, u)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 def transient_gain(kf, k: int) -> np.ndarray:

@@ -6,14 +6,14 @@ from __future__ import annotations
 import json
 
 from modelgen.about import __version__
-from modelgen.config.types import ESTIMATORS, SCHEMA
+from modelgen.config.types import ESTIMATORS, PREDICTIONS, SCHEMA
 
 SCHEMA_FILE = "modelgen.schema.json"   # beside the shipped configs; their first line points to it
 
 NUMBER = {"type": "number"}
 STRING_OR_NUMBER = {"type": ["number", "string"]}
 ENUMS = {("lqr", "gains"): ["discrete", "continuous"], ("firmware", "scalar"): ["float", "double"],
-         ("estimator", "kind"): list(ESTIMATORS)}
+         ("estimator", "kind"): list(ESTIMATORS), ("estimator", "predict"): list(PREDICTIONS)}
 ARRAYS_OF_STRINGS = {("lqr", "derivative_cap_coordinates")}
 MATRICES = {("lqr", "Q"), ("lqr", "R")}
 # tables keyed by the model's names: parameters by parameter, the bands and x0 by coordinate or state

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from modelgen.config.types import (ESTIMATORS, FALL_MULTIPLE, HOLD_FRACTION, PITCH_FILTER_TAU, WINDOW_DEFAULT, Contact, Library,
+from modelgen.config.types import (ESTIMATORS, FALL_MULTIPLE, PREDICTIONS, HOLD_FRACTION, PITCH_FILTER_TAU, WINDOW_DEFAULT, Contact, Library,
                                    Encoder, Estimator, Safety, Schedule, Simulation)
 from modelgen.config.values import number, quoted, state_value, vector
 from modelgen.errors import InputError
@@ -241,8 +241,9 @@ def read_estimator(table: dict, model: Model, where: str, encoder=None) -> Estim
         raise InputError(f"{where}: 'estimator.kind' = {kind!r} needs the stance model's IMU and gyro "
                          f"(model {model.name} has no 5-bar leg)")
     extra = {"differences": ("process_noise", "pitch_filter_tau", "gyro_noise_density", "gyro_bias", "imu_noise_rms",
-                             "encoder_useful_bits"),
-             "gyro": ("process_noise", "imu_noise_rms", "encoder_useful_bits"), "kalman": ("pitch_filter_tau",)}[kind]
+                             "encoder_useful_bits", "predict"),
+             "gyro": ("process_noise", "imu_noise_rms", "encoder_useful_bits", "predict"),
+             "kalman": ("pitch_filter_tau",)}[kind]
     for key in extra:
         if key in table:
             raise InputError(f"{where}: 'estimator.{key}' does not apply to estimator.kind = {kind!r}")
@@ -273,7 +274,10 @@ def read_estimator(table: dict, model: Model, where: str, encoder=None) -> Estim
     if isinstance(bits, bool) or not isinstance(bits, int) or not 1 <= bits <= total:
         raise InputError(f"{where}: 'estimator.encoder_useful_bits' must be a whole number in [1, {total}] "
                          f"(the encoders' {total} bits)")
-    return Estimator(kind, noise, float(tau), float(density), float(bias), float(imu), int(bits))
+    predict = table.get("predict", "linear")
+    if predict not in PREDICTIONS:
+        raise InputError(f"{where}: 'estimator.predict' must be one of {', '.join(PREDICTIONS)}, got {quoted(predict)}")
+    return Estimator(kind, noise, float(tau), float(density), float(bias), float(imu), int(bits), predict)
 
 
 def read_schedule(table: dict, model: Model, params: dict, estimator, where: str) -> Schedule:

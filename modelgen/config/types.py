@@ -22,7 +22,7 @@ SCHEMA = {
     "simulation": {"t_final": float, "settle_time": float, "tol_q": dict, "fall_q": dict, "x0": dict,
                    "substeps": object, "substep_tol": float},
     "estimator": {"kind": str, "process_noise": list, "pitch_filter_tau": float, "gyro_noise_density": float,
-                  "gyro_bias": float, "imu_noise_rms": float, "encoder_useful_bits": int},
+                  "gyro_bias": float, "imu_noise_rms": float, "encoder_useful_bits": int, "predict": str},
     "schedule": {"parameter": str, "values": list, "checks_between": int, "max_rate": float},
     "contact": {"mu": float, "margin": float, "normal_floor": float},
     "library": {"file": str, "directions": list, "radii": list, "horizon": float, "knot_ticks": int,
@@ -31,6 +31,7 @@ SCHEMA = {
 
 
 ESTIMATORS = ("differences", "gyro", "kalman")
+PREDICTIONS = ("linear", "nonlinear")   # the Kalman filter's predictor: Ad, Bd, or RK4 on the forward dynamics
 
 
 PITCH_FILTER_TAU = 1.0  # s: the gyro kind's default complementary filter (and the report's gyro comparison)
@@ -112,7 +113,9 @@ class Estimator:
     white accelerations per coordinate). The gyro's noise density and bias describe the sensor;
     the Kalman filter's measurement noise is the gyro's, the IMU pitch error imu_noise_rms and the
     encoders' with encoder_useful_bits of the [encoder]'s counts (defaults: the paper's 0.0723
-    rad and 9 of 12 bits)."""
+    rad and 9 of 12 bits). predict (kalman): "linear", Ad xhat + Bd (u - u_eq); "nonlinear", one RK4
+    tick of the model's forward dynamics from the estimate (an extended filter with the steady-state
+    gain: right far from upright, where a trajectory library tracks; the same at upright)."""
     kind: str = "differences"
     process_noise: tuple | None = None
     pitch_filter_tau: float = 0.0
@@ -120,6 +123,7 @@ class Estimator:
     gyro_bias: float = 0.0
     imu_noise_rms: float = 0.0723
     encoder_useful_bits: int = 9
+    predict: str = "linear"        # kalman: "nonlinear" predicts by one RK4 tick of the forward dynamics
 
 
 @dataclass(frozen=True)

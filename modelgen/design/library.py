@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from modelgen.design.contact import ContactLimits, admissible_rows, project
+from modelgen.design.controller import design_controller
 from modelgen.design.library_table import LibraryEntry, LibraryTable, f32, fingerprint
 from modelgen.design.lqr import c2d_lqr, dlqr
 from modelgen.design.mirror import problem_mirror
@@ -242,9 +243,10 @@ def make_library(model, cfg, design, settings: dict, progress=lambda text: None,
 
     if workers > 1 and len(settings["directions"]) > 1:  # one direction per task, merged in the settings' order
         with ProcessPoolExecutor(min(workers, len(settings["directions"]))) as ex:
-            root = ex.submit(_library_root, model, cfg, settings)   # first: it runs longest
-            futures = [ex.submit(_library_part, model, cfg, design, dict(settings, directions=[d]))
+            # each task designs again (a design may hold functions that do not pickle); the same numbers
+            futures = [ex.submit(_library_part, model, cfg, dict(settings, directions=[d]))
                        for d in settings["directions"]]
+            root = ex.submit(_library_root, model, cfg, settings)
             for f in as_completed(futures):   # progress as each direction ends; the merge in order
                 for line in f.result()[1]:
                     progress(line)
@@ -300,8 +302,9 @@ def make_library(model, cfg, design, settings: dict, progress=lambda text: None,
                         tuple(entries), s)
 
 
-def _library_part(model, cfg, design, settings):
+def _library_part(model, cfg, settings):
     lines = []
+    design = design_controller(model, dataclasses.replace(cfg, library=None))
     return make_library(model, cfg, design, settings, lines.append, with_lqr_funnel=False), lines
 
 
