@@ -177,7 +177,8 @@ def test_1200_ticks_with_faults_match_the_host_reference(firmware):
     for bit in (S.INPUT_NONFINITE, S.GLITCH_REJECTED, S.SAFE_OUTPUT, S.ESTIMATOR_RESET, S.OUT_OF_REACH):
         assert seen & bit, bit
     assert unclamped / N_TICKS >= 0.8
-    assert max(cycles) < 72_000 // 10  # well inside the 1 ms tick at 72 MHz
+    # well inside the 1 ms tick at 72 MHz; a library design within issue 24's half of it
+    assert max(cycles) < 72_000 // (2 if cfg.library is not None else 10)
 
 
 def test_fault_handler_turns_the_motors_off_and_starves_the_watchdog(firmware):

@@ -119,9 +119,10 @@ def _depths(t, x):
 
 def test_the_step_tracks_an_entry_as_its_reference(built):
     """The C step and its Python reference, ticked on the measurements of the reference's own
-    closed loop (the design layer's plant) from each plan's start and its mirror: the same status
-    bits, LIBRARY_TRACKING from the first tick to the entry's last (then the LQR), and the same
-    torques to the fault contract's STEP_BOUND of the law's summed terms."""
+    closed loop (the design layer's plant) from six plans' starts and their mirrors: the same
+    status bits; no entry before the seeded Kalman filter settles (LIBRARY_SEED_TICKS), then
+    LIBRARY_TRACKING for exactly the entry's ticks (then the LQR); the same torques to the fault
+    contract's STEP_BOUND of the law's summed terms (the nonlinear predictor runs while tracking)."""
     from modelgen.design.library import tick_step
     from modelgen.design.recovery import CONSERVATIVE, Method, RecoveryProblem
 
@@ -129,30 +130,37 @@ def test_the_step_tracks_an_entry_as_its_reference(built):
     t, d = design.library, StepDesign.from_design(design)
     problem = RecoveryProblem(design.model, design.config, Method(horizon=t.settings["horizon"]), CONSERVATIVE)
     step = tick_step(problem, design.config.dt)
-    worst = 0.0
-    for e in (0, 5, 11):
+    worst, tracked = 0.0, 0
+    for e in (1, 3, 5, 7, 9, 11):   # the 5 deg plans along 0 to 135 deg
         for mirrored in (False, True):
             x = problem.initial_state(*t.entries[e].source)
             x = t.mirror_state(x) if mirrored else x
             ref, est = ControllerStep(d), lib.new_estimator()
-            code = -(e + 1) if mirrored else e + 1
-            for k in range(t.ticks + 5):
+            start = None
+            for k in range(design.library_seed_ticks + t.ticks + 500):
                 m = measurement(d, x, scalar)   # the motor angles, the pitch and (a gyro design) its rate
                 want, st_ref = ref.step(m)
                 got, st = lib.controller_step(est, m, 2)
                 assert st == st_ref, (e, mirrored, k, hex(st), hex(st_ref))
                 tracking = bool(st & S.LIBRARY_TRACKING)
-                assert tracking == (k < t.ticks), (e, mirrored, k, hex(st))
-                if k == 0:
-                    assert ref.lib_code == (-(e + 1) if mirrored else e + 1)
+                if st & S.SAFE_OUTPUT:
+                    break   # the fault contract stopped it (a fall's readings move faster than the gate allows)
+                if tracking and start is None:
+                    start, code = k, ref.lib_code
+                    assert k >= design.library_seed_ticks and code != 0   # not before the filter settles
+                if start is not None:
+                    assert tracking == (k < start + t.ticks), (e, mirrored, k, hex(st))   # to the entry's end
                 if tracking:
-                    worst = max(worst, float(np.max(np.abs(got - want))) / _law_scale(t, code, k, ref.last_x, d))
+                    worst = max(worst, float(np.max(np.abs(got - want))) / _law_scale(t, code, k - start, ref.last_x, d))
                 else:
                     assert np.max(np.abs(got - want)) <= 1e-3 * d.motor_limit, (k, got, want)  # the LQR's (test_fault_contract)
                 x = np.array(step(x, want)).ravel()
-            assert ref.lib_code == 0 and bool(st & S.LIBRARY_TRACKING) is False
-    print(f"{scalar}: controller_step while tracking, worst {worst:.2e} of the law's summed terms")
-    assert worst <= STEP_BOUND[scalar], worst
+                if not (np.all(np.isfinite(x)) and problem.reach[0] < x[0] < problem.reach[1]):
+                    break   # fell (after the entry: the runs are not all caught)
+            tracked += start is not None
+    print(f"{scalar}: {tracked} of 12 runs tracked an entry; controller_step while tracking, worst {worst:.2e} of "
+          "the law's summed terms")
+    assert tracked >= 4 and worst <= STEP_BOUND[scalar], (tracked, worst)
 
 
 def _law_scale(t, code, k, x, d):

@@ -173,7 +173,7 @@ def _library_context(design, lit) -> dict:
                                                     for row in m) + " }" for m in a)
     E = t.entries
     st = t.settings
-    out = dict(library=True, lib_E=len(E), lib_ticks=t.ticks, lib_knot=t.knot_ticks, lib_tau_ticks=t.tau_ticks,
+    out = dict(library=True, lib_seed_ticks=design.library_seed_ticks, lib_E=len(E), lib_ticks=t.ticks, lib_knot=t.knot_ticks, lib_tau_ticks=t.tau_ticks,
                lib_knots=t.knots, lib_intervals=t.ticks // t.tau_ticks, lib_file=design.config.library.file,
                lib_sources=", ".join(f"({r:g}, {d:g})" for r, d in (e.source for e in E)),
                lib_plan_text=(f"{st['plan_torque_limit']:g} N m per motor, mu {st['plan_mu']:g}, normal force "

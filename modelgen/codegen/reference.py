@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from modelgen.design.contact import admissible_rows, ground_force_in_torques, project
+from modelgen.design.estimator import transient_gain  # noqa: F401 (the header's gain after a seed; re-exported)
 from modelgen.symbolic.numerics import casadi_model
 
 STATUS = {"OK": 0x00, "SATURATED": 0x01, "SLEW_LIMITED": 0x02, "INPUT_NONFINITE": 0x04, "OUT_OF_REACH": 0x08,
@@ -52,6 +53,7 @@ class StepDesign:
     gate_noise: np.ndarray | None = None   # per measured input, added to max_step * ticks (design.window)
     library: object = None           # design.library_table.LibraryTable: tracked outside the LQR's set
     forward: object = None           # kalman, predict "nonlinear": (x, u) -> x' of the model, the predictor's RK4
+    library_seed_ticks: int = 0      # no library entry selected before this many predictions after a seed
 
     @property
     def n(self) -> int:
@@ -70,7 +72,8 @@ class StepDesign:
         is_leg = bool(model.extras.get("leg"))
         dt = config.dt
         est = config.estimator
-        extra = dict(window=design.window, gate_noise=design.gate_noise, library=design.library)
+        extra = dict(window=design.window, gate_noise=design.gate_noise, library=design.library,
+                     library_seed_ticks=design.library_seed_ticks)
         if est.kind == "kalman" and est.predict == "nonlinear":
             cm = casadi_model(model)
             p = [float(config.parameters[k]) for k in cm.parameter_names]
@@ -259,7 +262,7 @@ class ControllerStep:
         tracked = None
         if d.library is not None:  # outside the LQR's funnel: the entry whose funnel holds x, to its end
             t = d.library
-            if self.lib_code == 0 and t.V(x) > t.lqr_rho:
+            if self.lib_code == 0 and t.V(x) > t.lqr_rho and self.kf_ticks >= d.library_seed_ticks:
                 self.lib_code, self.lib_tick = t.select(x), 0
                 if self.lib_code == 0:
                     status |= S.LIBRARY_NONE
@@ -299,7 +302,7 @@ class ControllerStep:
         if d.kf is not None:  # predict with the input the motors deliver (as the header computes it)
             with np.errstate(over="ignore", invalid="ignore"):
                 delivered = np.linalg.solve(M, out)
-                if d.forward is None:
+                if d.forward is None or self.lib_code == 0:   # nonlinear only while an entry is tracked
                     self.xhat = d.kf.Ad @ self.xhat + d.kf.Bd @ (delivered - d.u_eq)
                 else:
                     self.xhat = self.xhat.copy()
@@ -318,19 +321,6 @@ def rk4_tick(f, x, u, h: float) -> np.ndarray:
     k3 = f(x + 0.5 * h * k2, u)
     k4 = f(x + h * k3, u)
     return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-
-
-def transient_gain(kf, k: int) -> np.ndarray:
-    """The header's corrector gain at correction k after a seed: linear between the transient's
-    knots for 1 <= k < its last tick, else the steady state's L."""
-    ticks = kf.L_ticks
-    if not (len(ticks) and 1 <= k < ticks[-1]):
-        return kf.L
-    j = 0
-    while j + 2 < len(ticks) and ticks[j + 1] <= k:
-        j += 1
-    w = (k - ticks[j]) / (ticks[j + 1] - ticks[j])
-    return kf.L_table[j] + w * (kf.L_table[j + 1] - kf.L_table[j])
 
 
 def keep_contact(d: StepDesign, x, M, out) -> tuple[np.ndarray, int]:

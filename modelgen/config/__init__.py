@@ -113,7 +113,7 @@ def load_data(model: Model, data: dict, where: str, text: str) -> Config:
     library = read_library(data["library"], model, limit, contact, where) if "library" in data else None
     encoder = read_encoder(data["encoder"], model, legs, where) if "encoder" in data else None
     simulation = read_simulation(data.get("simulation", {}), model, lqr, Q, where)
-    estimator = read_estimator(data.get("estimator", {}), model, where, encoder)
+    estimator = read_estimator(data.get("estimator", {}), model, where, encoder, "library" in data)
     schedule = read_schedule(data["schedule"], model, params, estimator, where) if "schedule" in data else None
     if schedule is not None:  # the table's values stay distinct in the header's scalar
         held = np.array(schedule.values, dtype=np.float32 if fw["scalar"] == "float" else np.float64)

@@ -231,7 +231,7 @@ def read_safety(table: dict, model: Model, u_min, u_max, limit, where: str) -> S
     return Safety(max_rate, int(hold), safe, slew, None if window is None else np.asarray(window, float), sigmas)
 
 
-def read_estimator(table: dict, model: Model, where: str, encoder=None) -> Estimator:
+def read_estimator(table: dict, model: Model, where: str, encoder=None, has_library: bool = False) -> Estimator:
     if not table:
         return Estimator()
     kind = table.get("kind", "differences")
@@ -277,6 +277,9 @@ def read_estimator(table: dict, model: Model, where: str, encoder=None) -> Estim
     predict = table.get("predict", "linear")
     if predict not in PREDICTIONS:
         raise InputError(f"{where}: 'estimator.predict' must be one of {', '.join(PREDICTIONS)}, got {quoted(predict)}")
+    if predict == "nonlinear" and not has_library:
+        raise InputError(f"{where}: 'estimator.predict' = 'nonlinear' acts while a trajectory library entry is tracked: "
+                         "it needs [library]")
     return Estimator(kind, noise, float(tau), float(density), float(bias), float(imu), int(bits), predict)
 
 

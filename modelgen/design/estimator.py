@@ -323,3 +323,16 @@ def rate_noise(model, cfg, sensors, tau: float, gyro_noise_density: float | None
     ptau = ptau if ptau > 0 else PITCH_FILTER_TAU  # a config without the gyro kind: its default filter
     phi_dot = pitch_rate_noise(sensors.imu_noise_rms, gyro_noise_density / np.sqrt(dt), ptau / (ptau + dt), tau, dt)
     return {"phi_dot": phi_dot, "gamma_dot": float(np.hypot(beta_dot, phi_dot))}
+
+
+def transient_gain(kf, k: int) -> np.ndarray:
+    """The header's corrector gain at correction k after a seed: linear between the transient's
+    knots for 1 <= k < its last tick, else the steady state's L."""
+    ticks = kf.L_ticks
+    if not (len(ticks) and 1 <= k < ticks[-1]):
+        return kf.L
+    j = 0
+    while j + 2 < len(ticks) and ticks[j + 1] <= k:
+        j += 1
+    w = (k - ticks[j]) / (ticks[j + 1] - ticks[j])
+    return kf.L_table[j] + w * (kf.L_table[j + 1] - kf.L_table[j])

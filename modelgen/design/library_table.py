@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from modelgen.design.estimator import _mm, transient_gain
 from modelgen.errors import InputError
 from modelgen.symbolic.model import model_hash
 
@@ -189,6 +190,33 @@ def read_table(path: Path, design, settings: dict) -> LibraryTable:
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{where}: malformed library file: {exc}") from None
     return LibraryTable(doc["fingerprint"], dt, ticks, kt, tt, x_ss, P, level, lqr_rho, mirror, entries, doc["settings"])
+
+
+SEED_FRACTION = 0.25      # the library waits until the seeded estimate's expected V error is this of lqr_rho
+SEED_TICKS_MAX = 5000
+
+
+def seed_ticks(kf, table: LibraryTable) -> int:
+    """Predictions after a seed before the step may select a library entry: the first k at
+    which E[V(e_k)] = trace(P_V P_k) <= SEED_FRACTION lqr_rho, P_k the a-posteriori error
+    covariance from the seed's (kf.P_seed) under the header's gains (the transient's, then L;
+    Joseph form), P_V the LQR set's metric; in a fixed order without BLAS. 0 without a filter."""
+    if kf is None:
+        return 0
+    n = len(table.x_ss)
+    A, W, C, V = (np.asarray(m, float) for m in (kf.Ad, kf.W, kf.C, kf.V))
+    I = np.eye(len(A))
+    P = np.asarray(kf.P_seed, float)
+    limit = SEED_FRACTION * table.lqr_rho
+    for k in range(SEED_TICKS_MAX):
+        if float(np.sum(table.P * P[:n, :n])) <= limit:
+            return k
+        M = _mm(_mm(A, P), A.T) + W
+        L = transient_gain(kf, k + 1)
+        J = I - _mm(L, C)
+        P = _mm(_mm(J, M), J.T) + _mm(_mm(L, V), L.T)
+    raise InputError(f"the Kalman filter's steady error alone keeps the estimate's expected V above a quarter of the LQR's "
+                     f"funnel ({limit:g}): the library would act on noise (lower estimator.process_noise)")
 
 
 def cholesky_upper(S) -> np.ndarray:
