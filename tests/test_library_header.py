@@ -296,3 +296,39 @@ def test_modelgen_library_makes_the_shipped_file_again(tmp_path):
         for a, b in ((e.x, s.x), (e.K, s.K), (e.tau, s.tau)):
             assert np.max(np.abs(a - b)) <= 1e-4 * np.max(np.abs(b)), e.source
         assert e.rho == pytest.approx(s.rho, rel=0.02), e.source
+
+
+def test_the_nonlinear_predictor_is_one_rk4_tick_of_the_dynamics():
+    """The reference's predictor while tracking (the header's, to the agreement tests' bounds):
+    one RK4 tick of the model's forward dynamics, against scipy's DOP853 (rtol 1e-12) over the
+    same tick, at states along every entry's nominal, with its torques as (F, tau): within 1e-9
+    of the state's scale (RK4's local error at 1 ms: measured at most 6.6e-11)."""
+    from scipy.integrate import solve_ivp
+
+    from modelgen.codegen.reference import motor_map, rk4_tick
+
+    design = design_controller(models.get("minitaur"), recovery_config("double"))
+    d, t = StepDesign.from_design(design), design.library
+    worst = 0.0
+    for e in range(len(t.entries)):
+        for k in (0, 137, 611, 1201):
+            x, _, tau = t.nominal(e, k)
+            u = np.linalg.solve(motor_map(d, x[0]), tau)
+            want = solve_ivp(lambda _, y: d.forward(y, u), (0, design.config.dt), x, method="DOP853", rtol=1e-12,
+                             atol=1e-14).y[:, -1]
+            worst = max(worst, float(np.max(np.abs(rk4_tick(d.forward, x, u, design.config.dt) - want))) / np.max(np.abs(x)))
+    print(f"RK4 tick against DOP853: worst {worst:.2e} of the state's scale")
+    assert worst <= 1e-9, worst
+
+
+def test_the_library_options_are_refused_where_they_cannot_act():
+    """One line each: the nonlinear predictor without a library (it acts while an entry is
+    tracked), and a Kalman filter whose steady error alone would keep the library acting on noise."""
+    text = read_text(RECOVERY)
+    no_library = text[:text.index("\n[library]")] + "\n"
+    with pytest.raises(InputError, match=r"'estimator.predict' = 'nonlinear' acts while a trajectory library .* needs \[library\]"):
+        recovery_config(text=no_library)
+    noisy = text.replace("process_noise = [1.0, 1.0, 1.0]", "process_noise = [2.7937, 2.7937, 2.7937]")
+    assert noisy != text
+    with pytest.raises(InputError, match="the library would act on noise"):
+        design_controller(models.get("minitaur"), recovery_config(text=noisy))
