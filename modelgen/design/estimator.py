@@ -199,7 +199,7 @@ TRANSIENT_MAX_TICKS = 100_000
 TRANSIENT_GROWTH = 1.25   # knots: every tick up to 8, then each at most 1.25 times the one before
 
 
-def _mm(A, B) -> np.ndarray:
+def fixed_matmul(A, B) -> np.ndarray:
     """A B by elementwise products summed in a fixed order (no BLAS: the same bits on every
     host, as the header's bytes need)."""
     out = A[:, :1] * B[:1, :]
@@ -256,19 +256,19 @@ def transient_gains(kf, P_seed) -> tuple[np.ndarray, np.ndarray]:
     Ad, C, V, W = (np.asarray(a, float) for a in (kf.Ad, kf.C, kf.V, kf.W))
     L_ss = np.asarray(kf.L, float)
     I = np.eye(len(Ad))
-    P = _mm(_mm(Ad, np.asarray(P_seed, float)), Ad.T) + W
+    P = fixed_matmul(fixed_matmul(Ad, np.asarray(P_seed, float)), Ad.T) + W
     gains, end = [], None
     for k in range(1, TRANSIENT_MAX_TICKS + 1):
-        S = _mm(_mm(C, P), C.T) + V
-        L = _spd_solve_right(_mm(P, C.T), (S + S.T) / 2)
+        S = fixed_matmul(fixed_matmul(C, P), C.T) + V
+        L = _spd_solve_right(fixed_matmul(P, C.T), (S + S.T) / 2)
         gains.append(L)
         col = np.sqrt(np.sum((L - L_ss) ** 2, axis=0)) / np.sqrt(np.sum(L_ss**2, axis=0))
         if np.all(col <= TRANSIENT_TOL):
             end = k
             break
-        IKC = I - _mm(L, C)
-        Pp = _mm(_mm(IKC, P), IKC.T) + _mm(_mm(L, V), L.T)
-        P = _mm(_mm(Ad, (Pp + Pp.T) / 2), Ad.T) + W
+        IKC = I - fixed_matmul(L, C)
+        Pp = fixed_matmul(fixed_matmul(IKC, P), IKC.T) + fixed_matmul(fixed_matmul(L, V), L.T)
+        P = fixed_matmul(fixed_matmul(Ad, (Pp + Pp.T) / 2), Ad.T) + W
     if end is None:
         raise InputError(f"the Kalman filter's gain has not settled within {TRANSIENT_MAX_TICKS} ticks of a seed")
     knots, k = [], 1

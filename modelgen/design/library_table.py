@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from modelgen.design.estimator import _mm, transient_gain
+from modelgen.design.estimator import fixed_matmul, transient_gain
 from modelgen.errors import InputError
 from modelgen.symbolic.model import model_hash
 
@@ -211,10 +211,10 @@ def seed_ticks(kf, table: LibraryTable) -> int:
     for k in range(SEED_TICKS_MAX):
         if float(np.sum(table.P * P[:n, :n])) <= limit:
             return k
-        M = _mm(_mm(A, P), A.T) + W
+        M = fixed_matmul(fixed_matmul(A, P), A.T) + W
         L = transient_gain(kf, k + 1)
-        J = I - _mm(L, C)
-        P = _mm(_mm(J, M), J.T) + _mm(_mm(L, V), L.T)
+        J = I - fixed_matmul(L, C)
+        P = fixed_matmul(fixed_matmul(J, M), J.T) + fixed_matmul(fixed_matmul(L, V), L.T)
     raise InputError(f"the Kalman filter's steady error alone keeps the estimate's expected V above a quarter of the LQR's "
                      f"funnel ({limit:g}): the library would act on noise (lower estimator.process_noise)")
 
