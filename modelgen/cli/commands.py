@@ -63,6 +63,9 @@ def cmd_library(args) -> int:
     t0 = time.perf_counter()
     table = make_library(model, cfg, design, cfg.library.settings, workers=args.workers,
                          progress=lambda text: print(f"modelgen library: {text}", file=sys.stderr, flush=True))
+    if not table.entries:   # a build would refuse the file: write none
+        raise InputError(f"{cfg.source}: no recovery was planned for any of [library]'s directions and radii; "
+                         "nothing written (try smaller 'library.radii')")
     path = Path(cfg.library.path)
     write_file_atomically(path, table.text())
     funnels = sum(e.rho > 0 for e in table.entries)

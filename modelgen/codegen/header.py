@@ -180,7 +180,7 @@ def _library_context(design, lit) -> dict:
                               f">= {st['plan_normal_floor']:g} N, {st['horizon']:g} s"),
                lib_samples=E[0].samples, lib_bytes=4 * t.floats,
                lib_x_ss=vec(t.x_ss), lib_P=", ".join("{ " + vec(r) + " }" for r in t.P), lib_lqr_rho=lit(t.lqr_rho), lib_level_text=f"{t.level:.6g}",
-               lib_rho=vec([e.rho for e in E]), lib_U=nest([t.funnel_factor(j) for j in range(len(E))]), lib_x=nest([e.x for e in E]),
+               lib_rho=vec([e.rho for e in E]), lib_U=nest(t.factors), lib_x=nest([e.x for e in E]),
                lib_K=nest3([e.K for e in E]), lib_tau=nest([e.tau for e in E]), lib_mirror=t.mirror is not None)
     if t.mirror is not None:
         sign, off, P = t.mirror

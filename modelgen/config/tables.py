@@ -142,8 +142,9 @@ def read_library(table: dict, model: Model, limit, contact, where: str) -> Libra
     if contact is None or limit is None:
         raise InputError(f"{where}: [library] needs [contact] and 'leg.motor_torque_limit' (its plans and funnels keep the toe's contact)")
     file = table.get("file")
-    if not isinstance(file, str) or not file.strip():
-        raise InputError(f"{where}: 'library.file' must name the library file (e.g. \"minitaur_recovery.library.json\")")
+    if not isinstance(file, str) or not file.strip() or any(not ch.isprintable() for ch in file):
+        raise InputError(f"{where}: 'library.file' must name the library file in printable characters "
+                         f"(e.g. \"minitaur_recovery.library.json\")")
     base = Path(where).parent if Path(where).is_file() else Path.cwd()
     dirs = [number(v, where, "library.directions") for v in table.get("directions", [22.5 * i for i in range(8)])]
     radii = [number(v, where, "library.radii") for v in table.get("radii", [3.0, 5.0])]

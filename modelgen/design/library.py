@@ -32,6 +32,7 @@ from modelgen.design.lqr import c2d_lqr, dlqr
 from modelgen.design.mirror import problem_mirror
 from modelgen.design.recovery import CONSERVATIVE, Method, RecoveryProblem
 from modelgen.design.tvlqr import linearize_along, tvlqr
+from modelgen.errors import InputError
 
 
 @dataclass
@@ -246,7 +247,7 @@ def make_library(model, cfg, design, settings: dict, progress=lambda text: None,
             # each task designs again (a design may hold functions that do not pickle); the same numbers
             futures = [ex.submit(_library_part, model, cfg, dict(settings, directions=[d]))
                        for d in settings["directions"]]
-            root = ex.submit(_library_root, model, cfg, settings)
+            root = ex.submit(_library_root, model, cfg, settings, design.contact)
             for f in as_completed(futures):   # progress as each direction ends; the merge in order
                 for line in f.result()[1]:
                     progress(line)
@@ -263,16 +264,16 @@ def make_library(model, cfg, design, settings: dict, progress=lambda text: None,
                            dataclasses.replace(CONSERVATIVE, mu=s["plan_mu"], normal_floor=s["plan_normal_floor"],
                                                reach_margin=max(CONSERVATIVE.reach_margin, s["plan_reach_margin"])))
     judge = RecoveryProblem(model, cfg, method, CONSERVATIVE)
-    c = cfg.contact
-    polygon = ContactLimits(c.mu, c.margin, c.normal_floor, cfg.motor_torque_limit)
+    polygon = design.contact   # the [contact] polygon the step keeps (design.contact.contact_limits)
     pm, _ = problem_mirror(plan)
     dt, kt = cfg.dt, int(s["knot_ticks"])
     tt = round(method.control_interval / dt)
     ticks = round(method.horizon / dt)
-    if ticks % kt or ticks % tt:
-        raise ValueError(f"the horizon's {ticks} ticks are not a whole number of knots ({kt}) and intervals ({tt})")
+    if abs(ticks * dt - method.horizon) > 1e-9 or ticks % kt or ticks % tt:
+        raise InputError(f"{cfg.source}: 'library.horizon' = {method.horizon:g} s is not a whole number of "
+                         f"'library.knot_ticks' = {kt} ticks and of the plans' {tt}-tick control intervals")
     cert = judge.certificate
-    mirror = None if pm is None else (pm.model.state_sign, np.array(pm.model.q_offset + (0.0,) * len(pm.model.q_sign)), pm.P)
+    mirror = None if pm is None else (pm.model.state_sign, pm.model.state_offset, pm.P)
     entries = []
     for d in s["directions"]:
         prev, plans = None, {}
@@ -308,11 +309,8 @@ def _library_part(model, cfg, settings):
     return make_library(model, cfg, design, settings, lines.append, with_lqr_funnel=False), lines
 
 
-def _library_root(model, cfg, settings):
-
-    cfg = dataclasses.replace(cfg, library=None)
-    c = cfg.contact
+def _library_root(model, cfg, settings, polygon: ContactLimits):
     lines = []
-    rho = lqr_funnel(RecoveryProblem(model, cfg, Method(horizon=settings["horizon"]), CONSERVATIVE),
-                     ContactLimits(c.mu, c.margin, c.normal_floor, cfg.motor_torque_limit), lines.append)
+    rho = lqr_funnel(RecoveryProblem(model, dataclasses.replace(cfg, library=None), Method(horizon=settings["horizon"]),
+                                     CONSERVATIVE), polygon, lines.append)
     return float(f32([rho])[0]), lines[0]

@@ -19,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -92,18 +93,15 @@ class LibraryTable:
         out = tau - K @ (xm - xk)
         return self.mirror[2] @ out if code < 0 else out
 
-    def funnel_factor(self, e: int) -> np.ndarray:
-        """U with U' U = S0 of entry e (upper triangular, float32), as the header stores it."""
-        if not hasattr(self, "_factors"):
-            object.__setattr__(self, "_factors", {})
-        if e not in self._factors:
-            self._factors[e] = f32(cholesky_upper(self.entries[e].S0))
-        return self._factors[e]
+    @cached_property
+    def factors(self) -> tuple:
+        """Per entry U with U' U = S0 (upper triangular, float32), as the header stores it."""
+        return tuple(f32(cholesky_upper(e.S0)) for e in self.entries)
 
     def depth(self, e: int, x) -> float:
         """(x - x0)' S0 (x - x0) / rho of entry e, as the header computes it: |U (x - x0)|^2 / rho."""
         d = np.asarray(x, float) - self.entries[e].x[0]
-        return float(np.sum((self.funnel_factor(e) @ d) ** 2)) / self.entries[e].rho
+        return float(np.sum((self.factors[e] @ d) ** 2)) / self.entries[e].rho
 
     def V(self, x) -> float:
         d = np.asarray(x, float) - self.x_ss
@@ -208,15 +206,17 @@ def seed_ticks(kf, table: LibraryTable) -> int:
     I = np.eye(len(A))
     P = np.asarray(kf.P_seed, float)
     limit = SEED_FRACTION * table.lqr_rho
-    for k in range(SEED_TICKS_MAX):
+    # the header's kf_ticks stops at the transient's end: a wait beyond it would never end
+    for k in range(min(SEED_TICKS_MAX, int(kf.L_ticks[-1]) + 1)):
         if float(np.sum(table.P * P[:n, :n])) <= limit:
             return k
         M = fixed_matmul(fixed_matmul(A, P), A.T) + W
         L = transient_gain(kf, k + 1)
         J = I - fixed_matmul(L, C)
         P = fixed_matmul(fixed_matmul(J, M), J.T) + fixed_matmul(fixed_matmul(L, V), L.T)
-    raise InputError(f"the Kalman filter's steady error alone keeps the estimate's expected V above a quarter of the LQR's "
-                     f"funnel ({limit:g}): the library would act on noise (lower estimator.process_noise)")
+    raise InputError(f"the Kalman filter's error keeps the estimate's expected V above a quarter of the LQR's funnel "
+                     f"({limit:g}) through its transient ({int(kf.L_ticks[-1])} ticks): the library would act on noise "
+                     "(lower estimator.process_noise)")
 
 
 def cholesky_upper(S) -> np.ndarray:

@@ -39,10 +39,14 @@ class Mirror:
     def state_sign(self) -> np.ndarray:
         return np.array(self.q_sign * 2, float)
 
+    @property
+    def state_offset(self) -> np.ndarray:
+        return np.array(self.q_offset + (0.0,) * len(self.q_sign))
+
     def state(self, x) -> np.ndarray:
         """The mirror of a state (or of every row of an array of states)."""
         x = np.asarray(x, float)
-        return x * self.state_sign + np.array(self.q_offset + (0.0,) * len(self.q_sign))
+        return x * self.state_sign + self.state_offset
 
     def inputs(self, u) -> np.ndarray:
         return np.asarray(u, float) * np.array(self.u_sign, float)
