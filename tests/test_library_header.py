@@ -3,6 +3,7 @@ library file, as a build emits it. The header's tables and functions against the
 numbers (design.library_table, numpy double), the step through the library against its
 Python reference, the simulator running the flashed step against the same design without the
 library, and the file refused for another design."""
+import dataclasses
 import json
 
 import numpy as np
@@ -332,3 +333,17 @@ def test_the_library_options_are_refused_where_they_cannot_act():
     assert noisy != text
     with pytest.raises(InputError, match="the library would act on noise"):
         design_controller(models.get("minitaur"), recovery_config(text=noisy))
+
+
+def test_library_settings_a_user_can_get_wrong_are_refused():
+    """One line each, before anything is planned or written: a file name with a control
+    character, and a horizon that is not a whole number of knots (was an internal error)."""
+    from modelgen.design.library import make_library
+
+    text = read_text(RECOVERY)
+    with pytest.raises(InputError, match="'library.file' must name the library file in printable characters"):
+        recovery_config(text=text.replace('file = "minitaur_recovery.library.json"', 'file = "a\\nb.json"'))
+    cfg = recovery_config(text=text.replace("knot_ticks = 20 ", "knot_ticks = 7 "))
+    design = design_controller(models.get("minitaur"), dataclasses.replace(cfg, library=None))
+    with pytest.raises(InputError, match="'library.horizon' = 1.5 s is not a whole number of 'library.knot_ticks' = 7"):
+        make_library(models.get("minitaur"), cfg, design, cfg.library.settings)
