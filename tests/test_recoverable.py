@@ -328,3 +328,103 @@ def test_a_compiled_solve_leaves_the_working_directory_as_it_was(tmp_path, monke
     pb = RecoveryProblem(models.get("minitaur"), builtin("minitaur"))
     assert pb.compiled and pb.solve(pb.initial_state(2.0, 90.0)).feasible
     assert list(tmp_path.iterdir()) == []
+
+
+# --- the shipped limit (examples/minitaur.recoverable.json), the designs' reference --------------
+import json  # noqa: E402
+
+from modelgen.studies import StudyOptions  # noqa: E402
+from modelgen.studies import physical_limit  # noqa: E402
+from modelgen.symbolic.model import model_hash  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    return json.loads(physical_limit.shipped_limit_path(models.get("minitaur")).read_text())
+
+
+def test_the_shipped_limit_is_this_config_models_and_settings(shipped, tmp_path):
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    assert (shipped["config_sha256"], shipped["model_sha256"]) == (cfg.digest, model_hash(model))
+    want = json.loads(json.dumps(physical_limit.settings(StudyOptions())))
+    assert {k: v for k, v in shipped["settings"].items() if k != "sets"} == {k: v for k, v in want.items() if k != "sets"}
+    rec = physical_limit.limit_record(model, cfg, StudyOptions(), tmp_path)
+    assert rec["source"] == "the shipped minitaur.recoverable.json" and rec["converged"]
+    assert rec["radius_min_deg"] == shipped["sets"]["conservative"]["radius_min_deg"]
+
+
+def test_a_limit_written_for_another_config_is_not_used(shipped, tmp_path, monkeypatch):
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    other = dict(shipped, config_sha256="0" * 16)
+    (tmp_path / "recoverable.json").write_text(json.dumps(other))
+    # out's file is for another config: the shipped one is used
+    assert physical_limit.limit_record(model, cfg, StudyOptions(), tmp_path)["source"].startswith("the shipped")
+    monkeypatch.setattr(physical_limit, "shipped_limit_path", lambda m: tmp_path / "recoverable.json")
+
+    def computed(*a, **k):
+        raise RuntimeError("computed here")
+    monkeypatch.setattr(physical_limit, "study_recoverable", computed)
+    with pytest.raises(RuntimeError, match="computed here"):   # neither matches: the study runs
+        physical_limit.limit_record(model, cfg, StudyOptions(), tmp_path)
+    (tmp_path / "recoverable.json").write_text(json.dumps(dict(shipped, settings={**shipped["settings"], "mu": 0.6})))
+    with pytest.raises(RuntimeError, match="computed here"):   # other settings: not this limit
+        physical_limit.limit_record(model, cfg, StudyOptions(), tmp_path)
+
+
+def test_the_shipped_convergence_table_meets_its_own_criterion(shipped):
+    """Recomputed from the table's radii: each stage's change, which knobs held, the radius
+    reported (the last stage's, worst direction), the bracket of every direction at the
+    resolution, and at least three failed starts at every first failure (section 3)."""
+    st, res = shipped["sets"]["conservative"], shipped["settings"]["resolution_deg"]
+    table = st["convergence"]
+    for a, b in zip(table, table[1:]):
+        assert b["max_change_deg"] == max(abs(x - y) for x, y in zip(a["radius_deg"], b["radius_deg"]))
+        assert b["radius_min_deg"] == min(b["radius_deg"])
+    last = {}
+    for t in table:
+        last[t["knob"]] = t
+    held = {k: t["max_change_deg"] is not None and t["max_change_deg"] <= res + 1e-9 for k, t in last.items()}
+    assert set(held) == {"horizon", "control interval", "step", "IPOPT effort"}
+    assert st["converged"] == all(held.values()) is True
+    final = table[-1]
+    assert (final["horizon_s"], final["control_interval_s"], final["step_s"]) == (2.0, 0.005, 0.0025)
+    radii = [c["radius_deg"] for c in st["cases"]]
+    assert radii == final["radius_deg"] and st["radius_min_deg"] == min(radii)
+    assert st["cases"][radii.index(min(radii))]["direction_deg"] == st["worst_direction_deg"]
+    for c in st["cases"]:
+        if c["first_failure_deg"] is None:
+            assert c["radius_deg"] == 45.0   # the search's r_max
+            continue
+        assert 0 < c["first_failure_deg"] - c["radius_deg"] <= res + 1e-9
+        if c["mirror_of_deg"] is None:
+            at = [s for s in c["solves"] if abs(s["r_deg"] - c["first_failure_deg"]) < 1e-9]
+            assert at and all(not s["feasible"] and len(s["attempts"]) >= 3 for s in at), c["direction_deg"]
+
+
+def test_the_shipped_limits_recovery_keeps_every_constraint_on_its_replay(shipped):
+    """The worst direction's recovery, without IPOPT: from the reported error, every constraint at
+    every node (recomputed here) and between them on scipy's adaptive replay, into the LQR's
+    certified set; its mirror image the same along the mirrored direction. Its nodes are the true
+    dynamics' to RK4's error at the 2.5 ms step (at most 7.5e-7 over the study's last stage; 1e-5
+    here), far inside the replay's tolerance; the check has power: the torques scaled by 0.999
+    miss the nodes by 8.9e-4."""
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    st = shipped["sets"]["conservative"]
+    record, final = st["worst_recovery"], st["convergence"][-1]
+    method = Method(final["horizon_s"], final["control_interval_s"], final["step_s"])
+    assert method.text() == st["method"] == record["method"]
+    pb = RecoveryProblem(model, cfg, method, dataclasses.replace(CONSERVATIVE, mu=shipped["settings"]["mu"]))
+    assert record["direction_deg"] == st["worst_direction_deg"] and record["radius_deg"] == st["radius_min_deg"]
+    rec = physical_limit.recovery_from_record(pb, record)
+    np.testing.assert_allclose(rec.x0, pb.initial_state(record["radius_deg"], record["direction_deg"]), atol=1e-12)
+    np.testing.assert_allclose(rec.x[0], rec.x0, rtol=0, atol=1e-12)   # the NLP's equality, to IPOPT's tolerance
+    node_checks(pb, rec)
+    m = replay.margins(pb, rec)
+    assert not replay.violations(m) and m["defect"] <= 1e-5, m
+    mir = mirrored(pb, rec)
+    assert mir.feasible, mir.status
+    np.testing.assert_allclose(mir.x0, pb.initial_state(record["radius_deg"], (record["direction_deg"] + 180) % 360),
+                               atol=1e-12)
+    weak = physical_limit.recovery_from_record(pb, {**record, "tau1": [0.999 * v for v in record["tau1"]],
+                                                    "tau2": [0.999 * v for v in record["tau2"]]})
+    assert replay.margins(pb, weak)["defect"] > 1e-5

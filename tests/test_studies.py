@@ -56,7 +56,12 @@ def test_cli_study_and_reproduce(tmp_path):
     from modelgen.config import load
     res = json.loads((tmp_path / "r" / "results.json").read_text())
     rec = json.loads((tmp_path / "r" / "recoverable.json").read_text())
-    assert res["recoverable_radius_min_deg"] == rec["recoverable_radius_min_deg"] >= 0
+    # the designs are measured against the conservative set's limit of the recoverable study run before
+    lim = res["physical_limit"]
+    assert lim["source"] == "recoverable.json" and lim["set"] == "conservative"
+    assert lim["radius_min_deg"] == rec["recoverable_radius_min_conservative_deg"] >= 0
+    assert lim["convergence"] == rec["sets"]["conservative"]["convergence"]
+    assert rec["sets"]["conservative"]["worst_recovery"]["radius_deg"] == lim["radius_min_deg"]
     # the quick study's 180 deg is the mirror of its 0 deg (proven, not searched), its table has each stage's effort
     assert rec["symmetry"]["proven"].startswith("mirror gamma -> -gamma, phi -> pi - phi, tau -> -tau")
     assert rec["symmetry"]["mirrored_directions_deg"] == {"180.0": 0.0}
@@ -100,6 +105,8 @@ def test_cli_simulate(tmp_path):
     (["study", "table1", "--workers", "0"], "--workers must be at least 1"),
     (["study", "table1", "--t-final", "0.1"], "--t-final must exceed"),
     (["study", "table1", "--grid", "abc"], "invalid int value"),
+    (["study", "recoverable", "--sets", "lenient"], "--sets must name each of permissive, conservative at most once"),
+    (["study", "recoverable", "--sets", "conservative,conservative"], "at most once"),
     (["study", "table2", "examples/acrobot.toml"], "needs a model with a 5-bar leg"),
     (["study", "table1", "examples/minitaur.toml", "examples/minitaur.toml"], "only the designs study compares"),
     (["study", "designs", "examples/minitaur.toml", "examples/acrobot.toml"], "differs from the base config's minitaur"),

@@ -34,6 +34,8 @@ def scale_options(q):
     q.add_argument("--grid", type=int, default=31, help="basin map cells per axis (default 31)")
     q.add_argument("--span", type=float, default=20.0, help="basin map half-width (deg, default 20)")
     q.add_argument("--out", default="reports", help="report directory (default reports/)")
+    q.add_argument("--sets", default="conservative,permissive",
+                   help="the physical limit's admissible sets, comma-separated (recoverable; default both)")
     g = q.add_mutually_exclusive_group()
     g.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
     g.add_argument("--scheduler", help="Dask distributed scheduler address, e.g. tcp://127.0.0.1:8786")
@@ -73,7 +75,7 @@ def _die_with_parent() -> None:
 
 def _study_options(args, progress, config):
     return StudyOptions(grid=args.grid, span=args.span, seed=args.seed, settings=sim_settings(args, config),
-                        progress=progress)
+                        limit_sets=tuple(s.strip() for s in args.sets.split(",")), progress=progress)
 
 
 def cmd_study(args, names=None) -> int:

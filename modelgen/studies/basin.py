@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from modelgen.design.admissible import ADMISSIBLE_SETS
 from modelgen.errors import InputError
 from modelgen.sim import OUTCOMES, SimSettings, program, run_many
 from modelgen.symbolic.linearization import equilibrium_values
@@ -19,6 +20,7 @@ class StudyOptions:
     diagonal_max: float = 30.0   # deg: the paper's test line gamma0 = e, phi0 = 90 - e
     seed: int = 2016
     settings: SimSettings = field(default_factory=SimSettings)
+    limit_sets: tuple = ("conservative", "permissive")   # the physical limit's admissible sets (recoverable)
     executor: object = None
     progress: object = None
     programs: dict = field(default_factory=dict, repr=False)  # built simulations, reused across a study
@@ -39,6 +41,11 @@ class StudyOptions:
             raise InputError(f"study: span must be in (0, 90) degrees, got {self.span!r}")
         if not (0 < self.diagonal_max < 90):
             raise InputError("study: diagonal_max must be in (0, 90) degrees")
+        sets = list(self.limit_sets)
+        bad = [s for s in sets if s not in ADMISSIBLE_SETS]
+        if not sets or bad or len(set(sets)) != len(sets):
+            raise InputError(f"study: --sets must name each of {', '.join(ADMISSIBLE_SETS)} at most once "
+                             f"(got {','.join(sets)!r})")
 
 
 def seeds_for(base: int, n: int) -> np.ndarray:

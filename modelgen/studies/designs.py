@@ -11,7 +11,7 @@ from modelgen.config import load, read_text
 from modelgen.studies import plots
 from modelgen.studies.basin import PAPER_LINE_DEG, radii
 from modelgen.studies.pages import StudyResult, claim, claims_md, criteria_text, markdown_table, write_csv
-from modelgen.studies.physical_limit import settings, study_recoverable
+from modelgen.studies.physical_limit import convergence_md, limit_record
 from modelgen.studies.search import GROUPS, Conditions, bryson_scales, config_text, design_from, score, weight_search
 
 SEARCH_SEED = 12         # the weight search's Sobol scramble (designs study): reproducible
@@ -54,19 +54,6 @@ def score_cases(model, cfg, opts, cond: Conditions) -> dict:
     return out
 
 
-def recoverable_min(model, cfg, opts, out) -> tuple[float, str]:
-    """The physical limit's worst direction (permissive set): from recoverable.json in ``out``
-    when it was written for this config and these settings (reproduce runs that study first),
-    else computed here."""
-    f = out / "recoverable.json"
-    if f.exists():
-        data = json.loads(f.read_text())
-        if data.get("config_sha256") == cfg.digest and data.get("settings") == json.loads(json.dumps(settings(opts))):
-            return float(data["recoverable_radius_min_deg"]), "recoverable.json"
-    study_recoverable(model, cfg, opts, out)
-    return float(json.loads(f.read_text())["recoverable_radius_min_deg"]), "recoverable.json (computed here)"
-
-
 def study_designs(model, cfg, opts, out, extra_configs=()):
     """Issue 12, sections 2-3: designs under the paper's conditions (paper's sensors, 5 % mass,
     1.2 mm l(0) error, motor limits) against the physical limit: the default, the gyro rate,
@@ -75,7 +62,8 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
 
     name, title = "designs", "Designs under the paper's conditions, against the physical limit"
     cond = Conditions()
-    limit, limit_src = recoverable_min(model, cfg, opts, out)
+    lim = limit_record(model, cfg, opts, out)
+    limit, limit_src = lim["radius_min_deg"], lim["source"]
     quick = opts.grid < 11
     n_search, refine = (4, 0) if quick else (SEARCH_N, REFINE)
     ones = {g: 1.0 for g in GROUPS}
@@ -145,9 +133,9 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
     issue24 = {k: {"target_deg": t, "best": best_by_case[k][0], "best_deg": round(best_by_case[k][1], 3),
                    "met": bool(best_by_case[k][1] >= t), "short_by_deg": round(max(t - best_by_case[k][1], 0.0), 3)}
                for k, t in TARGETS_DEG.items()}
-    results = {"study": name, "conditions": cond.text(), "recoverable_radius_min_deg": round(limit, 4),
+    results = {"study": name, "conditions": cond.text(), "physical_limit": lim,
                "targets_issue24": issue24,
-               "recoverable_source": limit_src, "designs": entries,
+               "designs": entries,
                "target": {"radius_min_deg": round(target, 4), "rule": "at least half the physical limit, and 9 deg "
                           "(3x the IMU floor) if the limit allows it", "best": best_label,
                           "best_radius_min_deg": round(best_r.radius_min, 3), "met": bool(met),
@@ -174,7 +162,10 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
           "Issue 24's targets (worst direction): " + "; ".join(
               f"{k.replace('_', ', ')} at least {v['target_deg']:g} deg: best {v['best']} {v['best_deg']:.1f} deg, "
               + ("met" if v["met"] else f"not met (short by {v['short_by_deg']:.1f})") for k, v in issue24.items()), "",
-          f"- physical limit (any controller, ideal knowledge of the state; {limit_src}): {limit:.2f} deg worst direction",
+          f"- physical limit (any controller, ideal knowledge of the state; the {lim['set']} set, {limit_src}): "
+          f"{limit:.2f} deg worst direction ({lim['worst_direction_deg']:g} deg), "
+          + ("converged in every knob" if lim["converged"] else "NOT CONVERGED (not the limit)")
+          + "".join(f"; the {k} set: {v:.2f} deg" for k, v in lim["other_sets"].items()) + " (below)",
           f"- target: {target:.2f} deg (half the limit{'; 9 deg allowed' if limit >= 18 else '; the limit is below 18 deg, so 9 deg is out of reach'}): "
           f"best design {best_label} {best_r.radius_min:.2f} deg ({min(spread):.2f}-{max(spread):.2f} over 5 noise "
           f"seeds): **{'met' if met else 'not met'}**"
@@ -183,6 +174,13 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
           "- the best searched design is written as a config: designs_best.toml (its LQR weights and its Kalman filter)",
           "- every design runs as its generated header does: each tick the simulator calls the header's "
           "controller_step (gate, hold, estimator, law, clamp) on raw readings, in the firmware's precision (float)",
-          "", *claims_md(claims)]
+          "", f"## The physical limit designs are measured against ({lim['set']} set)", "",
+          f"- admissible: {lim['admissible_set']}", f"- reported at: {lim['method']}",
+          f"- IPOPT starts solved over its stages: {lim['ipopt_starts']} (searched directions; the proven mirror gives "
+          "the rest)",
+          "- worst margins of the worst direction's recovery on its adaptive replay (negative: violated): "
+          + ", ".join(f"{k} {v:.3g}" for k, v in lim["worst_margins"].items()), "",
+          "Convergence (each stage seeded by the one before):", "",
+          *convergence_md(lim["convergence"], lim["resolution_deg"]), "", *claims_md(claims)]
     (out / f"{name}.md").write_text("\n".join(md) + "\n")
     return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", "results.json", "designs_best.toml"])

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import hashlib
 import pickle
+import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -235,6 +236,7 @@ class Stage:
     rays: list
     change_deg: float             # the largest change of a direction's radius from the stage it refines
     effort: dict = field(default_factory=lambda: dict(IPOPT_EFFORT))   # IPOPT's max_iter, max_resto_iter
+    elapsed_s: float = float("nan")   # its wall time as run (nan: not measured)
 
 
 @dataclass
@@ -275,11 +277,12 @@ def converged_limit(model, cfg, directions_deg, base: Method = Method(), executo
                                  "this study runs next")
         else:
             kw = {**problem_kw, "ipopt": {**problem_kw.get("ipopt", {}), **e}, "method": m}
+            t0 = time.perf_counter()
             rays = ray_limits(model, cfg, directions_deg, executor, kw, progress, seeds, symmetric,
                               resolution=resolution, **ray_kw)
             ch = float("nan") if before is None else \
                 max(abs(a.radius_deg - b.radius_deg) for a, b in zip(rays, before))
-            st = Stage(knob, m, rays, ch, e)
+            st = Stage(knob, m, rays, ch, e, time.perf_counter() - t0)
         stages.append(st)
         if on_stage is not None:
             on_stage(st)

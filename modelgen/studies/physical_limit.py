@@ -8,14 +8,17 @@ from dataclasses import replace
 
 import numpy as np
 
+from modelgen.about import EXAMPLES
+from modelgen.errors import InputError
 from modelgen.sim import SimSettings, program, simulate
 from modelgen.studies import plots
 from modelgen.studies.basin import N_DIRECTIONS, PAPER_LINE_DEG, RESOLUTION_DEG, radii
 from modelgen.studies.limit import HALVINGS, converged_limit, problem_for
 from modelgen.design.mirror import problem_mirror
-from modelgen.studies.pages import StudyResult, claim, claims_md, criteria_text, markdown_table, write_csv
-from modelgen.design.recovery import ADMISSIBLE_SETS, IPOPT_EFFORT, REPEATED, Method
+from modelgen.studies.pages import StudyResult, claim, claims_md, criteria_text, json_text, markdown_table, write_csv
+from modelgen.design.recovery import ADMISSIBLE_SETS, IPOPT_EFFORT, REPEATED, Method, Recovery
 from modelgen.design.replay import TOLERANCES, worst_pitch_deg
+from modelgen.symbolic.model import model_hash
 
 BASE = Method(horizon=1.0, control_interval=0.02, step=0.005)   # the first stage; then 1.5 T, 2 T, ...
 
@@ -26,17 +29,117 @@ def settings(opts) -> dict:
     return {"resolution_deg": 4.0 if quick else 0.25, "r_start_deg": 4.0 if quick else 2.0,
             "horizon_factors": [1.0] if quick else [1.0, 1.5, 2.0, 3.0, 4.0], "refine": not quick,
             "halvings": HALVINGS,
-            "mu": opts.settings.mu, "quick": quick, "mirror_symmetry": True}
+            "mu": opts.settings.mu, "quick": quick, "mirror_symmetry": True, "replay_tolerances": dict(TOLERANCES),
+            "ipopt_effort": dict(IPOPT_EFFORT), "sets": limit_sets(opts)}
+
+
+def limit_sets(opts) -> list:
+    """The admissible sets to run, conservative first (its recoveries start the permissive search)."""
+    return [s for s in ("conservative", "permissive") if s in opts.limit_sets]
+
+
+LIMIT_SET = "conservative"   # the set designs are measured against (converged at 16 directions; the library keeps it)
+
+
+def shipped_limit_path(model):
+    """The shipped result of this study for ``model``'s built-in config (examples/), which its
+    16-direction stages took hours to make."""
+    return EXAMPLES / f"{model.name}.recoverable.json"
+
+
+def limit_record(model, cfg, opts, out) -> dict:
+    """The physical limit the designs are measured against: the LIMIT_SET's worst direction, its
+    convergence table, admissible set, worst margins and starts, from the first of: recoverable.json
+    in ``out``, the shipped result (shipped_limit_path), each only if written for this config,
+    this model and these settings with that set run; else this study run here for that set."""
+    want = {k: v for k, v in json.loads(json.dumps(settings(opts))).items() if k != "sets"}
+    candidates = [(out / "recoverable.json", "recoverable.json"),
+                  (shipped_limit_path(model), f"the shipped {shipped_limit_path(model).name}")]
+    for f, src in candidates:
+        if not f.is_file():
+            continue
+        data = json.loads(f.read_text())
+        if (data.get("config_sha256"), data.get("model_sha256")) == (cfg.digest, model_hash(model)) and \
+                {k: v for k, v in data.get("settings", {}).items() if k != "sets"} == want and \
+                LIMIT_SET in data.get("sets", {}):
+            return _record(data, src)
+    study_recoverable(model, cfg, replace(opts, limit_sets=(LIMIT_SET,)), out)
+    return _record(json.loads((out / "recoverable.json").read_text()), "recoverable.json (computed here)")
+
+
+def _record(data, source) -> dict:
+    st = data["sets"][LIMIT_SET]
+    worst = next(c for c in st["cases"] if c["direction_deg"] == st["worst_direction_deg"])
+    return {"set": LIMIT_SET, "source": source, "radius_min_deg": st["radius_min_deg"],
+            "worst_direction_deg": st["worst_direction_deg"], "converged": st["converged"],
+            "resolution_deg": data["settings"]["resolution_deg"],
+            "admissible_set": st["admissible_set"], "method": st["method"], "convergence": st["convergence"],
+            "worst_margins": worst["worst_margins"],
+            "ipopt_starts": sum(t["ipopt_starts"] for t in st["convergence"]),
+            "other_sets": {k: v["radius_min_deg"] for k, v in data["sets"].items() if k != LIMIT_SET}}
+
+
+def convergence_md(table, resolution) -> list:
+    """The convergence table as Markdown lines."""
+    return [markdown_table(["knob", "horizon (s)", "control interval (ms)", "RK4 step (ms)",
+                            "IPOPT iterations (restoration)", "worst-direction radius (deg)",
+                            "largest change of a direction (deg)", "IPOPT starts", "wall time (min)"],
+                           [[t["knob"], f"{t['horizon_s']:g}", f"{1000 * t['control_interval_s']:g}",
+                             f"{1000 * t['step_s']:g}",
+                             f"{t['ipopt_effort']['max_iter']} ({t['ipopt_effort']['max_resto_iter']})",
+                             f"{t['radius_min_deg']:.2f}",
+                             "-" if t["max_change_deg"] is None else f"{t['max_change_deg']:.2f}",
+                             t["ipopt_starts"], "-" if t.get("elapsed_s") is None else f"{t['elapsed_s'] / 60:.1f}"]
+                            for t in table]),
+            f"(a knob passes if no direction moves by more than the resolution, {resolution:g} deg)"]
+
+
+def recovery_record(problem, ray) -> dict | None:
+    """The ray's recovery to replay without the solver (the limit's evidence): its torques and its
+    state at the start of every control interval (the nodes between follow by the problem's RK4;
+    an open-loop replay of the whole horizon would diverge, the model being unstable)."""
+    rec = ray.recovery
+    if rec is None:
+        return None
+    s = problem.substeps
+    return {"direction_deg": ray.direction_deg, "radius_deg": ray.radius_deg, "method": problem.method.text(),
+            "x0": [float(v) for v in rec.x0],
+            "interval_states": [[float(v) for v in x] for x in rec.x[::s]],
+            "tau1": [float(v) for v in rec.torques[:, 0]], "tau2": [float(v) for v in rec.torques[:, 1]]}
+
+
+def recovery_from_record(problem, record: dict) -> Recovery:
+    """The Recovery a recovery_record holds, on ``problem`` (the record's method): every node
+    between two interval starts by the problem's RK4 from the first, as the optimiser had it;
+    to be judged by design.replay (feasible here means only: as recorded)."""
+    s = problem.substeps
+    starts = np.asarray(record["interval_states"], float)
+    tq = np.c_[record["tau1"], record["tau2"]]
+    if starts.shape != (problem.intervals + 1, len(problem.model.states)) or tq.shape != (problem.intervals, 2):
+        raise InputError(f"a recovery record of {starts.shape[0] - 1} intervals is not one of {problem.method.text()}")
+    x = np.empty((problem.intervals * s + 1, starts.shape[1]))
+    for k in range(problem.intervals):
+        x[k * s] = starts[k]
+        for j in range(1, s):
+            x[k * s + j] = np.array(problem.rk4(x[k * s + j - 1], tq[k])).ravel()
+    x[-1] = starts[-1]
+    return Recovery(np.asarray(record["x0"], float), True, "recorded", 0, problem.t.copy(), x, tq, problem.V(x[-1]))
+
+
+def stage_starts(stage) -> int:
+    """IPOPT starts a stage solved (searched rays; a repeat of a failed start is recorded, not solved)."""
+    return sum(a[1] != REPEATED for r in stage.rays if r.mirror_of is None for sv in r.solves for a in sv["attempts"])
 
 
 def _set(name, mu):
     return replace(ADMISSIBLE_SETS[name], mu=mu)
 
 
-def study_recoverable(model, cfg, opts, out):
+def study_recoverable(model, cfg, opts, out, resume=None):
     """The physical limit (issues 12 and 23): per direction and admissible set, the largest
     initial error from which some admissible motor-torque history returns the model to the LQR's
-    certified neighbourhood, converged in the method's knobs, beside the default design's basin."""
+    certified neighbourhood, converged in the method's knobs, beside the default design's basin.
+    ``resume``: {set name: the Stages of a run cut off} (studies.limit.converged_limit)."""
     name, title = "recoverable", "The physical limit: the largest recoverable error, any controller"
     st = settings(opts)
     res = st["resolution_deg"]
@@ -45,7 +148,8 @@ def study_recoverable(model, cfg, opts, out):
     lqr = radii(model, cfg, opts)
     lqr_at = dict(zip(all_angles, lqr.radius_deg))
     lqr_min = min(lqr_at[a] for a in angles)
-    results = {"study": name, "config_sha256": cfg.digest, "settings": st, "directions_deg": angles,
+    results = {"study": name, "config_sha256": cfg.digest, "model_sha256": model_hash(model), "settings": st,
+               "directions_deg": angles,
                "solver": "CasADi Opti + IPOPT (local, exact Hessians, compiled), "
                f"at most {IPOPT_EFFORT['max_iter']} iterations per start, {IPOPT_EFFORT['max_resto_iter']} successive "
                "in its restoration phase (doubled in the last stage)", "replay_tolerances": TOLERANCES,
@@ -54,12 +158,12 @@ def study_recoverable(model, cfg, opts, out):
     # the conservative set first: its recoveries are permissive too, and start the permissive
     # search (from the straight line and the LQR alone IPOPT found none at 4 deg along 0 and 180
     # deg, where conservative recoveries from 8 deg exist)
-    for set_name in ("conservative", "permissive"):
+    for set_name in st["sets"]:
         ad = _set(set_name, st["mu"])
         kw = {"admissible": ad, "ipopt": dict(IPOPT_EFFORT)}
         lim = converged_limit(model, cfg, angles, BASE, opts.executor, kw, opts.progress, resolution=res,
                               horizon_factors=tuple(st["horizon_factors"]), refine=st["refine"], seeds=seeds,
-                              halvings=st["halvings"],
+                              halvings=st["halvings"], resume=(resume or {}).get(set_name, ()),
                               symmetric=True, r_start=st["r_start_deg"], r_max=45.0)
         seeds = lim.rays
         problem = problem_for(model, cfg, {**kw, "method": lim.method})
@@ -75,7 +179,9 @@ def study_recoverable(model, cfg, opts, out):
                   "step_s": s.method.step, "ipopt_effort": s.effort,
                   "radius_min_deg": min(r.radius_deg for r in s.rays),
                   "radius_deg": [r.radius_deg for r in s.rays],
-                  "max_change_deg": None if np.isnan(s.change_deg) else s.change_deg} for s in lim.stages]
+                  "max_change_deg": None if np.isnan(s.change_deg) else s.change_deg,
+                  "ipopt_starts": stage_starts(s),
+                  "elapsed_s": None if np.isnan(s.elapsed_s) else round(s.elapsed_s, 1)} for s in lim.stages]
         cases = []
         for ray in lim.rays:
             rec = ray.recovery
@@ -96,22 +202,14 @@ def study_recoverable(model, cfg, opts, out):
         label = "the limit" if lim.converged else "NOT CONVERGED (not the limit)"
         md_sets += [f"## {set_name} set: {r_min:.2f} deg in the worst direction ({worst.direction_deg:g} deg), {label}",
                     "", f"- admissible: {ad.text(cfg)}", f"- reported at: {lim.method.text()}", "",
-                    "Convergence (each stage seeded by the one before; a knob passes if no direction moves by more "
-                    f"than the resolution, {res:g} deg):", "",
-                    markdown_table(["knob", "horizon (s)", "control interval (ms)", "RK4 step (ms)",
-                                    "IPOPT iterations (restoration)", "worst-direction radius (deg)",
-                                    "largest change of a direction (deg)"],
-                                   [[t["knob"], f"{t['horizon_s']:g}", f"{1000 * t['control_interval_s']:g}",
-                                     f"{1000 * t['step_s']:g}",
-                                     f"{t['ipopt_effort']['max_iter']} ({t['ipopt_effort']['max_resto_iter']})",
-                                     f"{t['radius_min_deg']:.2f}",
-                                     "-" if t["max_change_deg"] is None else f"{t['max_change_deg']:.2f}"] for t in table]),
-                    ""]
+                    "Convergence (each stage seeded by the one before):", "",
+                    *convergence_md(table, res), ""]
         handover = None
         if worst.recovery is not None:  # the generated C controller takes over where the recovery ends
             prog = program(model, cfg, settings=SimSettings(t_final=3.0))
             handover = simulate(prog, worst.recovery.x[-1], 0).outcome
         results["sets"][set_name]["worst_direction_handover"] = handover
+        results["sets"][set_name]["worst_recovery"] = recovery_record(problem, worst)
         if worst.recovery is not None:
             m = worst.recovery.margins
             md_sets += ["Worst margins of the worst direction's recovery on its adaptive replay (negative: violated; "
@@ -125,35 +223,39 @@ def study_recoverable(model, cfg, opts, out):
             where = f"{ray.direction_deg:g}" + (f" (mirror of {ray.mirror_of:g})" if ray.mirror_of is not None else "")
             rows.append([set_name, where, f"{ray.radius_deg:.2f}", fail,
                          f"{lqr_at[ray.direction_deg]:.1f}", len(ray.solves), starts])
-    perm = results["sets"]["permissive"]
-    cons = results["sets"]["conservative"]
-    results["recoverable_radius_min_deg"] = perm["radius_min_deg"]
-    results["recoverable_radius_paper_line_deg"] = perm["radius_paper_line_deg"]
-    results["recoverable_radius_min_conservative_deg"] = cons["radius_min_deg"]
-    r_min = perm["radius_min_deg"]
+    sets = results["sets"]
+    for k in ("permissive", "conservative"):
+        results[f"recoverable_radius_min{'' if k == 'permissive' else '_' + k}_deg"] = \
+            sets[k]["radius_min_deg"] if k in sets else None
+    results["recoverable_radius_paper_line_deg"] = sets["permissive"]["radius_paper_line_deg"] if "permissive" in sets \
+        else None
+    # the claim on the widest set run (a conservative recovery is a permissive one too)
+    top = "permissive" if "permissive" in sets else "conservative"
+    r_min = sets[top]["radius_min_deg"]
     ratio = r_min / lqr_min if lqr_min > 0 else float("inf")
     gap = (r_min - res) / (lqr_min + RESOLUTION_DEG) if lqr_min + RESOLUTION_DEG > 0 else 0
-    swing = max((c["pitch_swing_deg"] or 0.0) for c in perm["cases"])
+    others = "; ".join(f"{sets[k]['radius_min_deg']:.2f} deg {k}" for k in sets if k != top)
     claims = [claim("Sec. 4: local LQR designs are too fragile for Minitaur's stance; the limit is the design, "
                      "not the actuators", "LQR fails; nonlinear control pursued",
-                     f"with these motors recoveries exist from {r_min:.2f} deg in the worst direction (permissive set; "
-                     f"{cons['radius_min_deg']:.2f} deg conservative); the default LQR's basin there is {lqr_min:.1f} deg "
-                     f"({ratio:.1f}x less)", "reproduced" if gap >= 1.5 and perm["converged"] else
-                     "not testable" if not perm["converged"] else "contradicted",
+                     f"with these motors recoveries exist from {r_min:.2f} deg in the worst direction ({top} set"
+                     f"{'; ' + others if others else ''}); the default LQR's basin there is {lqr_min:.1f} deg "
+                     f"({ratio:.1f}x less)", "reproduced" if gap >= 1.5 and sets[top]["converged"] else
+                     "not testable" if not sets[top]["converged"] else "contradicted",
                      f"criterion: the converged limit at least 1.5x the LQR radius after taking the brackets against "
                      f"the claim ((limit - {res:g}) / (LQR + {RESOLUTION_DEG:g}) = {gap:.2f}); IPOPT is local, so the "
                      "limit is a verified recovery found, not a bound proven")]
     results["claims"] = claims
-    (out / f"{name}.json").write_text(json.dumps(results, indent=2, default=float) + "\n")
+    (out / f"{name}.json").write_text(json_text(results))
     header = ["admissible set", "direction (deg)", f"recoverable radius (deg, +{res:g})",
               "first error every start failed (deg)", f"default LQR radius (deg, +-{RESOLUTION_DEG:g})", "errors tried",
               "IPOPT starts"]
     write_csv(out / f"{name}.csv", header, rows)
-    plots.radius(angles, [c["radius_deg"] for c in perm["cases"]], out / f"{name}.png",
+    plots.radius(angles, [c["radius_deg"] for c in sets[top]["cases"]], out / f"{name}.png",
                  xlabel="direction in (gamma0, phi0 - 90) (deg)",
-                 extra=[("conservative set", [c["radius_deg"] for c in cons["cases"]]),
-                        ("default LQR basin radius", [lqr_at[a] for a in angles])],
-                 marks=[("paper's line", PAPER_LINE_DEG)], label="permissive set (any controller)")
+                 extra=[(f"{k} set", [c["radius_deg"] for c in sets[k]["cases"]]) for k in sets if k != top]
+                 + [("default LQR basin radius", [lqr_at[a] for a in angles])],
+                 marks=[("paper's line", PAPER_LINE_DEG)], label=f"{top} set (any controller)")
+    swing = max((c["pitch_swing_deg"] or 0.0) for c in sets[top]["cases"])
     md = [f"# {title}", "",
           "Per direction in (gamma0, phi0 - 90), the largest initial error (zero initial velocities, leg at delta) "
           "from which *some* admissible motor-torque history brings the stance model into the set where the "
@@ -171,9 +273,12 @@ def study_recoverable(model, cfg, opts, out):
                             if results["symmetry"]["proven"] else f"not used ({results['symmetry']['not_used_because']})"),
           "- what the radius means: a verified recovery was found from there; IPOPT is local, so it is a lower "
           "bound of this model's limit (an upper bound for controllers only where the failures are real)",
-          f"- the permissive set allows what its recoveries do (the body swings up to {swing:.0f} deg from upright "
-          "and may touch the ground with its front, clearance >= 0); the conservative set does not (pitch within "
-          "45 deg, 5 cm clearance, 5 N of toe load)", "",
+          f"- the permissive set allows the body to swing any distance from upright and to touch the ground with its "
+          "front (clearance >= 0); the conservative set does not (pitch within 45 deg, 5 cm clearance, 5 N of toe "
+          f"load); the {top} set's recoveries here swing the body up to {swing:.0f} deg from upright",
+          "- sets run: " + ", ".join(sets) + ("" if len(sets) == 2 else
+                                              f" (not run: {', '.join(k for k in ADMISSIBLE_SETS if k not in sets)})"),
+          "",
           *md_sets, markdown_table(header, rows), "", f"![{name}]({name}.png)", "", *claims_md(claims)]
     (out / f"{name}.md").write_text("\n".join(md) + "\n")
     return StudyResult(name, title, [f"{name}.md", f"{name}.csv", f"{name}.png", f"{name}.json"])
