@@ -90,6 +90,24 @@ def test_cli_study_and_reproduce(tmp_path):
     assert "Sec. 4: local LQR designs are too fragile" in index and "no local LQR-based design holds" in index
 
 
+@pytest.mark.slow
+def test_the_recoverable_study_runs_the_sets_asked_for(tmp_path):
+    """--sets conservative: that set alone, the page says which was not run, the claim is judged
+    on it, and the result has what the designs read (its worst recovery at the reported radius)."""
+    import json
+
+    r = run("study", "recoverable", "--grid", "3", "--sets", "conservative", "--out", str(tmp_path), "--workers", "2")
+    assert r.returncode == 0, r.stderr
+    rec = json.loads((tmp_path / "recoverable.json").read_text())
+    assert list(rec["sets"]) == ["conservative"] == rec["settings"]["sets"]
+    assert rec["recoverable_radius_min_deg"] is None and rec["recoverable_radius_min_conservative_deg"] >= 0
+    cons = rec["sets"]["conservative"]
+    assert cons["worst_recovery"]["radius_deg"] == cons["radius_min_deg"]
+    assert all(t["ipopt_starts"] > 0 and t["elapsed_s"] > 0 for t in cons["convergence"])
+    md = (tmp_path / "recoverable.md").read_text()
+    assert "sets run: conservative (not run: permissive)" in md and "(conservative set" in md
+
+
 def test_cli_simulate(tmp_path):
     r = run("simulate", "--gamma0", "3", "--phi0", "-3", "--plant", "I_b=0.156", "--out", str(tmp_path / "traj"))
     assert r.returncode == 0 and "converged" in r.stdout, r.stderr
