@@ -107,3 +107,26 @@ def test_a_candidate_whose_header_loop_is_unstable_scores_no_basin(minitaur):
         program(model, capped)
     with pytest.raises(InputError, match="no candidate of the design search"):
         weight_search(model, capped, StudyOptions(), n=2, seed=0, estimator="differences", refine=0)
+
+
+def test_outcome_counts_tell_falls_from_standing_runs(minitaur):
+    """The spread of a radius's one-run verdict: every run counted once under its outcome; from
+    upright the searched LQG under the paper's conditions stands in nearly every run (measured:
+    0-1 falls of 256 over four seed sets), from 15 deg (five times its worst radius) it falls
+    except near the paper's line, whose directions hold beyond 40 deg (measured: 27 of 32 fall,
+    5 converge)."""
+    from modelgen import ROOT
+    from modelgen.config import read_text
+    from modelgen.sim import OUTCOMES
+    from modelgen.studies.basin import StudyOptions
+    from modelgen.studies.search import outcome_counts
+
+    model = minitaur[0]
+    path = ROOT / "examples" / "minitaur_robust.toml"
+    cfg = load(model, read_text(path), str(path))
+    opts = StudyOptions()
+    up = outcome_counts(model, cfg, opts, 0.0, runs=32)
+    assert list(up) == list(OUTCOMES) and sum(up.values()) == 32
+    assert up["fell"] <= 1 and up["converged"] + up["holds"] >= 24
+    far = outcome_counts(model, cfg, opts, 15.0, runs=32)
+    assert sum(far.values()) == 32 and far["fell"] >= 22 and 1 <= far["converged"] <= 10

@@ -73,6 +73,9 @@ def test_cli_study_and_reproduce(tmp_path):
     for d in res["designs"]:
         assert d["radius_min_deg"] == d["radii"]["radius_min_deg"] >= 0 and d["config"]
         assert d["cases"]["paper_pinned"]["radii"] == d["radii"]
+        ends = d["paper_pinned_outcomes"]
+        assert list(ends["by_error_deg"]) == ["0", "1", "2", "3"]
+        assert all(sum(n.values()) == ends["runs"] == 16 for n in ends["by_error_deg"].values())
         # strict contact only adds ways to fail (a run that never slips or lifts off is the pinned
         # run, same noise): direction by direction it is at most the pinned radius
         for sensors in ("ideal", "paper"):

@@ -12,7 +12,8 @@ from modelgen.studies import plots
 from modelgen.studies.basin import PAPER_LINE_DEG, radii
 from modelgen.studies.pages import StudyResult, claim, claims_md, criteria_text, markdown_table, write_csv
 from modelgen.studies.physical_limit import convergence_md, limit_record
-from modelgen.studies.search import GROUPS, Conditions, bryson_scales, config_text, design_from, score, weight_search
+from modelgen.studies.search import (GROUPS, Conditions, bryson_scales, config_text, design_from, outcome_counts, score,
+                                     weight_search)
 
 SEARCH_SEED = 12         # the weight search's Sobol scramble (designs study): reproducible
 SEARCH_N = 256           # Sobol candidates, then REFINE rounds of coordinate refinement
@@ -21,6 +22,8 @@ REFINE = 2               # (4 rounds found nothing beyond 2 from the 32-candidat
 # strict contact (a run that slips at mu or lifts off fails)
 TARGETS_DEG = {"ideal_pinned": 8.0, "paper_pinned": 6.0, "ideal_strict": 5.0}
 CASES = (("ideal", "pinned"), ("ideal", "strict"), ("paper", "pinned"), ("paper", "strict"))
+OUTCOME_ERRORS_DEG = (0.0, 1.0, 2.0, 3.0)   # the errors whose runs are counted by outcome (paper's, pinned)
+OUTCOME_RUNS = 256
 
 
 def with_contact(model, cfg):
@@ -82,9 +85,14 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
         designs.append(("library", library, f"examples/{LIBRARY_EXAMPLE}: [contact] and a trajectory library (TVLQR "
                         "along planned recoveries, selected by funnel outside the LQR's), rates filtered at 1 ms"))
     designs += [(c.source, c, "given") for c in extra_configs]
-    rows, entries, radii_list, cases = [], [], [], {}
+    rows, entries, radii_list, cases, spread_rows = [], [], [], {}, []
+    runs = 16 if quick else OUTCOME_RUNS
     for label, c, what in designs:
         by_case = score_cases(model, c, opts, cond)
+        # a radius is judged by one noisy run per error: how many runs per error end how
+        ends = {f"{e:g}": outcome_counts(model, c, opts, e, runs, opts.seed + 100 + k, cond)
+                for k, e in enumerate(OUTCOME_ERRORS_DEG)}
+        spread_rows.append([label] + [f"{n['fell']}, {n['not_converged']}" for n in ends.values()])
         r = by_case["paper_pinned"]
         cases[label] = by_case
         radii_list.append((label, r, c))
@@ -93,7 +101,8 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
                         "radius_paper_line_deg": round(r.radius_paper_line, 3), **{"radii": r.as_dict()},
                         "cases": {k: {"radius_min_deg": round(v.radius_min, 3),
                                       "radius_paper_line_deg": round(v.radius_paper_line, 3), "radii": v.as_dict()}
-                                  for k, v in by_case.items()}})
+                                  for k, v in by_case.items()},
+                        "paper_pinned_outcomes": {"runs": runs, "by_error_deg": ends}})
         rows.append([label, c.estimator.kind, *(f"{by_case[f'{a}_{b}'].radius_min:.1f}" for a, b in CASES),
                      f"{r.radius_paper_line:.1f}", f"{r.radius_min / limit:.2f}" if limit > 0 else "-", what])
     best_label, best_r, best_cfg = max(radii_list, key=lambda lr: lr[1].radius_min)
@@ -174,6 +183,10 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
           "- the best searched design is written as a config: designs_best.toml (its LQR weights and its Kalman filter)",
           "- every design runs as its generated header does: each tick the simulator calls the header's "
           "controller_step (gate, hold, estimator, law, clamp) on raw readings, in the firmware's precision (float)",
+          "", f"Under the paper's conditions (toe pinned), how {runs} runs per error end (evenly spaced directions, "
+          "one noise seed each, as a radius's verdict is one run): fell, not converged (standing, but neither "
+          "entering the certified set nor staying within tol_q over the settle window):", "",
+          markdown_table(["design"] + [f"from {e:g} deg" for e in OUTCOME_ERRORS_DEG], spread_rows),
           "", f"## The physical limit designs are measured against ({lim['set']} set)", "",
           f"- admissible: {lim['admissible_set']}", f"- reported at: {lim['method']}",
           f"- IPOPT starts solved over its stages: {lim['ipopt_starts']} (searched directions; the proven mirror gives "

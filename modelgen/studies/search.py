@@ -19,8 +19,8 @@ import numpy as np
 
 from modelgen.config import Estimator
 from modelgen.errors import InputError, LQRRefusedError, UnstableLoopError
-from modelgen.sim import GYRO_BIAS, GYRO_NOISE_DENSITY, estimator_sensors, paper_sensors
-from modelgen.studies.basin import radii
+from modelgen.sim import GYRO_BIAS, GYRO_NOISE_DENSITY, OUTCOMES, estimator_sensors, paper_sensors, run_many
+from modelgen.studies.basin import radii, seeds_for, x0_grid
 
 
 @dataclass(frozen=True)
@@ -53,6 +53,20 @@ def score(model, cfg, opts, cond: Conditions = Conditions()):
     plant = {"m": cfg.parameters["m"] * (1 + cond.mass_error)}
     return radii(model, cfg, opts, plant=plant, settings=settings, l0_error=cond.l0_error,
                  accept=("converged", "holds"))
+
+
+def outcome_counts(model, cfg, opts, radius_deg: float, runs: int = 256, seed: int = 7000,
+                   cond: Conditions = Conditions()) -> dict:
+    """How ``runs`` runs of the design ``cfg`` end under ``cond`` from errors of ``radius_deg``
+    along evenly spaced directions, one noise seed per run as the radii use: {outcome: count}.
+    "not_converged" runs stand but neither enter the certified set nor stay within tol_q over
+    the settle window; "fell" ones fall. A radius's verdict is one such run: this is its spread."""
+    settings = dataclasses.replace(opts.settings, sensors=cond.sensors(cfg))
+    prog = opts.program(model, cfg, {"m": cfg.parameters["m"] * (1 + cond.mass_error)}, None, settings)
+    a = np.arange(runs) * 2 * np.pi / runs
+    X = x0_grid(model, cfg, radius_deg * np.cos(a), radius_deg * np.sin(a), cond.l0_error)
+    out, _ = run_many(prog, X, seeds_for(seed, runs), opts.executor)
+    return {name: int(np.sum(out == k)) for k, name in enumerate(OUTCOMES)}
 
 
 def with_weights(cfg, x_max, u_max, source: str):
