@@ -109,6 +109,27 @@ def test_the_recoverable_study_runs_the_sets_asked_for(tmp_path):
     assert all(t["ipopt_starts"] > 0 and t["elapsed_s"] > 0 for t in cons["convergence"])
     md = (tmp_path / "recoverable.md").read_text()
     assert "sets run: conservative (not run: permissive)" in md and "(conservative set" in md
+    # run again, it goes on from the saved stages: no ray is searched, the same result
+    from modelgen.studies import limit, physical_limit
+
+    def searched(*a, **k):
+        raise AssertionError("a stage was solved again")
+    saved = sorted(p.name for p in (tmp_path / "recoverable.stages").iterdir())
+    assert saved == ["conservative-1.pkl", "manifest.json"]
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    opts = StudyOptions(grid=3, limit_sets=("conservative",))
+    real = limit.ray_limits
+    limit.ray_limits = searched
+    try:
+        physical_limit.study_recoverable(model, cfg, opts, tmp_path)
+        again = json.loads((tmp_path / "recoverable.json").read_text())
+        assert again["sets"]["conservative"].pop("resumed_stages") == 1 and cons.pop("resumed_stages") == 0
+        assert again == rec
+        # other settings: the saved stages are not theirs, so the study would solve
+        with pytest.raises(AssertionError, match="solved again"):
+            physical_limit.study_recoverable(model, cfg, StudyOptions(grid=3, limit_sets=("permissive",)), tmp_path)
+    finally:
+        limit.ray_limits = real
 
 
 def test_cli_simulate(tmp_path):

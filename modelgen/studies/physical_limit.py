@@ -4,6 +4,8 @@ ground (design.recovery, studies.limit), for two admissible sets, beside the LQR
 from __future__ import annotations
 
 import json
+import os
+import pickle
 from dataclasses import replace
 
 import numpy as np
@@ -131,6 +133,49 @@ def stage_starts(stage) -> int:
     return sum(a[1] != REPEATED for r in stage.rays if r.mirror_of is None for sv in r.solves for a in sv["attempts"])
 
 
+STAGES_DIR = "recoverable.stages"   # in the report directory: each finished stage, to go on from
+
+
+class StageStore:
+    """The study's finished stages in ``out``/recoverable.stages/ (a pickle per stage and set, and
+    a manifest of what they were computed for): a study cut off, or stopped, goes on from them
+    when run again with the same config, model, directions and settings; for anything else the
+    old stages are removed first. The pickles are the study's own output: load only your own."""
+
+    def __init__(self, out, key: dict):
+        self.dir, self.key = out / STAGES_DIR, json.loads(json.dumps(key))
+        manifest = self.dir / "manifest.json"
+        self.matches = manifest.is_file() and json.loads(manifest.read_text()) == self.key
+
+    def _path(self, set_name, n):
+        return self.dir / f"{set_name}-{n}.pkl"
+
+    def load(self, set_name) -> list:
+        """The saved stages of ``set_name``, in order ([] if none or saved for something else)."""
+        out = []
+        while self.matches and self._path(set_name, len(out) + 1).is_file():
+            out.append(pickle.loads(self._path(set_name, len(out) + 1).read_bytes()))
+        return out
+
+    def save(self, set_name, n, stage) -> None:
+        """Stage ``n`` (from 1) of ``set_name``, written whole (a temporary file renamed)."""
+        if not self.matches:
+            if self.dir.is_dir():
+                for f in self.dir.glob("*.pkl"):
+                    f.unlink()
+            self.dir.mkdir(parents=True, exist_ok=True)
+            _write_whole(self.dir / "manifest.json", json.dumps(self.key, indent=2).encode())
+            self.matches = True
+        if not self._path(set_name, n).is_file():
+            _write_whole(self._path(set_name, n), pickle.dumps(stage))
+
+
+def _write_whole(path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
 def _set(name, mu):
     return replace(ADMISSIBLE_SETS[name], mu=mu)
 
@@ -158,13 +203,23 @@ def study_recoverable(model, cfg, opts, out, resume=None):
     # the conservative set first: its recoveries are permissive too, and start the permissive
     # search (from the straight line and the LQR alone IPOPT found none at 4 deg along 0 and 180
     # deg, where conservative recoveries from 8 deg exist)
+    store = StageStore(out, {"config_sha256": cfg.digest, "model_sha256": model_hash(model), "settings": st,
+                             "directions_deg": angles})
     for set_name in st["sets"]:
         ad = _set(set_name, st["mu"])
         kw = {"admissible": ad, "ipopt": dict(IPOPT_EFFORT)}
-        lim = converged_limit(model, cfg, angles, BASE, opts.executor, kw, opts.progress, resolution=res,
-                              horizon_factors=tuple(st["horizon_factors"]), refine=st["refine"], seeds=seeds,
-                              halvings=st["halvings"], resume=(resume or {}).get(set_name, ()),
-                              symmetric=True, r_start=st["r_start_deg"], r_max=45.0)
+        done = list((resume or {}).get(set_name, ())) or store.load(set_name)
+        count = iter(range(1, 1000))
+        try:
+            lim = converged_limit(model, cfg, angles, BASE, opts.executor, kw, opts.progress, resolution=res,
+                                  horizon_factors=tuple(st["horizon_factors"]), refine=st["refine"], seeds=seeds,
+                                  halvings=st["halvings"], resume=done, symmetric=True, r_start=st["r_start_deg"],
+                                  r_max=45.0, on_stage=lambda stage, name=set_name: store.save(name, next(count), stage))
+        except InputError as exc:
+            if not done:
+                raise
+            raise InputError(f"{exc} (the {set_name} set's stages saved in {store.dir}: remove them to start "
+                             "again)") from None
         seeds = lim.rays
         problem = problem_for(model, cfg, {**kw, "method": lim.method})
         results["terminal_set"] = (f"V(x) <= level of the simulator's convergence certificate "
@@ -195,13 +250,15 @@ def study_recoverable(model, cfg, opts, out, resume=None):
         r_min = worst.radius_deg
         results["sets"][set_name] = {
             "admissible_set": ad.text(cfg), "method": lim.method.text(), "converged": lim.converged,
-            "horizon_converged": lim.horizon_converged, "radius_min_deg": round(r_min, 4),
+            "horizon_converged": lim.horizon_converged, "resumed_stages": len(done), "radius_min_deg": round(r_min, 4),
             "worst_direction_deg": worst.direction_deg,
             "radius_paper_line_deg": round(lim.rays[angles.index(PAPER_LINE_DEG)].radius_deg, 4),
             "convergence": table, "cases": cases}
         label = "the limit" if lim.converged else "NOT CONVERGED (not the limit)"
         md_sets += [f"## {set_name} set: {r_min:.2f} deg in the worst direction ({worst.direction_deg:g} deg), {label}",
-                    "", f"- admissible: {ad.text(cfg)}", f"- reported at: {lim.method.text()}", "",
+                    "", f"- admissible: {ad.text(cfg)}", f"- reported at: {lim.method.text()}",
+                    *([f"- {len(done)} of its {len(lim.stages)} stages resumed from an earlier run (not solved again)"]
+                      if done else []), "",
                     "Convergence (each stage seeded by the one before):", "",
                     *convergence_md(table, res), ""]
         handover = None
