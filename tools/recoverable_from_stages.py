@@ -1,13 +1,14 @@
 """Finish `modelgen study recoverable` from stages run elsewhere (issue 23): the study's stages
 take hours, and a run cut off (or run in pieces, as the shipped conservative limit was, in
-sessions of 3 hours) is kept as one pickle of rays per stage plus a line of stages.jsonl per
-stage (knob, effort); this resumes the study from them (studies.limit.converged_limit(resume=)),
-so no stage is solved again, and writes the study's pages and recoverable.json.
+sessions of 3 hours) kept as one pickle of rays per stage plus a line of stages.jsonl per stage
+(knob, method, effort, elapsed_min) is resumed from them (studies.limit.converged_limit(resume=)),
+so no stage is solved again; the study then runs what is missing and writes its pages,
+recoverable.json and its own saved stages (OUT/recoverable.stages/, from which the CLI goes on).
 
-Run: .venv/bin/python tools/recoverable_from_stages.py STAGE_DIR OUT_DIR [SET]
-(SET: conservative (default) or permissive; the built-in Minitaur config; the stages must be
-those the study would run, in order, or it refuses in one line.) The pickles are trusted input:
-use only your own.
+Run: .venv/bin/python tools/recoverable_from_stages.py OUT SET=STAGE_DIR [SET=STAGE_DIR]
+(SET: conservative or permissive; the sets given are the sets run; the built-in Minitaur config;
+2 workers. The stages must be those the study would run, in order, or it refuses in one line.)
+The pickles are trusted input: use only your own.
 """
 import json
 import pickle
@@ -42,7 +43,7 @@ def method_of(text: str) -> Method:
     return m
 
 
-def main(stage_dir: str, out: str, set_name: str = "conservative") -> None:
+def stages_of(stage_dir: str) -> list:
     d = Path(stage_dir)
     rows = [json.loads(line) for line in (d / "stages.jsonl").read_text().splitlines() if line.strip()]
     stages, before = [], 0.0
@@ -54,13 +55,22 @@ def main(stage_dir: str, out: str, set_name: str = "conservative") -> None:
         wall = 60 * (t - before if t >= before else t)
         before = t
         stages.append(limit.Stage(r["knob"], method_of(r["method"]), rays, float(r["change"]), r["effort"], wall))
-    assert stages[0].method == BASE, "the first stage is not the study's base method"
+    if stages and stages[0].method != BASE:
+        raise SystemExit(f"{stage_dir}: the first stage is not the study's base method")
+    return stages
+
+
+def main(out: str, *given: str) -> None:
+    resume = {}
+    for g in given:
+        name, _, stage_dir = g.partition("=")
+        resume[name] = stages_of(stage_dir)
     model, cfg = models.get("minitaur"), builtin("minitaur")
     Path(out).mkdir(parents=True, exist_ok=True)
     with ProcessPoolExecutor(2) as ex:
-        opts = StudyOptions(limit_sets=(set_name,), executor=ex)
+        opts = StudyOptions(limit_sets=tuple(resume), executor=ex)
         opts.check()
-        res = study_recoverable(model, cfg, opts, Path(out), resume={set_name: stages})
+        res = study_recoverable(model, cfg, opts, Path(out), resume=resume)
     print(", ".join(str(Path(out) / f) for f in res.files))
 
 
