@@ -428,3 +428,18 @@ def test_the_shipped_limits_recovery_keeps_every_constraint_on_its_replay(shippe
     weak = physical_limit.recovery_from_record(pb, {**record, "tau1": [0.999 * v for v in record["tau1"]],
                                                     "tau2": [0.999 * v for v in record["tau2"]]})
     assert replay.margins(pb, weak)["defect"] > 1e-5
+
+
+@pytest.mark.parametrize("text", ["{not json", "[1, 2]", '{"config_sha256": "%s", "model_sha256": "%s", "settings": 3}',
+                                  '{"config_sha256": "%s", "model_sha256": "%s", "settings": %s, "sets": {"conservative": {}}}'])
+def test_a_damaged_limit_result_is_refused_in_one_line(tmp_path, text):
+    """Bad input: what is wrong and where, in one line, the file left as it was (a result for
+    another config is not damaged: it is passed over, as tested above)."""
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    want = json.dumps(physical_limit.settings(StudyOptions()))
+    text = text % ((cfg.digest, model_hash(model), want)[:text.count("%s")])
+    f = tmp_path / "recoverable.json"
+    f.write_text(text)
+    with pytest.raises(InputError, match=r"recoverable.json: not a result of the recoverable study") as e:
+        physical_limit.limit_record(model, cfg, StudyOptions(), tmp_path)
+    assert "\n" not in str(e.value) and f.read_text() == text

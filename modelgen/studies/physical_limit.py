@@ -60,11 +60,15 @@ def limit_record(model, cfg, opts, out) -> dict:
     for f, src in candidates:
         if not f.is_file():
             continue
-        data = json.loads(f.read_text())
-        if (data.get("config_sha256"), data.get("model_sha256")) == (cfg.digest, model_hash(model)) and \
-                {k: v for k, v in data.get("settings", {}).items() if k != "sets"} == want and \
-                LIMIT_SET in data.get("sets", {}):
-            return _record(data, src)
+        try:
+            data = json.loads(f.read_text())
+            if (data.get("config_sha256"), data.get("model_sha256")) == (cfg.digest, model_hash(model)) and \
+                    {k: v for k, v in data.get("settings", {}).items() if k != "sets"} == want and \
+                    LIMIT_SET in data.get("sets", {}):
+                return _record(data, src)
+        except (ValueError, AttributeError, KeyError, TypeError, StopIteration) as exc:
+            raise InputError(f"{f}: not a result of the recoverable study ({type(exc).__name__}: {exc}); "
+                             "remove it or run `modelgen study recoverable` again") from None
     study_recoverable(model, cfg, replace(opts, limit_sets=(LIMIT_SET,)), out)
     return _record(json.loads((out / "recoverable.json").read_text()), "recoverable.json (computed here)")
 
