@@ -144,25 +144,29 @@ class StageStore:
     """The study's finished stages in ``out``/recoverable.stages/ (a pickle per stage and set, and
     a manifest of what they were computed for): a study cut off, or stopped, goes on from them
     when run again with the same config, model, directions and settings; for anything else the
-    old stages are removed first. The pickles are the study's own output: load only your own."""
+    old stages are removed first. A set's stages are kept under the sets run up to it (the
+    permissive set's depend on whether the conservative set's recoveries started it), so running
+    one set does not discard another's. The pickles are the study's own output: load only your own."""
 
     def __init__(self, out, key: dict):
         self.dir, self.key = out / STAGES_DIR, json.loads(json.dumps(key))
         manifest = self.dir / "manifest.json"
         self.matches = manifest.is_file() and json.loads(manifest.read_text()) == self.key
+        self.saved: dict = {}
 
-    def _path(self, set_name, n):
-        return self.dir / f"{set_name}-{n}.pkl"
+    def _path(self, chain, n):
+        return self.dir / f"{'+'.join(chain)}-{n}.pkl"
 
-    def load(self, set_name) -> list:
-        """The saved stages of ``set_name``, in order ([] if none or saved for something else)."""
+    def load(self, chain) -> list:
+        """The saved stages of the last set of ``chain`` (the sets run, in order, up to it)."""
         out = []
-        while self.matches and self._path(set_name, len(out) + 1).is_file():
-            out.append(pickle.loads(self._path(set_name, len(out) + 1).read_bytes()))
+        while self.matches and self._path(chain, len(out) + 1).is_file():
+            out.append(pickle.loads(self._path(chain, len(out) + 1).read_bytes()))
         return out
 
-    def save(self, set_name, n, stage) -> None:
-        """Stage ``n`` (from 1) of ``set_name``, written whole (a temporary file renamed)."""
+    def save(self, chain, stage) -> None:
+        """The next stage of the last set of ``chain`` (called in order, resumed ones too), written
+        whole (a temporary file renamed); one already saved is kept."""
         if not self.matches:
             if self.dir.is_dir():
                 for f in self.dir.glob("*.pkl"):
@@ -170,8 +174,9 @@ class StageStore:
             self.dir.mkdir(parents=True, exist_ok=True)
             _write_whole(self.dir / "manifest.json", json.dumps(self.key, indent=2).encode())
             self.matches = True
-        if not self._path(set_name, n).is_file():
-            _write_whole(self._path(set_name, n), pickle.dumps(stage))
+        n = self.saved[chain] = self.saved.get(chain, 0) + 1
+        if not self._path(chain, n).is_file():
+            _write_whole(self._path(chain, n), pickle.dumps(stage))
 
 
 def _write_whole(path, data: bytes) -> None:
@@ -207,18 +212,18 @@ def study_recoverable(model, cfg, opts, out, resume=None):
     # the conservative set first: its recoveries are permissive too, and start the permissive
     # search (from the straight line and the LQR alone IPOPT found none at 4 deg along 0 and 180
     # deg, where conservative recoveries from 8 deg exist)
-    store = StageStore(out, {"config_sha256": cfg.digest, "model_sha256": model_hash(model), "settings": st,
-                             "directions_deg": angles})
+    store = StageStore(out, {"config_sha256": cfg.digest, "model_sha256": model_hash(model),
+                             "settings": {k: v for k, v in st.items() if k != "sets"}, "directions_deg": angles})
     for set_name in st["sets"]:
         ad = _set(set_name, st["mu"])
         kw = {"admissible": ad, "ipopt": dict(IPOPT_EFFORT)}
-        done = list((resume or {}).get(set_name, ())) or store.load(set_name)
-        count = iter(range(1, 1000))
+        chain = tuple(st["sets"][:st["sets"].index(set_name) + 1])
+        done = list((resume or {}).get(set_name, ())) or store.load(chain)
         try:
             lim = converged_limit(model, cfg, angles, BASE, opts.executor, kw, opts.progress, resolution=res,
                                   horizon_factors=tuple(st["horizon_factors"]), refine=st["refine"], seeds=seeds,
                                   halvings=st["halvings"], resume=done, symmetric=True, r_start=st["r_start_deg"],
-                                  r_max=45.0, on_stage=lambda stage, name=set_name: store.save(name, next(count), stage))
+                                  r_max=45.0, on_stage=lambda stage, chain=chain: store.save(chain, stage))
         except InputError as exc:
             if not done:
                 raise
