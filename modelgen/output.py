@@ -10,6 +10,7 @@ import tempfile
 from pathlib import Path
 
 from modelgen.errors import InputError
+from modelgen.files import TMP_PREFIX, as_bytes, write_whole
 
 
 def check_out_dir(out: Path) -> None:
@@ -51,16 +52,10 @@ def _check_out_dir(out: Path) -> None:
 
 MANIFEST = "modelgen-manifest.json"   # written last: the set of files a build wrote, with their sha256
 LOCK = ".modelgen.lock"                # builds into one directory take it in turn
-TMP_PREFIX = ".modelgen-tmp-"          # temporaries; a build removes strays left by a killed one
-
-
-def _bytes(content: str | bytes) -> bytes:
-    """A file's content: text (UTF-8, LF) or bytes (the .mat export)."""
-    return content if isinstance(content, bytes) else content.encode("utf-8")
 
 
 def _sha(content: str | bytes) -> str:
-    return hashlib.sha256(_bytes(content)).hexdigest()
+    return hashlib.sha256(as_bytes(content)).hexdigest()
 
 
 def manifest_text(files: dict) -> str:
@@ -97,7 +92,7 @@ def write_atomically(out: Path, files: dict) -> list[str]:
                 fd, tmp = tempfile.mkstemp(prefix=TMP_PREFIX, dir=out)
                 temps.append((tmp, out / name))  # cleaned up whether or not its write finishes
                 with os.fdopen(fd, "wb") as fh:
-                    fh.write(_bytes(text))
+                    fh.write(as_bytes(text))
             for tmp, final in temps:  # the manifest is the last
                 os.chmod(tmp, 0o644)
                 os.replace(tmp, final)
@@ -111,20 +106,9 @@ def write_atomically(out: Path, files: dict) -> list[str]:
 
 
 def write_file_atomically(path: Path, content: str | bytes) -> None:
-    """One file, whole or not at all: a temporary beside it, renamed over it."""
+    """One file into an output directory, checked first, whole or not at all."""
     check_out_dir(path.parent)
-    tmp = None
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=TMP_PREFIX, dir=path.parent)
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(_bytes(content))
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except OSError as exc:
-        if tmp:
-            Path(tmp).unlink(missing_ok=True)
-        raise InputError(f"{path}: cannot write: {exc.strerror or exc}") from None
+    write_whole(path, content)
 
 
 def stale_files(out: Path, files: dict) -> list[str]:
@@ -133,7 +117,7 @@ def stale_files(out: Path, files: dict) -> list[str]:
     for name, text in [*files.items(), (MANIFEST, manifest_text(files))]:
         path = out / name
         try:
-            if not path.is_file() or path.read_bytes() != _bytes(text):
+            if not path.is_file() or path.readas_bytes() != as_bytes(text):
                 stale.append(name)
         except OSError:
             stale.append(name)

@@ -4,7 +4,6 @@ ground (design.recovery, studies.limit), for two admissible sets, beside the LQR
 from __future__ import annotations
 
 import json
-import os
 import pickle
 from dataclasses import replace
 
@@ -12,6 +11,7 @@ import numpy as np
 
 from modelgen.about import EXAMPLES
 from modelgen.errors import InputError
+from modelgen.files import write_whole
 from modelgen.sim import SimSettings, program, simulate
 from modelgen.studies import plots
 from modelgen.studies.basin import N_DIRECTIONS, PAPER_LINE_DEG, RESOLUTION_DEG, radii
@@ -172,17 +172,11 @@ class StageStore:
                 for f in self.dir.glob("*.pkl"):
                     f.unlink()
             self.dir.mkdir(parents=True, exist_ok=True)
-            _write_whole(self.dir / "manifest.json", json.dumps(self.key, indent=2).encode())
+            write_whole(self.dir / "manifest.json", json.dumps(self.key, indent=2).encode())
             self.matches = True
         n = self.saved[chain] = self.saved.get(chain, 0) + 1
         if not self._path(chain, n).is_file():
-            _write_whole(self._path(chain, n), pickle.dumps(stage))
-
-
-def _write_whole(path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+            write_whole(self._path(chain, n), pickle.dumps(stage))
 
 
 def _set(name, mu):
