@@ -117,7 +117,7 @@ def stale_files(out: Path, files: dict) -> list[str]:
     for name, text in [*files.items(), (MANIFEST, manifest_text(files))]:
         path = out / name
         try:
-            if not path.is_file() or path.readas_bytes() != as_bytes(text):
+            if not path.is_file() or path.read_bytes() != as_bytes(text):
                 stale.append(name)
         except OSError:
             stale.append(name)
