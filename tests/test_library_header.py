@@ -17,6 +17,7 @@ from modelgen.build import build_outputs
 from modelgen.codegen.reference import ControllerStep, S, StepDesign
 from modelgen.config import load, read_text
 from modelgen.design.controller import design_controller
+from modelgen.design.library_table import SEED_TEST_FROM, small_ball_radius2
 from modelgen.errors import InputError
 from modelgen.symbolic import models
 
@@ -121,7 +122,8 @@ def _depths(t, x):
 def test_the_step_tracks_an_entry_as_its_reference(built):
     """The C step and its Python reference, ticked on the measurements of the reference's own
     closed loop (the design layer's plant) from six plans' starts and their mirrors: the same
-    status bits; no entry before the seeded Kalman filter settles (LIBRARY_SEED_TICKS), then
+    status bits; no entry before the seed's test has two innovations (exact readings: the test
+    finds the IMU quiet, so the wait is LIBRARY_QUIET_TICKS), then
     LIBRARY_TRACKING for exactly the entry's ticks (then the LQR); the same torques to the fault
     contract's STEP_BOUND of the law's summed terms (the nonlinear predictor runs while tracking)."""
     from modelgen.design.library import tick_step
@@ -138,7 +140,7 @@ def test_the_step_tracks_an_entry_as_its_reference(built):
             x = t.mirror_state(x) if mirrored else x
             ref, est = ControllerStep(d), lib.new_estimator()
             start = None
-            for k in range(design.library_seed_ticks + t.ticks + 500):
+            for k in range(design.library_seed.ticks + t.ticks + 500):
                 m = measurement(d, x, scalar)   # the motor angles, the pitch and (a gyro design) its rate
                 want, st_ref = ref.step(m)
                 got, st = lib.controller_step(est, m, 2)
@@ -148,7 +150,7 @@ def test_the_step_tracks_an_entry_as_its_reference(built):
                     break   # the fault contract stopped it (a fall's readings move faster than the gate allows)
                 if tracking and start is None:
                     start, code = k, ref.lib_code
-                    assert k >= design.library_seed_ticks and code != 0   # not before the filter settles
+                    assert k >= max(SEED_TEST_FROM, design.library_seed.quiet_ticks) and code != 0   # not before the test
                 if start is not None:
                     assert tracking == (k < start + t.ticks), (e, mirrored, k, hex(st))   # to the entry's end
                 if tracking:
@@ -170,6 +172,73 @@ def _law_scale(t, code, k, x, d):
     xm = t.mirror_state(x) if code < 0 else x
     xk, K, tau = t.nominal(abs(code) - 1, k)
     return float(np.max(np.abs(tau) + np.abs(K) @ (np.abs(xm) + np.abs(xk)) + np.abs(K[:, d.n:]) @ (d.rate * np.abs(xm[:d.n]))))
+
+
+def test_the_seed_test_bounds_a_small_ball():
+    """The seed's test's thresholds (design.library_table.small_ball_radius2) against independent
+    references: for white Gaussian noise, scipy's chi-square puts at most alpha in the ball and,
+    for few samples (where the ball is small and the density flat), at least 0.99 alpha; and the
+    bound holds for innovations that are the noise plus any function of the earlier noise (the
+    volume-preserving triangular map the argument rests on), here nu_j = n_j - 0.95 n_(j-1) +
+    0.3 n_(j-1)^2, by Monte Carlo at alpha = 0.01. Power: the same noise at a quarter of the
+    variance falls in the ball far more often."""
+    from scipy.stats import chi2
+
+    for k in range(SEED_TEST_FROM, 62):
+        c = small_ball_radius2(1e-6, k, 1.0)
+        p = chi2.cdf(c, k)
+        assert p <= 1e-6 * (1 + 1e-9) and (k > 5 or p >= 0.99e-6), (k, p)
+    rng = np.random.default_rng(7)
+    for k in (2, 3, 5):
+        c = small_ball_radius2(0.01, k, 1.0)
+        n = rng.standard_normal((400_000, k))
+        nu = n.copy()
+        nu[:, 1:] += -0.95 * n[:, :-1] + 0.3 * n[:, :-1] ** 2
+        rate = np.mean(np.sum(nu**2, axis=1) <= c)
+        quiet = np.mean(np.sum((0.5 * n) ** 2, axis=1) <= c)
+        print(f"k {k}: in the ball {rate:.4f} (bound 0.01), a quarter of the variance {quiet:.4f}")
+        assert rate <= 0.01 + 4 * np.sqrt(0.01 / 400_000) and quiet >= 0.03, (k, rate, quiet)
+
+
+def test_the_seed_test_ends_the_wait_only_for_a_quiet_imu(built):
+    """The flashed step from a plan's start (5 deg along 45 deg) on the design layer's plant, the
+    IMU reading the pitch plus white noise: with the designed noise (the paper's 0.0723 rad) no
+    entry is selected before LIBRARY_SEED_TICKS in any of 60 runs; with a twentieth of its
+    variance (above the test's 0.01) in none either; with a thousandth of the variance, before it
+    in every run (measured 13-31 ticks: the test needs more readings the closer the noise is to its
+    level); with a millionth and with exact readings, within 3 ticks of LIBRARY_SEED_TEST_FROM."""
+    from modelgen.design.library import tick_step
+    from modelgen.design.recovery import CONSERVATIVE, Method, RecoveryProblem
+
+    scalar, lib, design = built
+    t, d, w = design.library, StepDesign.from_design(design), design.library_seed
+    assert w.ticks > 20 and w.quiet_ticks <= SEED_TEST_FROM < w.ticks   # a wait worth ending
+    problem = RecoveryProblem(design.model, design.config, Method(horizon=t.settings["horizon"]), CONSERVATIVE)
+    step = tick_step(problem, design.config.dt)
+    x0 = problem.initial_state(*t.entries[5].source)   # 5 deg along 45 deg
+    sigma = design.config.estimator.imu_noise_rms
+    rng = np.random.default_rng(3)
+
+    def first_selection(std):
+        x, est = x0, lib.new_estimator()
+        for k in range(w.ticks + 1):
+            m = measurement(d, x, scalar)
+            m[2] += std * rng.standard_normal()
+            got, st = lib.controller_step(est, m, 2)
+            if st & (S.LIBRARY_TRACKING | S.LIBRARY_NONE):
+                return k
+            x = np.array(step(x, got)).ravel()
+        return None
+
+    found = {name: [first_selection(sigma * np.sqrt(v)) for _ in range(runs)]
+             for name, v, runs in (("designed", 1.0, 60), ("a twentieth", 0.05, 30), ("a thousandth", 0.001, 20),
+                                   ("a millionth", 1e-6, 10), ("exact", 0.0, 1))}
+    print(scalar, {name: (min(v), max(v)) if None not in v else v for name, v in found.items()})
+    for name in ("designed", "a twentieth"):
+        assert all(k is None or k >= w.ticks for k in found[name]), (name, found[name])
+    assert all(k is not None and k < w.ticks for k in found["a thousandth"]), found["a thousandth"]
+    for name in ("a millionth", "exact"):
+        assert all(k is not None and k <= SEED_TEST_FROM + 3 for k in found[name]), (name, found[name])
 
 
 def test_the_library_is_refused_for_another_design():
@@ -226,7 +295,7 @@ def test_the_library_fits_the_target(tmp_path):
     self-test passes at boot; the library's tables (the ELF's minitaur_library_* symbols) take at
     most 128 kB and the whole image at most 256 kB of flash, its RAM at most 40 kB; and over a
     sweep of errors that makes the step select, track, find no funnel and limit the contact
-    (16 directions x 2, 4, 6 deg, each reached by a jump), no tick uses more than half of its
+    (14 deg along 45 deg, then 16 directions x 2, 4, 6 deg, each reached by a jump), no tick uses more than half of its
     72,000 cycles (the estimator and the board's glue included)."""
     import subprocess
 
@@ -261,12 +330,15 @@ def test_the_library_fits_the_target(tmp_path):
                  for i in range(2)] for j in range(cfg.legs)]
 
     worst, seen = 0, 0
-    for d in np.arange(0.0, 360.0, 22.5):
-        for r in (2.0, 4.0, 6.0):
-            g, p = np.radians(r * np.cos(np.radians(d))), x_eq[2] + np.radians(r * np.sin(np.radians(d)))
-            for _ in range(3):
-                tick = fw.tick(counts(x_eq[0], g, p), float(p))
-                worst, seen = max(worst, tick["cycles"]), seen | tick["status"]
+    # first 14 deg along 45 deg, held: outside every funnel (LIBRARY_NONE). The readings are exact,
+    # so the seed's test ends the wait within a few ticks, and the sweep's first selection then
+    # tracks an entry for longer than the sweep lasts
+    sweep = [(45.0, 14.0, 6)] + [(d, r, 3) for d in np.arange(0.0, 360.0, 22.5) for r in (2.0, 4.0, 6.0)]
+    for d, r, ticks in sweep:
+        g, p = np.radians(r * np.cos(np.radians(d))), x_eq[2] + np.radians(r * np.sin(np.radians(d)))
+        for _ in range(ticks):
+            tick = fw.tick(counts(x_eq[0], g, p), float(p))
+            worst, seen = max(worst, tick["cycles"]), seen | tick["status"]
     print(f"tables {tables} B, image {text + data} B flash, {data + bss} B RAM; worst tick {worst} cycles")
     assert seen & S.LIBRARY_TRACKING and seen & S.LIBRARY_NONE and seen & S.CONTACT_LIMITED, hex(seen)
     assert worst <= 36_000, worst

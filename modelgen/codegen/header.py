@@ -12,6 +12,7 @@ from modelgen.codegen.functions import (CFunction, Kernel, cse_kernel, fold, for
 from modelgen.codegen.selftest import self_test_source
 from modelgen.codegen.text import c_comment
 from modelgen.config import measured_inputs, step_outputs
+from modelgen.design.library_table import SEED_ALPHA, SEED_QUIET, SEED_TEST_FROM
 from modelgen.symbolic.kinematics import FiveBarLeg
 from modelgen.symbolic.model import ddot, model_hash, time_derivative  # noqa: F401 (model_hash re-exported)
 
@@ -25,8 +26,9 @@ from modelgen.symbolic.model import ddot, model_hash, time_derivative  # noqa: F
 # <prefix>_estimator_state. 6: STATUS_CONTACT_LIMITED (0x200) and STATUS_CONTACT_LOST (0x400) with
 # <prefix>_keep_contact, in a header built with [contact]. 7: the Kalman filter's transient gains
 # (the estimator's kf_ticks). 8: a [library] header's STATUS_LIBRARY_TRACKING (0x800) and
-# STATUS_LIBRARY_NONE (0x1000), the estimator's lib_code and lib_tick.
-ABI_VERSION = 8
+# STATUS_LIBRARY_NONE (0x1000), the estimator's lib_code and lib_tick. 9: the seed's test in a
+# [library] header with a Kalman filter (the estimator's seed_ss and seed_n).
+ABI_VERSION = 9
 
 
 def c_header(design, lanes: int = 0) -> tuple[str, dict]:
@@ -164,7 +166,7 @@ def _contact_context(design, lit) -> dict:
 def _library_context(design, lit) -> dict:
     t = design.library
     if t is None:
-        return {"library": False}
+        return {"library": False, "lib_seed": False}
     if design.contact is None:
         raise ValueError("c_header: a trajectory library goes with [contact]")
     vec = lambda a: ", ".join(lit(v) for v in np.ravel(a))
@@ -173,7 +175,7 @@ def _library_context(design, lit) -> dict:
                                                     for row in m) + " }" for m in a)
     E = t.entries
     st = t.settings
-    out = dict(library=True, lib_seed_ticks=design.library_seed_ticks, lib_E=len(E), lib_ticks=t.ticks, lib_knot=t.knot_ticks, lib_tau_ticks=t.tau_ticks,
+    out = dict(library=True, lib_seed=design.library_seed is not None, lib_E=len(E), lib_ticks=t.ticks, lib_knot=t.knot_ticks, lib_tau_ticks=t.tau_ticks,
                lib_knots=t.knots, lib_intervals=t.ticks // t.tau_ticks, lib_file=design.config.library.file,
                lib_sources=", ".join(f"({r:g}, {d:g})" for r, d in (e.source for e in E)),
                lib_plan_text=(f"{st['plan_torque_limit']:g} N m per motor, mu {st['plan_mu']:g}, normal force "
@@ -183,6 +185,11 @@ def _library_context(design, lit) -> dict:
                lib_x_ss=vec(t.x_ss), lib_P=", ".join("{ " + vec(r) + " }" for r in t.P), lib_lqr_rho=lit(t.lqr_rho), lib_level_text=f"{t.level:.6g}",
                lib_rho=vec([e.rho for e in E]), lib_U=nest(t.factors), lib_x=nest([e.x for e in E]),
                lib_K=nest3([e.K for e in E]), lib_tau=nest([e.tau for e in E]), lib_mirror=t.mirror is not None)
+    w = design.library_seed
+    if w is not None:
+        out.update(lib_seed_ticks=w.ticks, lib_quiet_ticks=w.quiet_ticks, lib_test_from=SEED_TEST_FROM,
+                   lib_quiet_n=len(w.quiet_ss), lib_quiet_ss=vec(w.quiet_ss), lib_quiet_text=f"{SEED_QUIET:g}",
+                   lib_alpha_text=f"{SEED_ALPHA:g}")
     if t.mirror is not None:
         sign, off, P = t.mirror
         out.update(lib_mirror_sign=vec(sign), lib_mirror_offset=vec(off), lib_mirror_P=", ".join("{ " + vec(r) + " }" for r in P),

@@ -14,6 +14,7 @@ import numpy as np
 
 from modelgen.design.contact import admissible_rows, ground_force_in_torques, project
 from modelgen.design.estimator import transient_gain  # noqa: F401 (the header's gain after a seed; re-exported)
+from modelgen.design.library_table import IMU_ROW
 from modelgen.symbolic.numerics import casadi_model
 
 STATUS = {"OK": 0x00, "SATURATED": 0x01, "SLEW_LIMITED": 0x02, "INPUT_NONFINITE": 0x04, "OUT_OF_REACH": 0x08,
@@ -53,7 +54,7 @@ class StepDesign:
     gate_noise: np.ndarray | None = None   # per measured input, added to max_step * ticks (design.window)
     library: object = None           # design.library_table.LibraryTable: tracked outside the LQR's set
     forward: object = None           # kalman, predict "nonlinear": (x, u) -> x' of the model, the predictor's RK4
-    library_seed_ticks: int = 0      # no library entry selected before this many predictions after a seed
+    library_seed: object = None      # design.library_table.SeedWait: no entry selected before its wait after a seed
 
     @property
     def n(self) -> int:
@@ -73,7 +74,7 @@ class StepDesign:
         dt = config.dt
         est = config.estimator
         extra = dict(window=design.window, gate_noise=design.gate_noise, library=design.library,
-                     library_seed_ticks=design.library_seed_ticks)
+                     library_seed=design.library_seed)
         if est.kind == "kalman" and est.predict == "nonlinear":
             cm = casadi_model(model)
             p = [float(config.parameters[k]) for k in cm.parameter_names]
@@ -136,7 +137,8 @@ class ControllerStep:
         n, n_out = self.d.n, len(self.d.safe_output)
         self.m_prev, self.q_prev, self.v = np.zeros(n), np.zeros(n), np.zeros(n)
         self.xhat = np.zeros(0 if self.d.kf is None else self.d.kf.Ad.shape[0])
-        self.kf_ticks = 0
+        self.kf_ticks = self.seed_n = 0   # seed_n, seed_ss: the seed's test (design.library_table.SeedWait)
+        self.seed_ss = 0.0
         self.gyro_prev = 0.0
         self.out_prev = np.zeros(n_out)
         self.started, self.held = False, 0
@@ -203,11 +205,16 @@ class ControllerStep:
                 if seed:  # measured positions, zero rates, zero bias
                     self.xhat = np.zeros(kf.Ad.shape[0])
                     self.xhat[:n] = q - d.x_eq[:n]
-                    self.kf_ticks = 0
+                    self.kf_ticks = self.seed_n = 0
+                    self.seed_ss = 0.0
                 else:
                     y = np.array([q[0] - d.x_eq[0], (q[1] - m[2]) - (d.x_eq[1] - d.x_eq[2]), m[2] - d.x_eq[2],
                                   m[3] - d.x_eq[n + 2]])
-                    self.xhat = self.xhat + transient_gain(kf, self.kf_ticks) @ (y - kf.C @ self.xhat)
+                    nu = y - kf.C @ self.xhat
+                    if d.library_seed is not None and self.seed_n < d.library_seed.ticks:   # the seed's test
+                        self.seed_ss += float(nu[IMU_ROW]) ** 2
+                        self.seed_n += 1
+                    self.xhat = self.xhat + transient_gain(kf, self.kf_ticks) @ nu
                 ok = np.all(np.isfinite(self.xhat))
             elif d.estimator == "gyro":
                 beta, gyro = q[1] - m[2], m[3]
@@ -262,7 +269,8 @@ class ControllerStep:
         tracked = None
         if d.library is not None:  # outside the LQR's funnel: the entry whose funnel holds x, to its end
             t = d.library
-            if self.lib_code == 0 and t.V(x) > t.lqr_rho and self.kf_ticks >= d.library_seed_ticks:
+            settled = d.library_seed is None or self.kf_ticks >= d.library_seed.wait(self.seed_n, self.seed_ss)
+            if self.lib_code == 0 and t.V(x) > t.lqr_rho and settled:
                 self.lib_code, self.lib_tick = t.select(x), 0
                 if self.lib_code == 0:
                     status |= S.LIBRARY_NONE

@@ -12,7 +12,7 @@ from modelgen.config import Safety, step_outputs
 from modelgen.design.contact import ContactLimits, contact_limits
 from modelgen.design.estimator import KalmanDesign, header_filter
 from modelgen.design.gains import header_gains, linear_design
-from modelgen.design.library_table import LibraryTable, read_table, seed_ticks
+from modelgen.design.library_table import LibraryTable, SeedWait, read_table, seed_wait
 from modelgen.design.loop import EstimatorDynamics, LoopCheck, check_loop, estimator_dynamics
 from modelgen.design.lqr import Design
 from modelgen.design.schedule import GainSchedule, design_schedule
@@ -38,7 +38,7 @@ class ControllerDesign:
     contact: ContactLimits | None = None   # [contact]: the step keeps the toe's contact (design.contact)
     gate_noise: np.ndarray | None = None   # per measured input, the rate gate's noise allowance (design.window)
     library: LibraryTable | None = None    # [library]: the trajectory library the step tracks (design.library_table)
-    library_seed_ticks: int = 0            # with a Kalman filter: no entry selected this long after a seed
+    library_seed: SeedWait | None = None   # with a Kalman filter: no entry selected this long after a seed
 
     @property
     def loop_text(self) -> str:
@@ -81,7 +81,7 @@ def design_controller(model, config) -> ControllerDesign:
         return design
     # the library is made once (`modelgen library`, slow) and read here, checked against this design
     table = read_table(config.library.path, design, config.library.settings)
-    return replace(design, library=table, library_seed_ticks=seed_ticks(kf, table))
+    return replace(design, library=table, library_seed=seed_wait(kf, table))
 
 
 def plant_design(model, config, x_eq, u_eq) -> ControllerDesign:

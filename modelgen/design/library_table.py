@@ -17,6 +17,7 @@ Every number is float32 (the firmware's scalar), so a double header holds the sa
 from __future__ import annotations
 
 import hashlib
+import math
 import json
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -192,19 +193,49 @@ def read_table(path: Path, design, settings: dict) -> LibraryTable:
 
 SEED_FRACTION = 0.25      # the library waits until the seeded estimate's expected V error is this of lqr_rho
 SEED_TICKS_MAX = 5000
+# The seed's test: the wait exists for the IMU's designed noise (one reading seeds the pitch). When
+# the IMU's squared innovations since the seed are too small for an IMU whose variance is at
+# least SEED_QUIET of the designed (false pass at most SEED_ALPHA per test), the wait is the one
+# for an IMU with SEED_QUIET of its variance (a tenth of its rms error).
+SEED_QUIET = 0.01
+SEED_ALPHA = 1e-6
+IMU_ROW = 2               # y = (l, beta, phi (IMU), phi' (gyro)): design.estimator.MEASUREMENTS
+# the test starts at 2 innovations: one's threshold (9e-9 rad at the paper's IMU) is below a float
+# pitch reading's resolution near pi/2 (1.2e-7 rad), where float and double would disagree
+SEED_TEST_FROM = 2
 
 
-def seed_ticks(kf, table: LibraryTable) -> int:
+@dataclass(frozen=True)
+class SeedWait:
+    """How long after a seed the step waits before it may select a library entry (predictions):
+    ``ticks`` at the designed IMU noise, ``quiet_ticks`` once the seed's test has shown the IMU
+    quiet. quiet_ss[k - SEED_TEST_FROM]: the test passes after k innovations (SEED_TEST_FROM <= k
+    <= ticks) when the sum of the IMU's squared innovations since the seed is at most this."""
+    ticks: int
+    quiet_ticks: int
+    quiet_ss: tuple
+
+    def wait(self, n: int, ss: float) -> int:
+        """The wait after ``n`` IMU innovations since the seed whose squares sum to ``ss``."""
+        quiet = SEED_TEST_FROM <= n <= self.ticks and ss <= self.quiet_ss[n - SEED_TEST_FROM]
+        return self.quiet_ticks if quiet else self.ticks
+
+
+def seed_ticks(kf, table: LibraryTable, imu_scale: float = 1.0) -> int:
     """Predictions after a seed before the step may select a library entry: the first k at
     which E[V(e_k)] = trace(P_V P_k) <= SEED_FRACTION lqr_rho, P_k the a-posteriori error
     covariance from the seed's (kf.P_seed) under the header's gains (the transient's, then L;
-    Joseph form), P_V the LQR set's metric; in a fixed order without BLAS. 0 without a filter."""
+    Joseph form), P_V the LQR set's metric; in a fixed order without BLAS. 0 without a filter.
+    ``imu_scale``: the IMU's variance as a fraction of the designed, in the seed and in every
+    correction (the rest of the seed's covariance, the stationary posterior of the designed
+    noise, is kept: with the same gains and less noise the true one is smaller)."""
     if kf is None:
         return 0
     n = len(table.x_ss)
-    A, W, C, V = (np.asarray(m, float) for m in (kf.Ad, kf.W, kf.C, kf.V))
+    A, W, C, V = (np.array(m, float) for m in (kf.Ad, kf.W, kf.C, kf.V))
+    V[IMU_ROW, IMU_ROW] *= imu_scale
     I = np.eye(len(A))
-    P = np.asarray(kf.P_seed, float)
+    P = np.asarray(kf.P_post, float) + imu_scale * (np.asarray(kf.P_seed, float) - np.asarray(kf.P_post, float))
     limit = SEED_FRACTION * table.lqr_rho
     # the header's kf_ticks stops at the transient's end: a wait beyond it would never end
     for k in range(min(SEED_TICKS_MAX, int(kf.L_ticks[-1]) + 1)):
@@ -217,6 +248,32 @@ def seed_ticks(kf, table: LibraryTable) -> int:
     raise InputError(f"the Kalman filter's error keeps the estimate's expected V above a quarter of the LQR's funnel "
                      f"({limit:g}) through its transient ({int(kf.L_ticks[-1])} ticks): the library would act on noise "
                      "(lower estimator.process_noise)")
+
+
+def seed_wait(kf, table: LibraryTable) -> SeedWait | None:
+    """The step's wait after a seed and the seed's test (SeedWait); None without a filter.
+
+    The test's thresholds bound a small ball's probability. The IMU innovation after j readings
+    is nu_j = n_j + e_j, n_j the newest reading's noise (white, Gaussian, variance s V_imu) and
+    e_j a function of everything before it (the state, earlier readings, the other sensors, the
+    filter's rounding aside). So n -> nu is triangular with a unit diagonal: it keeps volume, and
+    nu's density is nowhere above n's peak, (2 pi s V_imu)^(-k/2). The k innovations fall in
+    the ball sum nu^2 <= c with probability at most that peak times the ball's volume,
+    (c / (2 s V_imu))^(k/2) / Gamma(k/2 + 1); c_k makes it SEED_ALPHA at s = SEED_QUIET (a
+    larger s only lowers it). Each c_k rounded to 10 digits on its own (the same bytes on
+    every host)."""
+    if kf is None:
+        return None
+    ticks = seed_ticks(kf, table)
+    v_imu = float(np.asarray(kf.V, float)[IMU_ROW, IMU_ROW])
+    ss = tuple(float(f"{small_ball_radius2(SEED_ALPHA, k, SEED_QUIET * v_imu):.9e}") for k in range(SEED_TEST_FROM, ticks + 1))
+    return SeedWait(ticks, seed_ticks(kf, table, SEED_QUIET), ss)
+
+
+def small_ball_radius2(alpha: float, k: int, variance: float) -> float:
+    """c with P(|n|^2 <= c) bounded by ``alpha`` for any k-vector whose density is at most that
+    of N(0, variance I) at its peak: (c / (2 variance))^(k/2) / Gamma(k/2 + 1) = alpha."""
+    return 2 * variance * math.exp((2 / k) * (math.log(alpha) + math.lgamma(k / 2 + 1)))
 
 
 def cholesky_upper(S) -> np.ndarray:
