@@ -241,6 +241,27 @@ def test_the_seed_test_ends_the_wait_only_for_a_quiet_imu(built):
         assert all(k is not None and k <= SEED_TEST_FROM + 3 for k in found[name]), (name, found[name])
 
 
+def test_the_shipped_library_meets_the_ideal_strict_target(monkeypatch):
+    """Issue 24's target with ideal sensors and strict contact, 5 deg in the worst direction,
+    through the flashed step (studies.basin.radii: 16 directions, 0.1 deg, 3 s runs as the
+    example's t_final; a slip at mu = 0.8 or a liftoff fails): the shipped design holds at least
+    that (measured 6.25). Power: the same design with the fixed wait (the seed's test never ending
+    it early) holds less (measured 4.31)."""
+    from modelgen.design import controller
+    from modelgen.design.library_table import SeedWait, seed_wait
+    from modelgen.sim import SimSettings
+    from modelgen.studies.basin import StudyOptions, radii
+
+    model = models.get("minitaur")
+    opts = StudyOptions(settings=SimSettings(t_final=3.0, strict_contact=True))
+    shipped = radii(model, recovery_config(), opts)   # the float step the example flashes
+    monkeypatch.setattr(controller, "seed_wait", lambda kf, t: SeedWait(seed_wait(kf, t).ticks, seed_wait(kf, t).ticks,
+                                                                        seed_wait(kf, t).quiet_ss))
+    fixed = radii(model, recovery_config(), opts)
+    print(f"worst direction: {shipped.radius_min:.2f} deg with the seed's test, {fixed.radius_min:.2f} with the fixed wait")
+    assert shipped.radius_min >= 5.0 > fixed.radius_min, (shipped.radius_min, fixed.radius_min)
+
+
 def test_the_library_is_refused_for_another_design():
     """The file carries the fingerprint of the design it was made for: a build with another body
     mass, or other plan settings, refuses it in one line naming the file and the command that
