@@ -1,0 +1,67 @@
+"""Measurement for issue 24 (not a test; tried in stop 34, not adopted): the shipped library's
+funnel levels estimated again from its own plans, with the funnel's zero-velocity starts and the
+same starts advanced by the upright LQR for the seed's wait (the true state, the [contact]
+polygon), as the step meets them when it first may select under the paper's IMU noise. Writes
+OUT/minitaur_recovery.library.json (the shipped file with the new levels) beside a copy of the
+example's config, so that tools/library_radii.py and tools/fall_rate.py measure it.
+
+Run: .venv/bin/python tools/library_funnel_waits.py OUT [DELAYS]   (DELAYS: ticks, default "0,61";
+2 workers, about 13 minutes)
+"""
+import dataclasses
+import json
+import shutil
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from modelgen import ROOT
+from modelgen.config import load, read_text
+from modelgen.design.contact import admissible_rows, project
+from modelgen.design.controller import design_controller
+from modelgen.design.library import FUNNEL_OFFSETS, FUNNEL_RUN, funnel_level, table_tracking, tick_step
+from modelgen.design.recovery import CONSERVATIVE, Method, RecoveryProblem
+from modelgen.symbolic import models
+
+OUT = Path(sys.argv[1]) if len(sys.argv) > 1 else Path("funnel_waits")
+DELAYS = [int(v) for v in sys.argv[2].split(",")] if len(sys.argv) > 2 else [0, 61]
+model = models.get("minitaur")
+EXAMPLE = ROOT / "examples" / "minitaur_recovery.toml"
+cfg = load(model, read_text(EXAMPLE), str(EXAMPLE))
+des = design_controller(model, cfg); t = des.library
+judge = RecoveryProblem(model, dataclasses.replace(cfg, library=None), Method(horizon=t.settings["horizon"]), CONSERVATIVE)
+polygon = des.contact
+
+def advance(x, ticks):
+    """x after ``ticks`` of the upright LQR on the true state, the torques kept in the polygon."""
+    step = tick_step(judge, cfg.dt); lim = cfg.motor_torque_limit
+    x = np.array(x, float)
+    for _ in range(ticks):
+        tq = judge.lqr_torques(x)
+        g0 = np.array(judge.grf(x, np.zeros(2))).ravel()
+        G = np.array([np.array(judge.grf(x, e)).ravel() - g0 for e in np.eye(2)]).T
+        out, ok = project(tq, *admissible_rows(G, g0, polygon))
+        x = np.array(step(x, out if ok else np.clip(tq, -lim, lim))).ravel()
+    return x
+
+def level(e):
+    r, d = t.entries[e].source
+    base = [judge.initial_state(r + a, d + b) for a in FUNNEL_OFFSETS[0] for b in FUNNEL_OFFSETS[1]]
+    starts = [advance(x, k) if k else x for k in DELAYS for x in base]
+    return e, funnel_level(judge, table_tracking(t, e), starts, FUNNEL_RUN, polygon), len(starts)
+
+if __name__ == "__main__":
+    t0 = time.time()
+    doc = json.loads((ROOT / "examples" / "minitaur_recovery.library.json").read_text())
+    with ProcessPoolExecutor(2) as ex:
+        for e, rho, n in ex.map(level, range(len(t.entries))):
+            old = doc["entries"][e]["rho"]
+            doc["entries"][e]["rho"] = float(np.float32(rho)); doc["entries"][e]["samples"] = n
+            print(e, t.entries[e].source, "rho", old, "->", doc["entries"][e]["rho"], f"{time.time() - t0:.0f} s", flush=True)
+    OUT.mkdir(parents=True, exist_ok=True)
+    shutil.copy(EXAMPLE, OUT / EXAMPLE.name)
+    (OUT / "minitaur_recovery.library.json").write_text(json.dumps(doc))
+    print(f"-> {OUT / EXAMPLE.name}")
