@@ -10,6 +10,7 @@ import sympy as sp
 from modelgen.codegen.c_printer import c_literal
 from modelgen.codegen.functions import model_ldl
 from modelgen.codegen.reference import STATUS, ControllerStep, S, StepDesign, lqr_control, motor_map, output_scale
+from modelgen.design.library_table import SEED_TEST_FROM
 from modelgen.symbolic.mechanics import derive
 
 # Agreement bound of the self-test and of the header tests, relative to the size of the summed
@@ -191,6 +192,19 @@ def self_test_source(design) -> str:
         want = t.select(x0)
         e.start()
         e.block("library_select at an entry's start", [e.arr("x", x0), f"if ({P}_library_select(x) != {want}) return {e.check};"])
+        w = design.library_seed
+        if w is not None:  # the seed's test at its table's ends, on and above a threshold, and before it starts
+            cases = [(SEED_TEST_FROM, w.quiet_ss[0]), (SEED_TEST_FROM, 2 * w.quiet_ss[0]), (w.ticks, w.quiet_ss[-1]),
+                     (w.ticks, 2 * w.quiet_ss[-1]), (SEED_TEST_FROM - 1, 0.0)]
+            e.start()
+            e.block("library_seed_wait: the seed's test", [
+                f"static const int32_t n[{len(cases)}] = {{ {', '.join(str(c[0]) for c in cases)} }};",
+                e.arr("ss", [c[1] for c in cases]),
+                f"static const int32_t want[{len(cases)}] = {{ {', '.join(str(w.wait(*c)) for c in cases)} }};",
+                f"{P}_estimator est;", "int k;", f"{P}_estimator_reset(&est);",
+                f"for (k = 0; k < {len(cases)}; ++k) {{",
+                "    est.seed_n = n[k];", "    est.seed_ss = ss[k];",
+                f"    if ({P}_library_seed_wait(&est) != want[k]) return {e.check};", "}"])
 
     # Controller step: seed, a small move, non-finite samples held then the safe output, re-seed;
     # then a saturated tick on a fresh estimator.
