@@ -17,8 +17,8 @@ Every number is float32 (the firmware's scalar), so a double header holds the sa
 from __future__ import annotations
 
 import hashlib
-import math
 import json
+import math
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -235,7 +235,9 @@ def seed_ticks(kf, table: LibraryTable, imu_scale: float = 1.0) -> int:
     A, W, C, V = (np.array(m, float) for m in (kf.Ad, kf.W, kf.C, kf.V))
     V[IMU_ROW, IMU_ROW] *= imu_scale
     I = np.eye(len(A))
-    P = np.asarray(kf.P_post, float) + imu_scale * (np.asarray(kf.P_seed, float) - np.asarray(kf.P_post, float))
+    P = np.asarray(kf.P_seed, float)
+    if imu_scale != 1.0:
+        P = np.asarray(kf.P_post, float) + imu_scale * (P - np.asarray(kf.P_post, float))
     limit = SEED_FRACTION * table.lqr_rho
     # the header's kf_ticks stops at the transient's end: a wait beyond it would never end
     for k in range(min(SEED_TICKS_MAX, int(kf.L_ticks[-1]) + 1)):
