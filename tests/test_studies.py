@@ -69,7 +69,7 @@ def test_cli_study_and_reproduce(tmp_path):
         assert [c["mirror_of_deg"] for c in st["cases"]] == [None, None, 0.0, None]
         assert st["convergence"][0]["ipopt_effort"] == {"max_iter": 300, "max_resto_iter": 30}
     names = [d["name"] for d in res["designs"]]
-    assert names[:6] == ["default", "gyro", "lqg", "search", "contact", "library"]
+    assert names[:7] == ["default", "gyro", "lqg", "search", "contact", "library", "robust"]
     for d in res["designs"]:
         assert d["radius_min_deg"] == d["radii"]["radius_min_deg"] >= 0 and d["config"]
         assert d["cases"]["paper_pinned"]["radii"] == d["radii"]

@@ -35,14 +35,21 @@ def with_contact(model, cfg):
 
 # the shipped design beyond LQR: [contact] with a trajectory library (its file beside it)
 LIBRARY_EXAMPLE = "minitaur_recovery.toml"
+# the shipped searched LQG: found by an earlier run of the search, a point today's Sobol set misses
+ROBUST_EXAMPLE = "minitaur_robust.toml"
+
+
+def shipped_example(model, name: str):
+    """The shipped Minitaur config ``name`` (examples/), or None (another model)."""
+    path = EXAMPLES / name
+    if model.name != "minitaur" or not path.is_file():
+        return None
+    return load(model, read_text(path), str(path))
 
 
 def shipped_library(model):
     """The shipped library design for ``model`` (its config), or None (another model)."""
-    path = EXAMPLES / LIBRARY_EXAMPLE
-    if model.name != "minitaur" or not path.is_file():
-        return None
-    return load(model, read_text(path), str(path))
+    return shipped_example(model, LIBRARY_EXAMPLE)
 
 
 def score_cases(model, cfg, opts, cond: Conditions) -> dict:
@@ -84,6 +91,10 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
     if library is not None:
         designs.append(("library", library, f"examples/{LIBRARY_EXAMPLE}: [contact] and a trajectory library (TVLQR "
                         "along planned recoveries, selected by funnel outside the LQR's), rates filtered at 1 ms"))
+    robust = shipped_example(model, ROBUST_EXAMPLE)
+    if robust is not None:
+        designs.append(("robust", robust, f"examples/{ROBUST_EXAMPLE}: the shipped searched LQG (Kalman filter, its "
+                        "weights and process noise from an earlier run of the search)"))
     designs += [(c.source, c, "given") for c in extra_configs]
     rows, entries, radii_list, cases, spread_rows = [], [], [], {}, []
     runs = 16 if quick else OUTCOME_RUNS
