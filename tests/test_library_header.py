@@ -248,15 +248,15 @@ def test_the_shipped_library_meets_the_ideal_strict_target(monkeypatch):
     that (measured 6.25). Power: the same design with the fixed wait (the seed's test never ending
     it early) holds less (measured 4.31)."""
     from modelgen.design import controller
-    from modelgen.design.library_table import SeedWait, seed_wait
+    from modelgen.design.library_table import seed_wait
     from modelgen.sim import SimSettings
     from modelgen.studies.basin import StudyOptions, radii
 
     model = models.get("minitaur")
     opts = StudyOptions(settings=SimSettings(t_final=3.0, strict_contact=True))
     shipped = radii(model, recovery_config(), opts)   # the float step the example flashes
-    monkeypatch.setattr(controller, "seed_wait", lambda kf, t: SeedWait(seed_wait(kf, t).ticks, seed_wait(kf, t).ticks,
-                                                                        seed_wait(kf, t).quiet_ss))
+    monkeypatch.setattr(controller, "seed_wait", lambda kf, t: dataclasses.replace(seed_wait(kf, t),
+                                                                                   quiet_ticks=seed_wait(kf, t).ticks))
     fixed = radii(model, recovery_config(), opts)
     print(f"worst direction: {shipped.radius_min:.2f} deg with the seed's test, {fixed.radius_min:.2f} with the fixed wait")
     assert shipped.radius_min >= 5.0 > fixed.radius_min, (shipped.radius_min, fixed.radius_min)

@@ -443,3 +443,19 @@ def test_a_damaged_limit_result_is_refused_in_one_line(tmp_path, text):
     with pytest.raises(InputError, match=r"recoverable.json: not a result of the recoverable study") as e:
         physical_limit.limit_record(model, cfg, StudyOptions(), tmp_path)
     assert "\n" not in str(e.value) and f.read_text() == text
+
+
+@pytest.mark.parametrize("damage", ["manifest", "stage"])
+def test_a_damaged_saved_stage_is_refused_in_one_line(tmp_path, damage):
+    """A report directory's saved stages cut short (a full disk, a killed copy): the study says
+    which file, in one line, and leaves it as it is, instead of a traceback or a silent restart."""
+    key = {"config_sha256": "c", "settings": {"resolution_deg": 0.25}}
+    store = physical_limit.StageStore(tmp_path, key)
+    store.save(("conservative",), {"rays": [1.0, 2.0]})
+    assert physical_limit.StageStore(tmp_path, key).load(("conservative",)) == [{"rays": [1.0, 2.0]}]
+    f = tmp_path / physical_limit.STAGES_DIR / ("manifest.json" if damage == "manifest" else "conservative-1.pkl")
+    f.write_bytes(f.read_bytes()[:-3])
+    before = f.read_bytes()
+    with pytest.raises(InputError, match=r"a damaged saved stage of the recoverable study") as e:
+        physical_limit.StageStore(tmp_path, key).load(("conservative",))
+    assert str(f) in str(e.value) and "\n" not in str(e.value) and f.read_bytes() == before

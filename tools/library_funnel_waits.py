@@ -20,9 +20,9 @@ import numpy as np
 
 from modelgen import ROOT
 from modelgen.config import load, read_text
-from modelgen.design.contact import admissible_rows, project
 from modelgen.design.controller import design_controller
-from modelgen.design.library import FUNNEL_OFFSETS, FUNNEL_RUN, funnel_level, table_tracking, tick_step
+from modelgen.design.library import (FUNNEL_OFFSETS, FUNNEL_RUN, applied_torques, funnel_level, table_tracking,
+                                     tick_step)
 from modelgen.design.recovery import CONSERVATIVE, Method, RecoveryProblem
 from modelgen.symbolic import models
 
@@ -37,14 +37,10 @@ polygon = des.contact
 
 def advance(x, ticks):
     """x after ``ticks`` of the upright LQR on the true state, the torques kept in the polygon."""
-    step = tick_step(judge, cfg.dt); lim = cfg.motor_torque_limit
+    step = tick_step(judge, cfg.dt)
     x = np.array(x, float)
     for _ in range(ticks):
-        tq = judge.lqr_torques(x)
-        g0 = np.array(judge.grf(x, np.zeros(2))).ravel()
-        G = np.array([np.array(judge.grf(x, e)).ravel() - g0 for e in np.eye(2)]).T
-        out, ok = project(tq, *admissible_rows(G, g0, polygon))
-        x = np.array(step(x, out if ok else np.clip(tq, -lim, lim))).ravel()
+        x = np.array(step(x, applied_torques(judge, x, judge.lqr_torques(x), polygon))).ravel()
     return x
 
 def level(e):

@@ -120,6 +120,20 @@ class Run:
     least_friction_margin_N: float   # min of mu GRF_y - |GRF_x| over the run (negative: it slipped)
 
 
+def applied_torques(problem, x, tq, contact: ContactLimits | None = None) -> np.ndarray:
+    """The motor torques ``tq`` as the step applies them at x: projected onto the ``contact``
+    polygon (the toe's force inside mu - margin and above the floor), clamped to the motors
+    without one or where none exists."""
+    lim = problem.cfg.motor_torque_limit
+    if contact is not None:
+        g0 = np.array(problem.grf(x, np.zeros(2))).ravel()
+        G = np.array([np.array(problem.grf(x, e)).ravel() - g0 for e in np.eye(2)]).T
+        out, ok = project(tq, *admissible_rows(G, g0, contact))
+        if ok:
+            return out
+    return np.clip(tq, -lim, lim)
+
+
 def track(problem, tr: Tracking | None, x0, t_total: float, contact: ContactLimits | None = None,
           mu: float | None = None) -> Run:
     """The plant from ``x0`` under ``tr``'s law while its table lasts, then the upright LQR
@@ -127,7 +141,6 @@ def track(problem, tr: Tracking | None, x0, t_total: float, contact: ContactLimi
     projected onto the polygon keeping the toe's force inside mu - margin and above the floor
     (unless none exists: then clamped). ``mu``: the friction the run is judged at (default the
     problem's admissible set's)."""
-    lim = problem.cfg.motor_torque_limit
     dt = problem.cfg.dt if tr is None else tr.dt
     step = tick_step(problem, dt)
     mu = problem.admissible.mu if mu is None else mu
@@ -135,14 +148,8 @@ def track(problem, tr: Tracking | None, x0, t_total: float, contact: ContactLimi
     x = np.array(x0, float)
     worst_n = worst_f = np.inf
     for k in range(round(t_total / dt)):
-        tq = tr.torques(k, x) if tr is not None and k < tr.ticks else problem.lqr_torques(x)
-        if contact is not None:
-            g0 = np.array(problem.grf(x, np.zeros(2))).ravel()
-            G = np.array([np.array(problem.grf(x, e)).ravel() - g0 for e in np.eye(2)]).T
-            out, ok = project(tq, *admissible_rows(G, g0, contact))
-            tq = out if ok else np.clip(tq, -lim, lim)
-        else:
-            tq = np.clip(tq, -lim, lim)
+        tq = applied_torques(problem, x, tr.torques(k, x) if tr is not None and k < tr.ticks else problem.lqr_torques(x),
+                             contact)
         g = np.array(problem.grf(x, tq)).ravel()
         worst_n, worst_f = min(worst_n, g[1]), min(worst_f, mu * g[1] - abs(g[0]))
         if not lo < x[il] < hi:

@@ -151,8 +151,17 @@ class StageStore:
     def __init__(self, out, key: dict):
         self.dir, self.key = out / STAGES_DIR, json.loads(json.dumps(key))
         manifest = self.dir / "manifest.json"
-        self.matches = manifest.is_file() and json.loads(manifest.read_text()) == self.key
+        self.matches = manifest.is_file() and self._read(manifest, lambda b: json.loads(b.decode())) == self.key
         self.saved: dict = {}
+
+    def _read(self, path, parse):
+        """A saved file, parsed; a damaged one is refused in one line, left as it is."""
+        try:
+            return parse(path.read_bytes())
+        except (OSError, ValueError, EOFError, pickle.UnpicklingError, AttributeError, ImportError, IndexError,
+                KeyError, TypeError) as exc:   # what a damaged or truncated pickle or JSON file raises
+            raise InputError(f"{path}: a damaged saved stage of the recoverable study ({type(exc).__name__}); "
+                             f"remove {self.dir} to start again") from None
 
     def _path(self, chain, n):
         return self.dir / f"{'+'.join(chain)}-{n}.pkl"
@@ -161,7 +170,7 @@ class StageStore:
         """The saved stages of the last set of ``chain`` (the sets run, in order, up to it)."""
         out = []
         while self.matches and self._path(chain, len(out) + 1).is_file():
-            out.append(pickle.loads(self._path(chain, len(out) + 1).read_bytes()))
+            out.append(self._read(self._path(chain, len(out) + 1), pickle.loads))
         return out
 
     def save(self, chain, stage) -> None:

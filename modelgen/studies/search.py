@@ -45,12 +45,19 @@ class Conditions:
         return estimator_sensors(dataclasses.replace(paper_sensors(self.useful_bits), imu_tau=self.imu_tau),
                                  cfg.estimator)
 
+    def settings(self, cfg, opts):
+        """``opts``' simulation settings with these sensors."""
+        return dataclasses.replace(opts.settings, sensors=self.sensors(cfg))
+
+    def plant(self, cfg) -> dict:
+        """The true plant's parameters: the mass off by mass_error."""
+        return {"m": cfg.parameters["m"] * (1 + self.mass_error)}
+
 
 def score(model, cfg, opts, cond: Conditions = Conditions()):
     """studies.Radii of the design ``cfg`` (its LQR and its [estimator]) under ``cond`` (worst
     direction: .radius_min)."""
-    settings = dataclasses.replace(opts.settings, sensors=cond.sensors(cfg))
-    plant = {"m": cfg.parameters["m"] * (1 + cond.mass_error)}
+    plant, settings = cond.plant(cfg), cond.settings(cfg, opts)
     return radii(model, cfg, opts, plant=plant, settings=settings, l0_error=cond.l0_error,
                  accept=("converged", "holds"))
 
@@ -61,8 +68,7 @@ def outcome_counts(model, cfg, opts, radius_deg: float, runs: int = 256, seed: i
     along evenly spaced directions, one noise seed per run as the radii use: {outcome: count}.
     "not_converged" runs stand but neither enter the certified set nor stay within tol_q over
     the settle window; "fell" ones fall. A radius's verdict is one such run: this is its spread."""
-    settings = dataclasses.replace(opts.settings, sensors=cond.sensors(cfg))
-    prog = opts.program(model, cfg, {"m": cfg.parameters["m"] * (1 + cond.mass_error)}, None, settings)
+    prog = opts.program(model, cfg, cond.plant(cfg), None, cond.settings(cfg, opts))
     a = np.arange(runs) * 2 * np.pi / runs
     X = x0_grid(model, cfg, radius_deg * np.cos(a), radius_deg * np.sin(a), cond.l0_error)
     out, _ = run_many(prog, X, seeds_for(seed, runs), opts.executor)
