@@ -12,7 +12,7 @@ from modelgen.design import replay
 from modelgen.studies import limit
 from modelgen.studies.limit import RayLimit, converged_limit, mirror_sources, ray_limit, ray_limits
 from modelgen.design.mirror import mirrored, problem_mirror
-from modelgen.design.recovery import CONSERVATIVE, Method, RecoveryProblem
+from modelgen.design.recovery import CONSERVATIVE, PERMISSIVE, Method, RecoveryProblem
 from modelgen.symbolic import models
 
 
@@ -371,11 +371,21 @@ def test_a_limit_written_for_another_config_is_not_used(shipped, tmp_path, monke
         physical_limit.limit_record(model, cfg, StudyOptions(), tmp_path)
 
 
-def test_the_shipped_convergence_table_meets_its_own_criterion(shipped):
+# Both sets ship; where each converged (its last stage's horizon, interval and step), as its table says
+SHIPPED_SETS = {"conservative": (CONSERVATIVE, (2.0, 0.005, 0.0025)), "permissive": (PERMISSIVE, (3.0, 0.01, 0.0025))}
+
+
+def test_the_shipped_limit_has_both_sets(shipped):
+    assert set(shipped["sets"]) == set(SHIPPED_SETS) == set(shipped["settings"]["sets"])
+    assert all(shipped["sets"][k]["admissible_set"].startswith(k + ":") for k in SHIPPED_SETS)
+
+
+@pytest.mark.parametrize("name", SHIPPED_SETS)
+def test_the_shipped_convergence_table_meets_its_own_criterion(shipped, name):
     """Recomputed from the table's radii: each stage's change, which knobs held, the radius
     reported (the last stage's, worst direction), the bracket of every direction at the
     resolution, and at least three failed starts at every first failure (section 3)."""
-    st, res = shipped["sets"]["conservative"], shipped["settings"]["resolution_deg"]
+    st, res = shipped["sets"][name], shipped["settings"]["resolution_deg"]
     table = st["convergence"]
     for a, b in zip(table, table[1:]):
         assert b["max_change_deg"] == max(abs(x - y) for x, y in zip(a["radius_deg"], b["radius_deg"]))
@@ -387,7 +397,7 @@ def test_the_shipped_convergence_table_meets_its_own_criterion(shipped):
     assert set(held) == {"horizon", "control interval", "step", "IPOPT effort"}
     assert st["converged"] == all(held.values()) is True
     final = table[-1]
-    assert (final["horizon_s"], final["control_interval_s"], final["step_s"]) == (2.0, 0.005, 0.0025)
+    assert (final["horizon_s"], final["control_interval_s"], final["step_s"]) == SHIPPED_SETS[name][1]
     radii = [c["radius_deg"] for c in st["cases"]]
     assert radii == final["radius_deg"] and st["radius_min_deg"] == min(radii)
     assert st["cases"][radii.index(min(radii))]["direction_deg"] == st["worst_direction_deg"]
@@ -401,19 +411,20 @@ def test_the_shipped_convergence_table_meets_its_own_criterion(shipped):
             assert at and all(not s["feasible"] and len(s["attempts"]) >= 3 for s in at), c["direction_deg"]
 
 
-def test_the_shipped_limits_recovery_keeps_every_constraint_on_its_replay(shipped):
+@pytest.mark.parametrize("name", SHIPPED_SETS)
+def test_the_shipped_limits_recovery_keeps_every_constraint_on_its_replay(shipped, name):
     """The worst direction's recovery, without IPOPT: from the reported error, every constraint at
     every node (recomputed here) and between them on scipy's adaptive replay, into the LQR's
     certified set; its mirror image the same along the mirrored direction. Its nodes are the true
     dynamics' to RK4's error at the 2.5 ms step (at most 7.5e-7 over the study's last stage; 1e-5
-    here), far inside the replay's tolerance; the check has power: the torques scaled by 0.999
-    miss the nodes by 8.9e-4."""
+    here; 3.5e-7 conservative, 4.2e-7 permissive), far inside the replay's tolerance; the check has
+    power: the torques scaled by 0.999 miss the nodes by 8.9e-4 (conservative), 1.9e-3 (permissive)."""
     model, cfg = models.get("minitaur"), builtin("minitaur")
-    st = shipped["sets"]["conservative"]
+    st = shipped["sets"][name]
     record, final = st["worst_recovery"], st["convergence"][-1]
     method = Method(final["horizon_s"], final["control_interval_s"], final["step_s"])
     assert method.text() == st["method"] == record["method"]
-    pb = RecoveryProblem(model, cfg, method, dataclasses.replace(CONSERVATIVE, mu=shipped["settings"]["mu"]))
+    pb = RecoveryProblem(model, cfg, method, dataclasses.replace(SHIPPED_SETS[name][0], mu=shipped["settings"]["mu"]))
     assert record["direction_deg"] == st["worst_direction_deg"] and record["radius_deg"] == st["radius_min_deg"]
     rec = physical_limit.recovery_from_record(pb, record)
     np.testing.assert_allclose(rec.x0, pb.initial_state(record["radius_deg"], record["direction_deg"]), atol=1e-12)
