@@ -43,6 +43,8 @@ def wrapper_source(header: Path, prefix: str, functions: list[str]) -> str:
         "controller_step_gyro": (f"int w_controller_step(void *est, const {r} *m, {r} *out)",
                                  f"return {prefix}_controller_step(({prefix}_estimator *)est, m[0], m[1], m[2], m[3], "
                                  "out);"),
+        "estimator_rest": (f"int w_estimator_rest(void *est, const {r} *m, {r} *out)",
+                           f"return {prefix}_estimator_rest(({prefix}_estimator *)est, m[0], m[1], m[2], m[3], out);"),
         "controller_step": (f"int w_controller_step(void *est, const {r} *m, {r} *out)",
                             f"return {prefix}_controller_step(({prefix}_estimator *)est, m, out);"),
         "schedule_at": (f"int w_schedule_at({r} value, {r} *K, {r} *x_eq, {r} *u_eq)",
@@ -160,6 +162,12 @@ class CLib:
         m = self.arr(m)
         out = np.full(n_out, np.nan, self.dtype)
         status = self.lib.w_controller_step(est, self._ptr(m), self._ptr(out))
+        return out.astype(float), int(status)
+
+    def estimator_rest(self, est, m, n_out):
+        m = self.arr(m)
+        out = np.full(n_out, np.nan, self.dtype)
+        status = self.lib.w_estimator_rest(est, self._ptr(m), self._ptr(out))
         return out.astype(float), int(status)
 
     def schedule_at(self, value, nu, nx):

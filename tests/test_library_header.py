@@ -17,12 +17,12 @@ from modelgen.build import build_outputs
 from modelgen.codegen.reference import ControllerStep, S, StepDesign
 from modelgen.config import load, read_text
 from modelgen.design.controller import design_controller
-from modelgen.design.library_table import SEED_TEST_FROM, small_ball_radius2
+from modelgen.design.library_table import SEED_FRACTION, SEED_TEST_FROM, rest_seed_ticks, small_ball_radius2
 from modelgen.errors import InputError
 from modelgen.symbolic import models
 
 RECOVERY = ROOT / "examples" / "minitaur_recovery.toml"
-LIBRARY_FUNCTIONS = ["library_select", "library_torques", "library_lqr_cost"]
+LIBRARY_FUNCTIONS = ["library_select", "library_torques", "library_lqr_cost", "estimator_rest", "estimator_state"]
 # C library_torques against the double table, relative to the summed terms |tau| + |K| |d| of
 # the entry's law at the sample: measured over 16 entries x 2 frames x 40 ticks x 5 states,
 # float 3.9e-8, double 1.8e-17; allowed about 10x
@@ -241,12 +241,82 @@ def test_the_seed_test_ends_the_wait_only_for_a_quiet_imu(built):
         assert all(k is not None and k <= SEED_TEST_FROM + 3 for k in found[name]), (name, found[name])
 
 
+def test_the_rest_seed_is_the_fewest_readings_the_seed_rule_passes(built):
+    """rest_seed_ticks against the rule it states, recomputed here by brute force: the smallest N
+    whose mean (the stationary posterior plus 1/N of one reading's IMU share) has E[V] within a
+    quarter of the LQR's funnel; N - 1 is not, and a rule with a larger share (the IMU variance
+    doubled) needs more."""
+    _, _, design = built
+    kf, t = design.kalman, design.library
+    n = len(t.x_ss)
+    post, D = np.asarray(kf.P_post), np.asarray(kf.P_seed) - np.asarray(kf.P_post)
+    ev = lambda N, share=1.0: float(np.sum(t.P * (post + share * D / N)[:n, :n]))
+    N = design.library_seed.rest_ticks
+    brute = next(k for k in range(1, 100_000) if ev(k) <= SEED_FRACTION * t.lqr_rho)
+    assert N == brute and N > 1 and ev(N - 1) > SEED_FRACTION * t.lqr_rho, (N, brute)
+    double = dataclasses.replace(kf, P_seed=post + 2 * D)
+    assert rest_seed_ticks(double, t) > N
+
+
+def test_the_rest_seed_averages_and_seeds_as_its_reference(built):
+    """estimator_rest and the seed it makes, the C step against its Python reference: at rest at
+    a plan's start with white IMU noise (the designed 0.0723 rad) for REST_TICKS + 200 readings,
+    the same status (SAFE_OUTPUT, the safe output) each tick; at the release the seed takes the
+    mean (ESTIMATOR_RESET, no wait: the library may select at once), its pitch error the mean's
+    (within 4 sigma / sqrt(N) of the truth, where one reading's is sigma), and the estimates agree
+    to the scalar's rounding. A rejected reading at rest restarts the mean: a release after
+    fewer than REST_TICKS readings seeds from its own reading and waits LIBRARY_SEED_TICKS."""
+    scalar, lib, design = built
+    t, d, w = design.library, StepDesign.from_design(design), design.library_seed
+    from modelgen.design.recovery import CONSERVATIVE, Method, RecoveryProblem
+    problem = RecoveryProblem(design.model, design.config, Method(horizon=t.settings["horizon"]), CONSERVATIVE)
+    x0 = problem.initial_state(*t.entries[5].source)   # 5 deg along 45 deg, outside the LQR's funnel
+    sigma = design.config.estimator.imu_noise_rms
+    rng = np.random.default_rng(5)
+    N = w.rest_ticks
+    errors = []
+    for run in range(8):
+        ref, est = ControllerStep(d), lib.new_estimator()
+        for k in range(N + 200):
+            m = measurement(d, x0, scalar)
+            m[2] += sigma * rng.standard_normal()
+            m = lib.arr(m).astype(float)
+            want, st_ref = ref.rest(m)
+            got, st = lib.estimator_rest(est, m, 2)
+            assert st == st_ref == S.SAFE_OUTPUT and np.array_equal(got, want), (k, hex(st))
+        m = lib.arr(measurement(d, x0, scalar)).astype(float)
+        want, st_ref = ref.step(m)
+        got, st = lib.controller_step(est, m, 2)
+        assert st == st_ref and st & S.ESTIMATOR_RESET and st & (S.LIBRARY_TRACKING | S.LIBRARY_NONE), hex(st)
+        assert ref.rest_seeded and ref.kf_ticks == N + 200 + 1
+        xc = lib.estimator_state(est, 6)
+        assert np.max(np.abs(xc - ref.last_x)) <= (1e-5 if scalar == "float" else 1e-12), xc - ref.last_x
+        errors.append(xc[2] - x0[2])
+    assert np.max(np.abs(errors)) <= 4 * sigma / np.sqrt(N), np.degrees(errors)
+    # a rejected reading restarts the mean
+    ref, est = ControllerStep(d), lib.new_estimator()
+    for k in range(N + 5):
+        m = lib.arr(measurement(d, x0, scalar)).astype(float)
+        if k == 10:
+            m[2] = np.nan
+        want, st_ref = ref.rest(m)
+        got, st = lib.estimator_rest(est, m, 2)
+        assert st == st_ref, (k, hex(st), hex(st_ref))
+    assert ref.rest_n == N + 5 - 11
+    m = lib.arr(measurement(d, x0, scalar)).astype(float)
+    want, st_ref = ref.step(m)
+    got, st = lib.controller_step(est, m, 2)
+    assert st == st_ref and st & S.ESTIMATOR_RESET and not st & (S.LIBRARY_TRACKING | S.LIBRARY_NONE), hex(st)
+    assert not ref.rest_seeded and ref.kf_ticks == 1
+
+
 def test_the_shipped_library_meets_the_ideal_strict_target(monkeypatch):
     """Issue 24's target with ideal sensors and strict contact, 5 deg in the worst direction,
     through the flashed step (studies.basin.radii: 16 directions, 0.1 deg, 3 s runs as the
     example's t_final; a slip at mu = 0.8 or a liftoff fails): the shipped design holds at least
-    that (measured 6.25). Power: the same design with the fixed wait (the seed's test never ending
-    it early) holds less (measured 4.31)."""
+    that (measured 6.25), released from rest (the rest seed) and without a rest (warm-up 0: a
+    single reading seeds, and the seed's test ends the wait). Power: without a rest and with the
+    fixed wait (the seed's test never ending it early) it holds less (measured 4.31)."""
     from modelgen.design import controller
     from modelgen.design.library_table import seed_wait
     from modelgen.sim import SimSettings
@@ -254,12 +324,16 @@ def test_the_shipped_library_meets_the_ideal_strict_target(monkeypatch):
 
     model = models.get("minitaur")
     opts = StudyOptions(settings=SimSettings(t_final=3.0, strict_contact=True))
-    shipped = radii(model, recovery_config(), opts)   # the float step the example flashes
+    at_rest = radii(model, recovery_config(), opts)   # the float step the example flashes
+    opts = StudyOptions(settings=SimSettings(t_final=3.0, strict_contact=True, warmup=0.0))
+    shipped = radii(model, recovery_config(), opts)
     monkeypatch.setattr(controller, "seed_wait", lambda kf, t: dataclasses.replace(seed_wait(kf, t),
                                                                                    quiet_ticks=seed_wait(kf, t).ticks))
     fixed = radii(model, recovery_config(), opts)
-    print(f"worst direction: {shipped.radius_min:.2f} deg with the seed's test, {fixed.radius_min:.2f} with the fixed wait")
-    assert shipped.radius_min >= 5.0 > fixed.radius_min, (shipped.radius_min, fixed.radius_min)
+    print(f"worst direction: {at_rest.radius_min:.2f} deg from rest; without a rest {shipped.radius_min:.2f} with the "
+          f"seed's test, {fixed.radius_min:.2f} with the fixed wait")
+    assert at_rest.radius_min >= 5.0 and shipped.radius_min >= 5.0 > fixed.radius_min, \
+        (at_rest.radius_min, shipped.radius_min, fixed.radius_min)
 
 
 def test_the_library_is_refused_for_another_design():

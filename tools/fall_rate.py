@@ -7,8 +7,10 @@ set nor staying within tol_q over the settle window).
 
 Run: .venv/bin/python tools/fall_rate.py [CONFIG ...]   (default: the searched LQG and the library)
 Knobs (environment): RUNS (per error, default 256, directions evenly spaced), RADII (deg, default
-"0 1 2 3"), SEED (default 7000).
+"0 1 2 3"), SEED (default 7000), WARMUP (s at rest before the release, default the step's own:
+SimSettings.warmup), T_FINAL (s per run, default the study's).
 """
+import dataclasses
 import os
 import sys
 
@@ -21,6 +23,8 @@ from modelgen.symbolic import models
 RUNS = int(os.environ.get("RUNS", "256"))
 RADII = [float(r) for r in os.environ.get("RADII", "0 1 2 3").split()]
 SEED = int(os.environ.get("SEED", "7000"))
+WARMUP = float(os.environ["WARMUP"]) if "WARMUP" in os.environ else None
+T_FINAL = float(os.environ["T_FINAL"]) if "T_FINAL" in os.environ else None
 
 
 def main():
@@ -29,7 +33,10 @@ def main():
     for p in paths:
         cfg = load(model, read_text(p), str(p))
         for k, r in enumerate(RADII):
-            n = outcome_counts(model, cfg, StudyOptions(), r, RUNS, SEED + k)
+            opts = StudyOptions()
+            run = {"warmup": WARMUP} | ({} if T_FINAL is None else {"t_final": T_FINAL})
+            opts = dataclasses.replace(opts, settings=dataclasses.replace(opts.settings, **run))
+            n = outcome_counts(model, cfg, opts, r, RUNS, SEED + k)
             print(f"{p}: {r:g} deg, {RUNS} runs: " + ", ".join(f"{name} {c}" for name, c in n.items() if c), flush=True)
 
 

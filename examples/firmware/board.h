@@ -13,6 +13,9 @@ float board_imu_pitch(void);                        /* body pitch phi (rad); NaN
 float board_imu_pitch_rate(void);                   /* the gyro's pitch rate phi' (rad/s), bias calibrated at
                                                        standstill; NaN if no fresh sample (read when the
                                                        header's estimator uses the gyro: MINITAUR_HAS_GYRO) */
+int board_robot_at_rest(void);                      /* 1 while the robot is held still before its release (a
+                                                       stand or a hand, read from a switch): the header's rest
+                                                       seed averages these readings (MINITAUR_LIBRARY_REST_TICKS) */
 void board_set_motor_torque(int leg, int motor, float tau);
 void board_motors_off(void);                        /* zero torque on every motor, safe from a fault handler */
 

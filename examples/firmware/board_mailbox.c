@@ -6,10 +6,12 @@ volatile uint16_t mailbox_encoder[BOARD_LEGS][2];
 volatile float mailbox_pitch;
 volatile float mailbox_pitch_rate;
 volatile float mailbox_torque[BOARD_LEGS][2];
+volatile uint32_t mailbox_at_rest;   /* nonzero: held still before the release */
 
 uint16_t board_encoder_count(int leg, int motor) { return mailbox_encoder[leg][motor]; }
 float board_imu_pitch(void) { return mailbox_pitch; }
 float board_imu_pitch_rate(void) { return mailbox_pitch_rate; }
+int board_robot_at_rest(void) { return mailbox_at_rest != 0u; }
 void board_set_motor_torque(int leg, int motor, float tau) { mailbox_torque[leg][motor] = tau; }
 
 void board_motors_off(void)

@@ -12,8 +12,8 @@
 #if BOARD_CONTROL_RATE_HZ != MINITAUR_RATE_HZ
 #error "SysTick rate differs from the rate the controller header was generated for (MINITAUR_RATE_HZ)"
 #endif
-#if MINITAUR_ABI_VERSION != 9
-#error "control.c is written for ABI version 9 of the generated header"
+#if MINITAUR_ABI_VERSION != 10
+#error "control.c is written for ABI version 10 of the generated header"
 #endif
 #if MINITAUR_LEGS != BOARD_LEGS || MINITAUR_N_ENCODERS != 2 * BOARD_LEGS
 #error "the header's legs / encoders differ from the board's"
@@ -44,12 +44,21 @@ int control_tick(void)
 {
     float tau[2];
     int leg;
-#if MINITAUR_HAS_GYRO  /* the estimator fuses the gyro's rate ([estimator] kind gyro or kalman) */
-    const int status = minitaur_controller_step(&estimator, motor_angle(0), motor_angle(1), board_imu_pitch(),
-                                                board_imu_pitch_rate(), tau);
-#else
-    const int status = minitaur_controller_step(&estimator, motor_angle(0), motor_angle(1), board_imu_pitch(), tau);
+    int status;
+#ifdef MINITAUR_LIBRARY_REST_TICKS  /* held still before the release: the readings seed the estimate */
+    if (board_robot_at_rest()) {
+        status = minitaur_estimator_rest(&estimator, motor_angle(0), motor_angle(1), board_imu_pitch(),
+                                         board_imu_pitch_rate(), tau);
+    } else
 #endif
+    {
+#if MINITAUR_HAS_GYRO  /* the estimator fuses the gyro's rate ([estimator] kind gyro or kalman) */
+        status = minitaur_controller_step(&estimator, motor_angle(0), motor_angle(1), board_imu_pitch(),
+                                          board_imu_pitch_rate(), tau);
+#else
+        status = minitaur_controller_step(&estimator, motor_angle(0), motor_angle(1), board_imu_pitch(), tau);
+#endif
+    }
     for (leg = 0; leg < BOARD_LEGS; ++leg) {
         board_set_motor_torque(leg, 0, tau[0]);
         board_set_motor_torque(leg, 1, tau[1]);

@@ -12,7 +12,7 @@ from modelgen.codegen.functions import (CFunction, Kernel, cse_kernel, fold, for
 from modelgen.codegen.selftest import self_test_source
 from modelgen.codegen.text import c_comment
 from modelgen.config import measured_inputs, step_outputs
-from modelgen.design.library_table import SEED_ALPHA, SEED_QUIET, SEED_TEST_FROM
+from modelgen.design.library_table import REST_TICKS_MAX, SEED_ALPHA, SEED_QUIET, SEED_TEST_FROM
 from modelgen.symbolic.kinematics import FiveBarLeg
 from modelgen.symbolic.model import ddot, model_hash, time_derivative  # noqa: F401 (model_hash re-exported)
 
@@ -27,8 +27,9 @@ from modelgen.symbolic.model import ddot, model_hash, time_derivative  # noqa: F
 # <prefix>_keep_contact, in a header built with [contact]. 7: the Kalman filter's transient gains
 # (the estimator's kf_ticks). 8: a [library] header's STATUS_LIBRARY_TRACKING (0x800) and
 # STATUS_LIBRARY_NONE (0x1000), the estimator's lib_code and lib_tick. 9: the seed's test in a
-# [library] header with a Kalman filter (the estimator's seed_ss and seed_n).
-ABI_VERSION = 9
+# [library] header with a Kalman filter (the estimator's seed_ss and seed_n). 10: the rest seed
+# (<prefix>_estimator_rest; the estimator's rest_q, rest_n and rest_seeded).
+ABI_VERSION = 10
 
 
 def c_header(design, lanes: int = 0) -> tuple[str, dict]:
@@ -166,7 +167,7 @@ def _contact_context(design, lit) -> dict:
 def _library_context(design, lit) -> dict:
     t = design.library
     if t is None:
-        return {"library": False, "lib_seed": False}
+        return {"library": False, "lib_seed": False, "lib_rest": False}
     if design.contact is None:
         raise ValueError("c_header: a trajectory library goes with [contact]")
     vec = lambda a: ", ".join(lit(v) for v in np.ravel(a))
@@ -189,7 +190,10 @@ def _library_context(design, lit) -> dict:
     if w is not None:
         out.update(lib_seed_ticks=w.ticks, lib_quiet_ticks=w.quiet_ticks, lib_test_from=SEED_TEST_FROM,
                    lib_quiet_n=len(w.quiet_ss), lib_quiet_ss=vec(w.quiet_ss), lib_quiet_text=f"{SEED_QUIET:g}",
-                   lib_alpha_text=f"{SEED_ALPHA:g}")
+                   lib_alpha_text=f"{SEED_ALPHA:g}", lib_rest=w.rest_ticks > 0, lib_rest_ticks=w.rest_ticks,
+                   lib_rest_window=REST_TICKS_MAX)
+    else:
+        out["lib_rest"] = False
     if t.mirror is not None:
         sign, off, P = t.mirror
         out.update(lib_mirror_sign=vec(sign), lib_mirror_offset=vec(off), lib_mirror_P=", ".join("{ " + vec(r) + " }" for r in P),

@@ -14,7 +14,7 @@ import numpy as np
 
 from modelgen.design.contact import admissible_rows, ground_force_in_torques, project
 from modelgen.design.estimator import transient_gain  # noqa: F401 (the header's gain after a seed; re-exported)
-from modelgen.design.library_table import IMU_ROW
+from modelgen.design.library_table import IMU_ROW, REST_TICKS_MAX
 from modelgen.symbolic.numerics import casadi_model
 
 STATUS = {"OK": 0x00, "SATURATED": 0x01, "SLEW_LIMITED": 0x02, "INPUT_NONFINITE": 0x04, "OUT_OF_REACH": 0x08,
@@ -139,6 +139,7 @@ class ControllerStep:
         self.xhat = np.zeros(0 if self.d.kf is None else self.d.kf.Ad.shape[0])
         self.kf_ticks = self.seed_n = 0   # seed_n, seed_ss: the seed's test (design.library_table.SeedWait)
         self.seed_ss = 0.0
+        self.rest_q, self.rest_n, self.rest_seeded = np.zeros(n), 0, False   # the rest seed (rest)
         self.gyro_prev = 0.0
         self.out_prev = np.zeros(n_out)
         self.started, self.held = False, 0
@@ -202,11 +203,16 @@ class ControllerStep:
         with np.errstate(over="ignore", invalid="ignore"):
             if d.estimator == "kalman":
                 kf = d.kf
-                if seed:  # measured positions, zero rates, zero bias
+                if seed:  # measured positions (or their mean at rest), zero rates, zero bias
                     self.xhat = np.zeros(kf.Ad.shape[0])
                     self.xhat[:n] = q - d.x_eq[:n]
                     self.kf_ticks = self.seed_n = 0
                     self.seed_ss = 0.0
+                    self.rest_seeded = self.rest_n >= self.rest_ticks > 0
+                    if self.rest_seeded:   # the rest's readings count as the transient's corrections
+                        self.xhat[:n] = self.rest_q - d.x_eq[:n]
+                        self.kf_ticks = min(self.rest_n, int(kf.L_ticks[-1]))
+                    self.rest_n = 0
                 else:
                     y = np.array([q[0] - d.x_eq[0], (q[1] - m[2]) - (d.x_eq[1] - d.x_eq[2]), m[2] - d.x_eq[2],
                                   m[3] - d.x_eq[n + 2]])
@@ -236,6 +242,37 @@ class ControllerStep:
                 ok = np.all(np.isfinite(self.v))
         self.m_prev, self.held = m[:n].copy(), 0
         return status if ok else status | S.NUMERIC_FAULT
+
+    @property
+    def rest_ticks(self) -> int:
+        seed = self.d.library_seed
+        return 0 if seed is None else seed.rest_ticks
+
+    def rest(self, measurement) -> tuple[np.ndarray, int]:
+        """The header's estimator_rest: at rest before the release, the running mean of the
+        coordinates (exponential beyond REST_TICKS_MAX readings) and the safe output; a rejected
+        sample restarts it; an estimator already seeded is reset first."""
+        d, m = self.d, np.asarray(measurement, float)
+        if self.rest_ticks == 0:
+            raise ValueError("this step has no rest seed")
+        if self.started:
+            self.reset()
+        status, q = S.SAFE_OUTPUT, None
+        if not np.all(np.isfinite(m)):
+            status |= S.INPUT_NONFINITE
+        elif d.window is not None and not np.all((m[:d.n] >= d.window[0]) & (m[:d.n] <= d.window[1])):
+            status |= S.IMPLAUSIBLE
+        else:
+            q = self.coordinates(m)
+            if q is None:
+                status |= S.OUT_OF_REACH
+        if q is None:
+            self.rest_n = 0
+        else:
+            k = min(self.rest_n + 1, REST_TICKS_MAX)
+            self.rest_q = self.rest_q + (q - self.rest_q) / k
+            self.rest_n = k
+        return d.safe_output.copy(), status
 
     def step(self, measurement) -> tuple[np.ndarray, int]:
         d, m = self.d, np.asarray(measurement, float)
@@ -269,7 +306,8 @@ class ControllerStep:
         tracked = None
         if d.library is not None:  # outside the LQR's funnel: the entry whose funnel holds x, to its end
             t = d.library
-            settled = d.library_seed is None or self.kf_ticks >= d.library_seed.wait(self.seed_n, self.seed_ss)
+            settled = d.library_seed is None or self.rest_seeded or \
+                self.kf_ticks >= d.library_seed.wait(self.seed_n, self.seed_ss)
             if self.lib_code == 0 and t.V(x) > t.lqr_rho and settled:
                 self.lib_code, self.lib_tick = t.select(x), 0
                 if self.lib_code == 0:

@@ -203,6 +203,11 @@ IMU_ROW = 2               # y = (l, beta, phi (IMU), phi' (gyro)): design.estima
 # the test starts at 2 innovations: one's threshold (9e-9 rad at the paper's IMU) is below a float
 # pitch reading's resolution near pi/2 (1.2e-7 rad), where float and double would disagree
 SEED_TEST_FROM = 2
+# The rest seed: held still before the release, the robot's readings are averaged (the header's
+# estimator_rest); a seed from that mean goes on with the filter's transient as if its readings had
+# been corrections. Its least length is the fewest readings whose mean passes the seed's rule at
+# once; the mean is over at most this many (5 s at 1 kHz; exponential beyond).
+REST_TICKS_MAX = 5000
 
 
 @dataclass(frozen=True)
@@ -214,6 +219,7 @@ class SeedWait:
     ticks: int
     quiet_ticks: int
     quiet_ss: tuple
+    rest_ticks: int = 0     # readings averaged at rest that seed with no wait (rest_seed_ticks); 0: none
 
     def wait(self, n: int, ss: float) -> int:
         """The wait after ``n`` IMU innovations since the seed whose squares sum to ``ss``."""
@@ -269,7 +275,32 @@ def seed_wait(kf, table: LibraryTable) -> SeedWait | None:
     ticks = seed_ticks(kf, table)
     v_imu = float(np.asarray(kf.V, float)[IMU_ROW, IMU_ROW])
     ss = tuple(float(f"{small_ball_radius2(SEED_ALPHA, k, SEED_QUIET * v_imu):.9e}") for k in range(SEED_TEST_FROM, ticks + 1))
-    return SeedWait(ticks, seed_ticks(kf, table, SEED_QUIET), ss)
+    return SeedWait(ticks, seed_ticks(kf, table, SEED_QUIET), ss, rest_seed_ticks(kf, table))
+
+
+def rest_seed_ticks(kf, table: LibraryTable) -> int:
+    """The fewest readings N whose mean, taken while the robot is held still, seeds an estimate the
+    library may act on at once: the mean's error covariance is the stationary posterior plus 1/N
+    of the IMU's share of one reading's (kf.P_seed - kf.P_post; the IMU error white), and N is
+    the least with E[V] = trace(P_V P) <= SEED_FRACTION lqr_rho, the seed's rule at its first
+    tick. The header then goes on with the transient's gain at tick N (at rest the filter's
+    correction is the running mean; a longer rest only shrinks the error, and its gain is
+    the transient's at that many ticks). 0 (no rest seed) when the stationary error alone breaks
+    the rule or N would exceed REST_TICKS_MAX."""
+    n = len(table.x_ss)
+    post = np.asarray(kf.P_post, float)
+    D = np.asarray(kf.P_seed, float) - post
+    limit = SEED_FRACTION * table.lqr_rho
+    a, b = float(np.sum(table.P * post[:n, :n])), float(np.sum(table.P * D[:n, :n]))
+    if not a < limit:
+        return 0
+    N = max(1, math.ceil(b / (limit - a)))
+    # the rule's own sum decides at the boundary (the division above rounds)
+    while N > 1 and float(np.sum(table.P * (post + D / (N - 1))[:n, :n])) <= limit:
+        N -= 1
+    while float(np.sum(table.P * (post + D / N)[:n, :n])) > limit:
+        N += 1
+    return N if N <= REST_TICKS_MAX else 0
 
 
 def small_ball_radius2(alpha: float, k: int, variance: float) -> float:

@@ -124,7 +124,8 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
     sim_c = env.get_template("sim.c.j2").render(
         version=__version__, plant=PLANT_PREFIX, ctrl=cfg.prefix, ctrl_scalar=cfg.scalar, nx=nx, nq=nq, nu=nu,
         settings=s_layout, metrics=m_layout, n_metrics=n_metrics, n_trace=len(trace_names), leg=leg, grf=grf,
-        lanes=LANES, gyro=leg and cfg.estimator.kind != "differences", encoder=leg and cfg.encoder is not None,
+        lanes=LANES, gyro=leg and cfg.estimator.kind != "differences",
+        rest=design.library_seed is not None and design.library_seed.rest_ticks > 0, encoder=leg and cfg.encoder is not None,
         legs=cfg.legs or 1, counts_per_rev=cfg.encoder.counts_per_rev if cfg.encoder is not None else 0,
         schedule=cfg.schedule.parameter if cfg.schedule is not None else None)
     tol_q, fall_q = settings.criteria(model, cfg)
@@ -147,7 +148,7 @@ def program(model, ctrl_config, plant_parameters: dict | None = None, settings: 
                   freeze_ticks=0 if settings.freeze is None else int(round(settings.freeze[1] / dt)),
                   reset_after_freeze=1.0 if settings.reset_after_freeze else 0.0,
                   warmup_ticks=0 if sen.idealised else int(round(
-                      (warmup_time(cfg) if settings.warmup is None else settings.warmup) / dt)),
+                      (warmup_time(cfg, design) if settings.warmup is None else settings.warmup) / dt)),
                   motor_limit=cfg.motor_torque_limit or 0.0, mu=settings.mu,
                   strict_contact=1.0 if settings.strict_contact else 0.0,
                   open_loop=1.0 if settings.open_loop else 0.0)
