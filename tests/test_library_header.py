@@ -429,12 +429,20 @@ def test_the_library_fits_the_target(tmp_path):
     # so the seed's test ends the wait within a few ticks, and the sweep's first selection then
     # tracks an entry for longer than the sweep lasts
     sweep = [(45.0, 14.0, 6)] + [(d, r, 3) for d in np.arange(0.0, 360.0, 22.5) for r in (2.0, 4.0, 6.0)]
+    # held at the sweep's first pose for the rest seed's readings (board_robot_at_rest), then released
+    g, p = np.radians(14.0 * np.cos(np.radians(45.0))), x_eq[2] + np.radians(14.0 * np.sin(np.radians(45.0)))
+    for _ in range(design_controller(model, cfg).library_seed.rest_ticks):
+        tick = fw.tick(counts(x_eq[0], g, p), float(p), at_rest=True)
+        assert tick["status"] == S.SAFE_OUTPUT and not np.any(tick["torque"]), tick
+        worst = max(worst, tick["cycles"])
+    rest_worst = worst
     for d, r, ticks in sweep:
         g, p = np.radians(r * np.cos(np.radians(d))), x_eq[2] + np.radians(r * np.sin(np.radians(d)))
         for _ in range(ticks):
             tick = fw.tick(counts(x_eq[0], g, p), float(p))
             worst, seen = max(worst, tick["cycles"]), seen | tick["status"]
-    print(f"tables {tables} B, image {text + data} B flash, {data + bss} B RAM; worst tick {worst} cycles")
+    print(f"tables {tables} B, image {text + data} B flash, {data + bss} B RAM; worst tick {worst} cycles "
+          f"(at rest {rest_worst})")
     assert seen & S.LIBRARY_TRACKING and seen & S.LIBRARY_NONE and seen & S.CONTACT_LIMITED, hex(seen)
     assert worst <= 36_000, worst
 

@@ -7,7 +7,8 @@ and under the paper's conditions (studies.search.score: 9-bit encoders, IMU erro
 
 Run: .venv/bin/python tools/library_radii.py [CONFIG ...]   (default: the two examples; 2 workers)
 Knobs (environment): T_FINAL (s, default 3), SCAN_STEP and RESOLUTION (deg, basin's 1.0 and 0.1), DIRECTIONS
-(default 16, the plans' directions and their mirrors; 32 adds those halfway between), CASES.
+(default 16, the plans' directions and their mirrors; 32 adds those halfway between), CASES,
+WARMUP (s at rest before the release; default the step's own, SimSettings.warmup).
 """
 import os
 import sys
@@ -23,6 +24,7 @@ from modelgen.studies.search import Conditions, score
 from modelgen.symbolic import models
 
 T_FINAL = float(os.environ.get("T_FINAL", "3.0"))   # s per run (the library's entries last 1.5 s)
+WARMUP = float(os.environ["WARMUP"]) if "WARMUP" in os.environ else None   # the rest before the release
 CASES = os.environ.get("CASES", "ideal_pinned ideal_strict paper_pinned paper_strict").split()
 # the method's knobs, to show the radii do not move when they do (halve, double)
 basin.SCAN_STEP_DEG = float(os.environ.get("SCAN_STEP", basin.SCAN_STEP_DEG))
@@ -38,7 +40,8 @@ def main():
             cfg = load(model, read_text(p), str(p))
             for case in CASES:
                 t0 = time.time()
-                opts = StudyOptions(executor=ex, settings=SimSettings(t_final=T_FINAL, strict_contact=case.endswith("strict")))
+                opts = StudyOptions(executor=ex, settings=SimSettings(t_final=T_FINAL, strict_contact=case.endswith("strict"),
+                                                                          warmup=WARMUP))
                 r = radii(model, cfg, opts) if case.startswith("ideal") else score(model, cfg, opts, Conditions())
                 by = ", ".join(f"{a:g}: {v:.1f}" for a, v in zip(r.directions_deg, r.radius_deg))
                 print(f"{p.name if hasattr(p, 'name') else p} {case}: worst {r.radius_min:.2f} deg; {by} ({time.time() - t0:.0f} s)",

@@ -275,10 +275,15 @@ class Firmware:
             uc.reg_write(r, v)
         return self.count, self.cycles, returned
 
-    def tick(self, counts, pitch: float, pitch_rate: float = 0.0) -> dict:
+    def tick(self, counts, pitch: float, pitch_rate: float = 0.0, at_rest: bool = False) -> dict:
         """One SysTick with the given encoder counts [leg][motor], IMU pitch and gyro rate (read
-        only by a header whose estimator uses the gyro)."""
+        only by a header whose estimator uses the gyro); ``at_rest``: the board says the robot is
+        held still (read only by a header with the rest seed)."""
         uc = self.uc
+        if "mailbox_at_rest" in self.symbols:
+            uc.mem_write(self.symbols["mailbox_at_rest"], struct.pack("<I", 1 if at_rest else 0))
+        elif at_rest:
+            raise ValueError("this firmware has no rest input (its header has no rest seed)")
         uc.mem_write(self.symbols["mailbox_encoder"], struct.pack("<4H", *np.ravel(counts).astype(int)))
         uc.mem_write(self.symbols["mailbox_pitch"], struct.pack("<f", pitch))
         if "mailbox_pitch_rate" in self.symbols:  # linked only when the header reads the gyro
