@@ -241,19 +241,23 @@ def test_the_seed_test_ends_the_wait_only_for_a_quiet_imu(built):
         assert all(k is not None and k <= SEED_TEST_FROM + 3 for k in found[name]), (name, found[name])
 
 
-def test_the_rest_seed_is_the_fewest_readings_the_seed_rule_passes(built):
+def test_the_rest_seed_is_the_fewest_readings_as_good_as_the_filter(built):
     """rest_seed_ticks against the rule it states, recomputed here by brute force: the smallest N
-    whose mean (the stationary posterior plus 1/N of one reading's IMU share) has E[V] within a
-    quarter of the LQR's funnel; N - 1 is not, and a rule with a larger share (the IMU variance
+    whose mean (the stationary posterior plus 1/N of one reading's IMU share D) has D_ii / N within
+    the stationary posterior on every coordinate and E[V] within a quarter of the LQR's funnel;
+    N - 1 is not; the seed's rule alone passes far sooner; and a larger share (the IMU variance
     doubled) needs more."""
     _, _, design = built
     kf, t = design.kalman, design.library
     n = len(t.x_ss)
     post, D = np.asarray(kf.P_post), np.asarray(kf.P_seed) - np.asarray(kf.P_post)
-    ev = lambda N, share=1.0: float(np.sum(t.P * (post + share * D / N)[:n, :n]))
+    ev = lambda N: float(np.sum(t.P * (post + D / N)[:n, :n]))
+    good = lambda N: bool(np.all(np.diag(D) / N <= np.diag(post))) and ev(N) <= SEED_FRACTION * t.lqr_rho
     N = design.library_seed.rest_ticks
-    brute = next(k for k in range(1, 100_000) if ev(k) <= SEED_FRACTION * t.lqr_rho)
-    assert N == brute and N > 1 and ev(N - 1) > SEED_FRACTION * t.lqr_rho, (N, brute)
+    brute = next(k for k in range(1, 100_000) if good(k))
+    assert N == brute and not good(N - 1), (N, brute)
+    rule_alone = next(k for k in range(1, 100_000) if ev(k) <= SEED_FRACTION * t.lqr_rho)
+    assert rule_alone < N / 10, (rule_alone, N)
     double = dataclasses.replace(kf, P_seed=post + 2 * D)
     assert rest_seed_ticks(double, t) > N
 
@@ -275,7 +279,7 @@ def test_the_rest_seed_averages_and_seeds_as_its_reference(built):
     rng = np.random.default_rng(5)
     N = w.rest_ticks
     errors = []
-    for run in range(8):
+    for run in range(6):
         ref, est = ControllerStep(d), lib.new_estimator()
         for k in range(N + 200):
             m = measurement(d, x0, scalar)

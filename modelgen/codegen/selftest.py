@@ -209,13 +209,14 @@ def self_test_source(design) -> str:
                 th = np.ravel(d.leg.inverse_numeric(x_eq[0], x_eq[1], x_eq[2]))
                 args = ", ".join(f"m[{i}]" for i in range(4))
                 e.start()
+                # the count set just short (boot would otherwise run thousands of ticks), then one reading
                 e.block("estimator_rest: the rest seed after LIBRARY_REST_TICKS readings, not before", [
-                    e.arr("m", [th[0], th[1], x_eq[2], 0.0]), f"{P}_estimator est;", f"{real} tau[2];", "int k, r, st;",
+                    e.arr("m", [th[0], th[1], x_eq[2], 0.0]), f"{P}_estimator est;", f"{real} tau[2];", "int r, st;",
                     "for (r = 0; r < 2; ++r) {",
                     f"    {P}_estimator_reset(&est);",
-                    f"    for (k = 0; k < {PU}_LIBRARY_REST_TICKS - r; ++k) {{",
-                    f"        if ({P}_estimator_rest(&est, {args}, tau) != {PU}_STATUS_SAFE_OUTPUT) return {e.check};",
-                    "    }",
+                    f"    if ({P}_estimator_rest(&est, {args}, tau) != {PU}_STATUS_SAFE_OUTPUT) return {e.check};",
+                    f"    est.rest_n = {PU}_LIBRARY_REST_TICKS - 1 - r;",
+                    f"    if ({P}_estimator_rest(&est, {args}, tau) != {PU}_STATUS_SAFE_OUTPUT) return {e.check};",
                     f"    st = {P}_controller_step(&est, {args}, tau);",
                     f"    if (!(st & {PU}_STATUS_ESTIMATOR_RESET) || est.rest_seeded != (r == 0)",
                     f"        || {P}_library_seed_wait(&est) != (r == 0 ? 0 : {PU}_LIBRARY_SEED_TICKS)) return {e.check};",

@@ -205,8 +205,8 @@ IMU_ROW = 2               # y = (l, beta, phi (IMU), phi' (gyro)): design.estima
 SEED_TEST_FROM = 2
 # The rest seed: held still before the release, the robot's readings are averaged (the header's
 # estimator_rest); a seed from that mean goes on with the filter's transient as if its readings had
-# been corrections. Its least length is the fewest readings whose mean passes the seed's rule at
-# once; the mean is over at most this many (5 s at 1 kHz; exponential beyond).
+# been corrections. Its least length is the fewest readings whose mean is as good as the filter's
+# own (rest_seed_ticks); the mean is over at most this many (5 s at 1 kHz; exponential beyond).
 REST_TICKS_MAX = 5000
 
 
@@ -279,28 +279,33 @@ def seed_wait(kf, table: LibraryTable) -> SeedWait | None:
 
 
 def rest_seed_ticks(kf, table: LibraryTable) -> int:
-    """The fewest readings N whose mean, taken while the robot is held still, seeds an estimate the
-    library may act on at once: the mean's error covariance is the stationary posterior plus 1/N
-    of the IMU's share of one reading's (kf.P_seed - kf.P_post; the IMU error white), and N is
-    the least with E[V] = trace(P_V P) <= SEED_FRACTION lqr_rho, the seed's rule at its first
-    tick. The header then goes on with the transient's gain at tick N (at rest the filter's
-    correction is the running mean; a longer rest only shrinks the error, and its gain is
-    the transient's at that many ticks). 0 (no rest seed) when the stationary error alone breaks
-    the rule or N would exceed REST_TICKS_MAX."""
+    """The fewest readings N whose mean, taken while the robot is held still, seeds an estimate as
+    good as the filter's own, so that the library may act on it at once. The mean's error
+    covariance is the stationary posterior plus 1/N of the IMU's share of one reading's
+    (D = kf.P_seed - kf.P_post; the IMU error white), and N is the least with both
+    - that share within the stationary posterior on every coordinate the IMU seeds (D_ii / N <=
+      P_post_ii: the mean as good as the running filter there), and
+    - the seed's rule at its first tick: E[V] = trace(P_V P) <= SEED_FRACTION lqr_rho.
+    The rule alone asks far fewer (57 for the example, against 3385), and measured under the
+    paper's conditions that is not enough (README, "Beyond LQR"). The header then goes on with the
+    transient's gain at tick N (at rest the filter's correction is the running mean). 0 (no rest
+    seed) when the stationary error alone breaks the rule or N would exceed REST_TICKS_MAX."""
     n = len(table.x_ss)
     post = np.asarray(kf.P_post, float)
     D = np.asarray(kf.P_seed, float) - post
     limit = SEED_FRACTION * table.lqr_rho
-    a, b = float(np.sum(table.P * post[:n, :n])), float(np.sum(table.P * D[:n, :n]))
-    if not a < limit:
+    if not float(np.sum(table.P * post[:n, :n])) < limit:
         return 0
-    N = max(1, math.ceil(b / (limit - a)))
-    # the rule's own sum decides at the boundary (the division above rounds)
-    while N > 1 and float(np.sum(table.P * (post + D / (N - 1))[:n, :n])) <= limit:
+    d, p = np.diag(D), np.diag(post)
+    N = max([1] + [math.ceil(d[i] / p[i]) for i in range(len(d)) if d[i] > 0])
+    while N > 1 and all(d[i] <= (N - 1) * p[i] for i in range(len(d))):   # the division above rounds
         N -= 1
-    while float(np.sum(table.P * (post + D / N)[:n, :n])) > limit:
+    while not all(d[i] <= N * p[i] for i in range(len(d))) or \
+            float(np.sum(table.P * (post + D / N)[:n, :n])) > limit:
         N += 1
-    return N if N <= REST_TICKS_MAX else 0
+        if N > REST_TICKS_MAX:
+            return 0
+    return N
 
 
 def small_ball_radius2(alpha: float, k: int, variance: float) -> float:
