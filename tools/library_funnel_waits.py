@@ -5,8 +5,10 @@ polygon), as the step meets them when it first may select under the paper's IMU 
 OUT/minitaur_recovery.library.json (the shipped file with the new levels) beside a copy of the
 example's config, so that tools/library_radii.py and tools/fall_rate.py measure it.
 
-Run: .venv/bin/python tools/library_funnel_waits.py OUT [DELAYS]   (DELAYS: ticks, default "0,61";
-2 workers, about 13 minutes)
+Run: .venv/bin/python tools/library_funnel_waits.py OUT [DELAYS [MASS_ERRORS]]   (DELAYS: ticks,
+default "0,61"; MASS_ERRORS: the judging plant's relative mass errors, default "0", the level
+the least over them, e.g. "0,0.05,-0.05" for funnels that hold on a plant 5 % off; 2 workers,
+about 13 minutes per delay and mass)
 """
 import dataclasses
 import json
@@ -28,11 +30,25 @@ from modelgen.symbolic import models
 
 OUT = Path(sys.argv[1]) if len(sys.argv) > 1 else Path("funnel_waits")
 DELAYS = [int(v) for v in sys.argv[2].split(",")] if len(sys.argv) > 2 else [0, 61]
+MASS_ERRORS = [float(v) for v in sys.argv[3].split(",")] if len(sys.argv) > 3 else [0.0]
 model = models.get("minitaur")
 EXAMPLE = ROOT / "examples" / "minitaur_recovery.toml"
 cfg = load(model, read_text(EXAMPLE), str(EXAMPLE))
 des = design_controller(model, cfg); t = des.library
 judge = RecoveryProblem(model, dataclasses.replace(cfg, library=None), Method(horizon=t.settings["horizon"]), CONSERVATIVE)
+
+
+def judge_for(mass_error):
+    """The judging problem on a plant whose mass is off by ``mass_error`` (the plans and their
+    laws stay the nominal design's)."""
+    if mass_error == 0:
+        return judge
+    heavy = dataclasses.replace(cfg, library=None, parameters={**cfg.parameters, "m": cfg.parameters["m"] * (1 + mass_error)})
+    pb = RecoveryProblem(model, heavy, Method(horizon=t.settings["horizon"]), CONSERVATIVE)
+    # after the entry the header's LQR acts (the nominal design's torques); caught is judged in
+    # the heavy problem's own certified set, an approximation of the nominal LQR's on that plant
+    pb.lqr_torques = judge.lqr_torques
+    return pb
 polygon = des.contact
 
 def advance(x, ticks):
@@ -47,7 +63,8 @@ def level(e):
     r, d = t.entries[e].source
     base = [judge.initial_state(r + a, d + b) for a in FUNNEL_OFFSETS[0] for b in FUNNEL_OFFSETS[1]]
     starts = [advance(x, k) if k else x for k in DELAYS for x in base]
-    return e, funnel_level(judge, table_tracking(t, e), starts, FUNNEL_RUN, polygon), len(starts)
+    rho = min(funnel_level(judge_for(me), table_tracking(t, e), starts, FUNNEL_RUN, polygon) for me in MASS_ERRORS)
+    return e, rho, len(starts)
 
 if __name__ == "__main__":
     t0 = time.time()
