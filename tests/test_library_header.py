@@ -394,8 +394,9 @@ def test_the_library_fits_the_target(tmp_path):
     self-test passes at boot; the library's tables (the ELF's minitaur_library_* symbols) take at
     most 128 kB and the whole image at most 256 kB of flash, its RAM at most 40 kB; and over a
     sweep of errors that makes the step select, track, find no funnel and limit the contact
-    (14 deg along 45 deg, then 16 directions x 2, 4, 6 deg, each reached by a jump), no tick uses more than half of its
-    72,000 cycles (the estimator and the board's glue included)."""
+    (held at rest 14 deg along 45 deg for the rest seed, released there: seeded from the rest's
+    mean and selecting at once; then 16 directions x 2, 4, 6 deg, each reached by a jump), no tick
+    uses more than half of its 72,000 cycles (the estimator and the board's glue included)."""
     import subprocess
 
     from modelgen.codegen.emulator import Firmware
@@ -440,6 +441,10 @@ def test_the_library_fits_the_target(tmp_path):
         assert tick["status"] == S.SAFE_OUTPUT and not np.any(tick["torque"]), tick
         worst = max(worst, tick["cycles"])
     rest_worst = worst
+    # the release: seeded from the rest's mean, so the step may select at once (14 deg is in no funnel)
+    release = fw.tick(counts(x_eq[0], g, p), float(p))
+    assert release["status"] & S.ESTIMATOR_RESET and release["status"] & S.LIBRARY_NONE, hex(release["status"])
+    worst, seen = max(worst, release["cycles"]), seen | release["status"]
     for d, r, ticks in sweep:
         g, p = np.radians(r * np.cos(np.radians(d))), x_eq[2] + np.radians(r * np.sin(np.radians(d)))
         for _ in range(ticks):
