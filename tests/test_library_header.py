@@ -416,7 +416,8 @@ def test_the_library_fits_the_target(tmp_path):
     nm = subprocess.run(["arm-none-eabi-nm", "-S", str(elf)], capture_output=True, text=True, check=True).stdout
     tables = sum(int(p[1], 16) for p in (line.split() for line in nm.splitlines())
                  if len(p) == 4 and p[3].startswith("minitaur_library_"))
-    t = design_controller(model, cfg).library
+    des = design_controller(model, cfg)
+    t = des.library
     assert tables >= 4 * t.floats, (tables, t.floats)   # the tables are in the image, once
     assert tables <= 128 * 1024 and text + data <= 256 * 1024 and data + bss <= 40 * 1024, (tables, text, data, bss)
     fw = Firmware(elf)
@@ -436,7 +437,7 @@ def test_the_library_fits_the_target(tmp_path):
     sweep = [(45.0, 14.0, 6)] + [(d, r, 3) for d in np.arange(0.0, 360.0, 22.5) for r in (2.0, 4.0, 6.0)]
     # held at the sweep's first pose for the rest seed's readings (board_robot_at_rest), then released
     g, p = np.radians(14.0 * np.cos(np.radians(45.0))), x_eq[2] + np.radians(14.0 * np.sin(np.radians(45.0)))
-    for _ in range(design_controller(model, cfg).library_seed.rest_ticks):
+    for _ in range(des.library_seed.rest_ticks):
         tick = fw.tick(counts(x_eq[0], g, p), float(p), at_rest=True)
         assert tick["status"] == S.SAFE_OUTPUT and not np.any(tick["torque"]), tick
         worst = max(worst, tick["cycles"])

@@ -11,6 +11,7 @@ the least over them, e.g. "0,0.05,-0.05" for funnels that hold on a plant 5 % of
 about 13 minutes per delay and mass)
 """
 import dataclasses
+import functools
 import json
 import shutil
 import sys
@@ -38,6 +39,7 @@ des = design_controller(model, cfg); t = des.library
 judge = RecoveryProblem(model, dataclasses.replace(cfg, library=None), Method(horizon=t.settings["horizon"]), CONSERVATIVE)
 
 
+@functools.lru_cache(maxsize=None)
 def judge_for(mass_error):
     """The judging problem on a plant whose mass is off by ``mass_error`` (the plans and their
     laws stay the nominal design's)."""

@@ -243,6 +243,17 @@ class ControllerStep:
         self.m_prev, self.held = m[:n].copy(), 0
         return status if ok else status | S.NUMERIC_FAULT
 
+    def _read(self, m) -> tuple[np.ndarray | None, int]:
+        """The coordinates of a measurement and the status bits of its rejection (non-finite,
+        outside the plausibility window, out of the leg's reach): (None, bits) if rejected."""
+        d = self.d
+        if not np.all(np.isfinite(m)):
+            return None, S.INPUT_NONFINITE
+        if d.window is not None and not np.all((m[:d.n] >= d.window[0]) & (m[:d.n] <= d.window[1])):
+            return None, S.IMPLAUSIBLE
+        q = self.coordinates(m)
+        return (q, S.OK) if q is not None else (None, S.OUT_OF_REACH)
+
     @property
     def rest_ticks(self) -> int:
         seed = self.d.library_seed
@@ -257,15 +268,8 @@ class ControllerStep:
             raise ValueError("this step has no rest seed")
         if self.started:
             self.reset()
-        status, q = S.SAFE_OUTPUT, None
-        if not np.all(np.isfinite(m)):
-            status |= S.INPUT_NONFINITE
-        elif d.window is not None and not np.all((m[:d.n] >= d.window[0]) & (m[:d.n] <= d.window[1])):
-            status |= S.IMPLAUSIBLE
-        else:
-            q = self.coordinates(m)
-            if q is None:
-                status |= S.OUT_OF_REACH
+        q, status = self._read(m)
+        status |= S.SAFE_OUTPUT
         if q is None:
             self.rest_n = 0
         else:
@@ -277,16 +281,9 @@ class ControllerStep:
     def step(self, measurement) -> tuple[np.ndarray, int]:
         d, m = self.d, np.asarray(measurement, float)
         self.last_x = None
-        n, status, ok = d.n, S.OK, True
-        q = None
-        if not np.all(np.isfinite(m)):
-            ok, status = False, status | S.INPUT_NONFINITE
-        elif d.window is not None and not np.all((m[:n] >= d.window[0]) & (m[:n] <= d.window[1])):
-            ok, status = False, status | S.IMPLAUSIBLE
-        else:
-            q = self.coordinates(m)
-            if q is None:
-                ok, status = False, status | S.OUT_OF_REACH
+        n = d.n
+        q, status = self._read(m)
+        ok = q is not None
         if ok and self.started and d.max_step is not None:
             allow = d.max_step * (self.held + 1) + (0.0 if d.gate_noise is None else d.gate_noise)
             if np.any(~(np.abs(m[:n] - self.m_prev) <= allow)):

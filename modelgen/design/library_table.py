@@ -288,7 +288,7 @@ def rest_seed_ticks(kf, table: LibraryTable) -> int:
     - the seed's rule at its first tick: E[V] = trace(P_V P) <= SEED_FRACTION lqr_rho.
     The rule alone asks far fewer (57 for the example, against 3385), and measured under the
     paper's conditions that is not enough (README, "Beyond LQR"). The header then goes on with the
-    transient's gain at tick N (at rest the filter's correction is the running mean). 0 (no rest
+    transient's gain at the readings' count (at rest the filter's correction is the running mean). 0 (no rest
     seed) when the stationary error alone breaks the rule or N would exceed REST_TICKS_MAX."""
     n = len(table.x_ss)
     post = np.asarray(kf.P_post, float)

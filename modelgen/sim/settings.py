@@ -123,17 +123,17 @@ def warmup_time(cfg, design=None) -> float:
     slowest time constant (the rate filter's tau; the complementary filter's), at most
     WARMUP_MAX s; for the Kalman filter (reset at the release) none, or with a library's rest
     seed (``design``'s library_seed.rest_ticks) its transient's length (the rest as long as the
-    filter's own gains take to settle), at most WARMUP_MAX s: the robot held that long is fed
-    to estimator_rest, the seed's least (rest_ticks) being far shorter."""
+    filter's own gains take to settle), at most WARMUP_MAX s but never shorter than the rest
+    the header needs to seed from (rest_ticks): the robot held that long is fed to estimator_rest."""
     est = cfg.estimator
     if est.kind == "kalman":
         # held, the filter predicts motion from its commands that the hands prevent: its driver
         # resets it at the release (README), which is where the run starts; a header with the rest
-        # seed is fed its readings at rest instead (estimator_rest), and its least is the default
+        # seed is fed its readings at rest instead (estimator_rest)
         seed = getattr(design, "library_seed", None)
         if seed is None or seed.rest_ticks == 0:
             return 0.0
-        return float(min(WARMUP_MAX, max(seed.rest_ticks, int(design.kalman.L_ticks[-1])) * cfg.dt))
+        return float(max(seed.rest_ticks * cfg.dt, min(WARMUP_MAX, int(design.kalman.L_ticks[-1]) * cfg.dt)))
     T = cfg.velocity_filter_tau
     if est.kind == "gyro":
         T = max(T, est.pitch_filter_tau)
