@@ -165,8 +165,13 @@ def test_a_mirrored_ray_is_the_ray_searched(conservative):
     rays = ray_limits(problem.model, problem.cfg, [45.0, 225.0], problem_kw={"admissible": CONSERVATIVE},
                       symmetric=True, **kw)
     assert rays[1].mirror_of == 45.0 and rays[0].mirror_of is None
-    assert rays[1].radius_deg == searched.radius_deg and rays[1].first_failure_deg == searched.first_failure_deg
-    assert [s["attempts"] for s in rays[1].solves] == [s["attempts"] for s in searched.solves]
+    # the same maximum to round-off (the mirrored problem's iterates are the mirror images, 1e-13 apart)
+    assert rays[1].radius_deg == pytest.approx(searched.radius_deg, abs=1e-9)
+    assert rays[1].first_failure_deg == pytest.approx(searched.first_failure_deg, abs=1e-9)
+    # the same starts and verdicts (the clamped LQR's rollout is mirrored to round-off, so IPOPT's
+    # iteration counts from it may differ: 141 against 146 measured)
+    assert [[a[:2] for a in s["attempts"]] for s in rays[1].solves] == \
+        [[a[:2] for a in s["attempts"]] for s in searched.solves]
     assert rays[1].recovery.feasible
 
 
@@ -183,17 +188,54 @@ def test_the_method_must_divide_evenly():
     assert (Method().intervals, Method().substeps) == (50, 4)
 
 
+@pytest.fixture(scope="module")
+def farthest_45(conservative):
+    """The farthest conservative recovery along 45 deg (the worst direction) at the study's first
+    stage, from the straight line and the clamped LQR."""
+    return ray_limit(conservative, 45.0, r_start=2.0)
+
+
 @pytest.mark.slow
-def test_a_seeded_ray_confirms_or_moves_its_bracket(problem):
-    """A ray seeded by its own result confirms the bracket without bisecting again; seeded by a
-    wrong bracket (too low) it moves up to the true one within the resolution."""
-    ray = ray_limit(problem, 90.0, r_start=4.0, resolution=2.0)
-    assert ray.radius_deg >= 4.0 and ray.first_failure_deg - ray.radius_deg <= 2.0
-    low = RayLimit(90.0, 2.0, 4.0, 2.0, [], None)
-    moved = ray_limit(problem, 90.0, resolution=2.0, seed=low)
-    assert abs(moved.radius_deg - ray.radius_deg) <= 2.0
-    for sv in ray.solves:  # every failed error tried at least three starts, each status kept
-        assert sv["feasible"] or len(sv["attempts"]) >= 3
+def test_the_farthest_start_is_where_the_fixed_start_problem_stops(conservative, farthest_45):
+    """The farthest-start problem against the fixed-start one, an independent formulation of the
+    same question: just inside its error (0.05 deg) a recovery is found from the straight line,
+    0.05 deg beyond it none from any start (the farthest recovery continued, the straight line,
+    the clamped LQR; a regulariser biasing the maximum by 0.1 deg fails this). Both starts of the farthest search reach the same maximum (measured 1e-12
+    apart); its recovery starts on the ray and holds every constraint."""
+    problem, ray = conservative, farthest_45
+    rec, r = ray.recovery, ray.radius_deg
+    assert rec.feasible and not replay.violations(rec.margins) and 5.0 < r < 8.0
+    assert [sv["attempts"][0][0] for sv in ray.solves] == ["straight", "lqr"]
+    found = [sv["r_deg"] for sv in ray.solves if sv["feasible"]]
+    assert len(found) == 2 and max(found) - min(found) < 1e-6
+    np.testing.assert_allclose(rec.x[0], problem.initial_state(r, 45.0), rtol=0, atol=1e-7)
+    node_checks(problem, rec)
+    inside = problem.solve(problem.initial_state(r - 0.05, 45.0), kinds=("straight",))
+    assert inside.feasible, inside.attempts
+    beyond = problem.solve(problem.initial_state(r + 0.05, 45.0), rec)
+    assert not beyond.feasible and [a[0] for a in beyond.attempts] == ["continuation", "straight", "lqr"]
+
+
+@pytest.mark.slow
+def test_a_sweep_solves_only_new_starts_and_more_effort_only_the_failed(conservative, farthest_45):
+    """Searched again under the same problem (the sweep), a ray solves only starts it has not
+    solved (a neighbour's recovery) and keeps the farther answer; under more IPOPT effort only its
+    failed starts are solved again (a converged start's path does not depend on the caps)."""
+    from modelgen.design.recovery import SOLVED_BEFORE
+
+    problem, ray = conservative, farthest_45
+    nb = ray_limit(problem, 22.5, r_start=2.0)
+    again = ray_limit(problem, 45.0, seed=ray, trusted=True, neighbours=[nb, ray])
+    new = [sv["attempts"][0] for sv in again.solves[len(ray.solves):]]
+    assert [a[0] for a in new] == ["neighbour", "neighbour"] and new[0][2] > 0
+    assert again.radius_deg >= ray.radius_deg
+    twice = ray_limit(problem, 45.0, seed=again, trusted=True, neighbours=[nb])
+    assert [sv["attempts"][0][1:] for sv in twice.solves[len(again.solves):]] == [(SOLVED_BEFORE, 0)]
+    assert twice.radius_deg == again.radius_deg
+    failed = dataclasses.replace(again, failed=(("straight", 40.0, None),))
+    more = ray_limit(problem, 45.0, seed=failed, same_method=True)
+    assert [sv["attempts"][0][0] for sv in more.solves[len(again.solves):]] == ["straight"]
+    assert more.radius_deg >= again.radius_deg
 
 
 @pytest.mark.slow
@@ -202,7 +244,7 @@ def test_the_convergence_table_has_every_knob():
     the step halved and IPOPT's effort doubled, each with its change; converged only if every
     change is within the resolution."""
     model, cfg = models.get("minitaur"), builtin("minitaur")
-    # r_max 4 deg (recoverable at every knob): the table's plumbing at one solve per stage
+    # r_max 4 deg (recoverable at every knob): the table's plumbing, every stage at the bound
     lim = converged_limit(model, cfg, [90.0], Method(horizon=1.0), resolution=2.0, horizon_factors=(1.0, 1.5),
                           r_start=4.0, r_max=4.0)
     knobs = [(s.knob, s.method.horizon, s.method.control_interval, s.method.step, s.effort["max_iter"],
@@ -219,14 +261,14 @@ def test_the_convergence_table_has_every_knob():
     assert lim.converged == all(s.change_deg <= 2.0 for s in lim.stages[1:])
     for st in lim.stages:  # each stage's radius is a verified recovery under that stage's method
         rec = st.rays[0].recovery
-        assert st.rays[0].radius_deg == 4.0 and rec.feasible and not replay.violations(rec.margins)
+        assert st.rays[0].radius_deg == pytest.approx(4.0, abs=1e-6) and rec.feasible and not replay.violations(rec.margins)
         assert rec.t[-1] == pytest.approx(st.method.horizon) and len(rec.torques) == st.method.intervals
 
 
 def _fake_rays(calls, radius):
     """A stand-in for ray_limits whose radius is ``radius(method, effort)``: the stage logic of
     converged_limit without IPOPT."""
-    def fake(model, cfg, dirs, executor, kw, progress, seeds, symmetric, resolution, **ray_kw):
+    def fake(model, cfg, dirs, executor, kw, progress, seeds, symmetric, same_method, resolution, **ray_kw):
         calls.append((kw["method"], dict(kw["ipopt"])))
         r = radius(kw["method"], kw["ipopt"])
         return [RayLimit(float(a), r, r + resolution, resolution) for a in dirs]
@@ -268,30 +310,6 @@ def test_a_study_resumed_from_its_stages_runs_only_the_rest(monkeypatch):
     assert (again.converged, again.method) == (whole.converged, whole.method)
     with pytest.raises(InputError, match="resumed stage 2 is horizon at horizon 1 s.*not the horizon stage at horizon 1.5 s"):
         converged_limit(None, None, [45.0], Method(), resolution=0.25, resume=[whole.stages[0], whole.stages[0]])
-
-
-@pytest.mark.slow
-def test_a_start_that_failed_is_not_solved_again_on_the_same_ray(problem):
-    """Searched again under the same method, a ray does not solve the starts that failed on it
-    (the same guess bit for bit: IPOPT would spend the same iterations for the same answer); a
-    start it has not tried (a neighbour's recovery) is solved."""
-    from modelgen.design.recovery import REPEATED
-
-    ray = ray_limit(problem, 90.0, r_start=4.0, resolution=2.0)
-    assert np.isfinite(ray.first_failure_deg) and ray.failed_starts
-    # again from its bracket: the straight line and the LQR at the first failure were tried there
-    # (the continuation is from the ray's last success, which may be newer than that failure)
-    again = ray_limit(problem, 90.0, resolution=2.0, seed=ray, trusted=True)
-    new = {a[0]: a for sv in again.solves[len(ray.solves):] for a in sv["attempts"]}
-    assert new["straight"][1:] == new["lqr"][1:] == (REPEATED, 0)
-    third = ray_limit(problem, 90.0, resolution=2.0, seed=again, trusted=True)
-    new = [a for sv in third.solves[len(again.solves):] for a in sv["attempts"]]
-    assert new and all(a[1:] == (REPEATED, 0) for a in new)
-    assert (third.radius_deg, third.first_failure_deg) == (ray.radius_deg, ray.first_failure_deg)
-    other = ray_limit(problem, 90.0, resolution=2.0, seed=third, trusted=True,
-                      neighbours=[problem.solve(problem.initial_state(ray.radius_deg, 60.0))])
-    tried = [a for sv in other.solves[len(third.solves):] for a in sv["attempts"]]
-    assert [a[0] for a in tried if a[1] != REPEATED] == ["neighbour"] and all(a[2] > 0 for a in tried if a[1] != REPEATED)
 
 
 @pytest.mark.slow
@@ -383,12 +401,14 @@ def test_the_shipped_limit_has_both_sets(shipped):
 @pytest.mark.parametrize("name", SHIPPED_SETS)
 def test_the_shipped_convergence_table_meets_its_own_criterion(shipped, name):
     """Recomputed from the table's radii: each stage's change, which knobs held, the radius
-    reported (the last stage's, worst direction), the bracket of every direction at the
-    resolution, and at least three failed starts at every first failure (section 3)."""
+    reported (the last stage's, worst direction), and per direction the largest verified of at
+    least three starts at the last setting, each a local maximum or the search's r_max (section 3)."""
     st, res = shipped["sets"][name], shipped["settings"]["resolution_deg"]
     table = st["convergence"]
     for a, b in zip(table, table[1:]):
-        assert b["max_change_deg"] == max(abs(x - y) for x, y in zip(a["radius_deg"], b["radius_deg"]))
+        # (radii and changes written to 1e-4 deg)
+        assert b["max_change_deg"] == pytest.approx(max(abs(x - y) for x, y in zip(a["radius_deg"], b["radius_deg"])),
+                                                    abs=1.5e-4)
         assert b["radius_min_deg"] == min(b["radius_deg"])
     last = {}
     for t in table:
@@ -403,12 +423,13 @@ def test_the_shipped_convergence_table_meets_its_own_criterion(shipped, name):
     assert st["cases"][radii.index(min(radii))]["direction_deg"] == st["worst_direction_deg"]
     for c in st["cases"]:
         if c["first_failure_deg"] is None:
-            assert c["radius_deg"] == 45.0   # the search's r_max
-            continue
-        assert 0 < c["first_failure_deg"] - c["radius_deg"] <= res + 1e-9
-        if c["mirror_of_deg"] is None:
-            at = [s for s in c["solves"] if abs(s["r_deg"] - c["first_failure_deg"]) < 1e-9]
-            assert at and all(not s["feasible"] and len(s["attempts"]) >= 3 for s in at), c["direction_deg"]
+            assert c["radius_deg"] == pytest.approx(45.0, abs=1e-6)   # the search's r_max
+        else:   # the farthest search's local maximum
+            assert c["first_failure_deg"] == pytest.approx(c["radius_deg"], abs=1e-4)
+        if c["mirror_of_deg"] is None:   # the largest verified of at least three starts at the last setting
+            solved = [s for s in c["solves"] if s["attempts"][0][2] > 0]
+            assert len(solved) >= 3, c["direction_deg"]
+            assert c["radius_deg"] == round(max(s["r_deg"] for s in c["solves"] if s["feasible"]), 4)
 
 
 @pytest.mark.parametrize("name", SHIPPED_SETS)
@@ -416,29 +437,30 @@ def test_the_shipped_limits_recovery_keeps_every_constraint_on_its_replay(shippe
     """The worst direction's recovery, without IPOPT: from the reported error, every constraint at
     every node (recomputed here) and between them on scipy's adaptive replay, into the LQR's
     certified set; its mirror image the same along the mirrored direction. Its nodes are the true
-    dynamics' to RK4's error at the 2.5 ms step (at most 7.5e-7 over the study's last stage; 1e-5
-    here; 3.5e-7 conservative, 4.2e-7 permissive), far inside the replay's tolerance; the check has
-    power: the torques scaled by 0.999 miss the nodes by 8.9e-4 (conservative), 1.9e-3 (permissive)."""
+    dynamics' to RK4's error at the 2.5 ms step (2.9e-7 conservative, 1.6e-5 permissive, whose
+    recovery swings the body 128 deg; 1e-4 here, 6x the larger), far inside the replay's
+    tolerance; the check has power: the torques scaled by 0.999 miss the nodes by 8.9e-4
+    (conservative), 1.9e-3 (permissive)."""
     model, cfg = models.get("minitaur"), builtin("minitaur")
     st = shipped["sets"][name]
     record, final = st["worst_recovery"], st["convergence"][-1]
     method = Method(final["horizon_s"], final["control_interval_s"], final["step_s"])
     assert method.text() == st["method"] == record["method"]
     pb = RecoveryProblem(model, cfg, method, dataclasses.replace(SHIPPED_SETS[name][0], mu=shipped["settings"]["mu"]))
-    assert record["direction_deg"] == st["worst_direction_deg"] and record["radius_deg"] == st["radius_min_deg"]
+    assert record["direction_deg"] == st["worst_direction_deg"] and round(record["radius_deg"], 4) == st["radius_min_deg"]
     rec = physical_limit.recovery_from_record(pb, record)
     np.testing.assert_allclose(rec.x0, pb.initial_state(record["radius_deg"], record["direction_deg"]), atol=1e-12)
     np.testing.assert_allclose(rec.x[0], rec.x0, rtol=0, atol=1e-12)   # the NLP's equality, to IPOPT's tolerance
     node_checks(pb, rec)
     m = replay.margins(pb, rec)
-    assert not replay.violations(m) and m["defect"] <= 1e-5, m
+    assert not replay.violations(m) and m["defect"] <= 1e-4, m
     mir = mirrored(pb, rec)
     assert mir.feasible, mir.status
     np.testing.assert_allclose(mir.x0, pb.initial_state(record["radius_deg"], (record["direction_deg"] + 180) % 360),
                                atol=1e-12)
     weak = physical_limit.recovery_from_record(pb, {**record, "tau1": [0.999 * v for v in record["tau1"]],
                                                     "tau2": [0.999 * v for v in record["tau2"]]})
-    assert replay.margins(pb, weak)["defect"] > 1e-5
+    assert replay.margins(pb, weak)["defect"] > 1e-4
 
 
 @pytest.mark.parametrize("text", ["{not json", "[1, 2]", '{"config_sha256": "%s", "model_sha256": "%s", "settings": 3}',

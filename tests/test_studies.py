@@ -105,7 +105,7 @@ def test_the_recoverable_study_runs_the_sets_asked_for(tmp_path):
     assert list(rec["sets"]) == ["conservative"] == rec["settings"]["sets"]
     assert rec["recoverable_radius_min_deg"] is None and rec["recoverable_radius_min_conservative_deg"] >= 0
     cons = rec["sets"]["conservative"]
-    assert cons["worst_recovery"]["radius_deg"] == cons["radius_min_deg"]
+    assert round(cons["worst_recovery"]["radius_deg"], 4) == cons["radius_min_deg"]
     assert all(t["ipopt_starts"] > 0 and t["elapsed_s"] > 0 for t in cons["convergence"])
     md = (tmp_path / "recoverable.md").read_text()
     assert "sets run: conservative (not run: permissive)" in md and "(conservative set" in md

@@ -52,6 +52,7 @@ START_KINDS = ("continuation", "neighbour", "straight", "lqr")
 # the status of a start not solved again: the same problem from the same guess failed before
 # (IPOPT is deterministic: a retried ray would spend the same iterations for the same answer)
 REPEATED = "Same_start_failed_before"
+SOLVED_BEFORE = "Same_start_solved_before"   # (the farthest search: its answer is kept from before)
 
 
 def start_key(x0, xs, ts) -> str:
@@ -68,6 +69,14 @@ def start_key(x0, xs, ts) -> str:
 # failed anyway; five directions' conservative rays at 1 s took 313 s with the cap against 647 s
 # without, 1.0-5.6x per ray, with the same radii)
 IPOPT_EFFORT = {"max_iter": 300, "max_resto_iter": 30}
+# the farthest-start problem maximises r - FARTHEST_REGULARISER x effort: the effort makes the
+# torques of the maximum unique (without it IPOPT wandered: 227 iterations from a continuation at
+# 1e-3 against 89 at 1e-2) and biases r below its supremum; measured at 45 deg (2 s, 20 ms): the
+# bias is 1.4e-3 deg at 1e-2, 9.5e-3 at 1e-1 (against 1e-3), far below the study's 0.25 deg
+FARTHEST_REGULARISER = 1e-2
+# two farthest errors this close are the same maximum (IPOPT's tolerance; the first one found is kept,
+# so a sweep does not chase round-off: two starts reached 6.2854 at 45 deg 4e-15 apart)
+SAME_R_DEG = 1e-6
 
 
 @dataclass
@@ -82,6 +91,7 @@ class Recovery:
     terminal_V: float = float("nan")
     attempts: list = field(default_factory=list)   # [(start, status, iterations)] in the order tried
     margins: dict | None = None               # the replay's worst margins (design.replay)
+    r_deg: float = float("nan")               # the error along its direction (farthest starts: the one found)
 
 
 class RecoveryProblem:
@@ -174,18 +184,19 @@ class RecoveryProblem:
             w = np.radians(ad.max_pitch_deg)
             opti.subject_to(opti.bounded(np.pi / 2 - w, p, np.pi / 2 + w))
 
-    def _build(self, ca, nx):
+    def _ocp(self, ca, nx, start):
+        """The recovery OCP's decisions and constraints on a new Opti: ``start(opti, X)`` adds the
+        start's constraint (the NLP's first rows) and returns what it made; (opti, X, T, that)."""
         ad = self.admissible
         N, s = self.intervals * self.substeps, self.substeps
         opti = ca.Opti()
         X = opti.variable(nx, N + 1)
         T = opti.variable(2, self.intervals)
-        X0 = opti.parameter(nx)
+        made = start(opti, X)
         lim = self.cfg.motor_torque_limit
         # each step's torque is its interval's (sparse: a dense map would couple every step to every torque)
         hold = ca.sparsify(ca.DM(np.kron(np.eye(self.intervals), np.ones((1, s)))))
         Ts = ca.mtimes(T, hold)
-        opti.subject_to(X[:, 0] == X0)
         # all steps in one mapped call each (one node of the expression graph, not one per step:
         # IPOPT's derivative evaluations stay cheap)
         opti.subject_to(X[:, 1:] == self.rk4.map(N)(X[:, :-1], Ts))
@@ -199,19 +210,61 @@ class RecoveryProblem:
         self.keep_admissible(opti, X)
         dx = X[:, -1] - self.certificate.x_ss
         opti.subject_to(ca.bilin(ca.DM(self.certificate.P), dx, dx) <= self.certificate.level)
-        opti.minimize(ca.sumsqr(T) * self.method.control_interval / lim**2)
+        return opti, X, T, made
+
+    def _effort(self, ca, T):
+        """The squared motor torques' integral, in units of the limit (the recovery's regulariser)."""
+        return ca.sumsqr(T) * self.method.control_interval / self.cfg.motor_torque_limit**2
+
+    @staticmethod
+    def _nlp_of(opti):
+        # NaN at trial points (the 5-bar's acos outside its reach) is IPOPT's to back off from
+        import casadi as ca
+
+        return {"x": opti.x, "p": opti.p, "f": opti.f, "g": opti.g}, \
+            ca.Function("bounds", [opti.p], [opti.lbg, opti.ubg])
+
+    def _build(self, ca, nx):
+        def fixed(opti, X):
+            X0 = opti.parameter(nx)
+            opti.subject_to(X[:, 0] == X0)
+            return X0
+
+        opti, X, T, _ = self._ocp(ca, nx, fixed)
+        opti.minimize(self._effort(ca, T))
         # the iteration limit decides (deterministic); the wall-time cap is only a safety net
         opts = {"print_level": 0, **IPOPT_EFFORT, "max_wall_time": 300.0, "tol": 1e-8, "acceptable_tol": 1e-6,
                 "constr_viol_tol": 1e-8, "acceptable_constr_viol_tol": 1e-6, **self._ipopt}
-        # NaN at trial points (the 5-bar's acos outside its reach) is IPOPT's to back off from
-        self._nlp = {"x": opti.x, "p": opti.p, "f": opti.f, "g": opti.g}
-        self._bounds = ca.Function("bounds", [opti.p], [opti.lbg, opti.ubg])   # X[:, 0] == X0 bounds by x0
+        self._nlp, self._bounds = self._nlp_of(opti)   # X[:, 0] == X0 bounds by x0
         self._solver_opts = {"print_time": False, "ipopt.sb": "yes", "show_eval_warnings": False,
                              **{f"ipopt.{k}": v for k, v in opts.items()}}
         self._solver = None   # made at the first solve (a problem built only to replay or mirror never compiles)
+        self._far = None      # the farthest-start problem (farthest), built at its first solve
 
-    def _nlpsol(self):
-        """IPOPT on this NLP. Compiled: CasADi's C of the NLP functions (they do not depend on
+    def _far_problem(self):
+        """The farthest-start NLP: the same decisions and constraints, the start x_eq + r d with the
+        error r (deg) a decision along the direction d (a parameter), maximised (the effort
+        regularises, FARTHEST_REGULARISER of it)."""
+        import casadi as ca
+
+        if self._far is None:
+            nx = len(self.model.states)
+
+            def along(opti, X):
+                r, d = opti.variable(), opti.parameter(nx)
+                opti.subject_to(X[:, 0] == ca.DM(self.x_eq) + r * d)
+                return r, d
+
+            opti, X, T, (r, d) = self._ocp(ca, nx, along)
+            r_max = opti.parameter()
+            opti.subject_to(opti.bounded(0.0, r, r_max))
+            opti.minimize(-r + FARTHEST_REGULARISER * self._effort(ca, T))
+            nlp, bounds = self._nlp_of(opti)
+            self._far = (self._compile(nlp, "farthest"), bounds)
+        return self._far
+
+    def _compile(self, nlp, name):
+        """IPOPT on ``nlp``. Compiled: CasADi's C of the NLP functions (they do not depend on
         IPOPT's options) through the system's C compiler at -O1 into the compile cache
         (modelgen.cache), once per problem definition and host for every process and run; a 1 s
         problem at 2.5 ms steps solved in 2.7 s instead of 19 s interpreted (IPOPT's time is then
@@ -219,16 +272,19 @@ class RecoveryProblem:
         no faster solve (measured). Without gcc: interpreted (CasADi's virtual machines)."""
         import casadi as ca
 
+        if not self.compiled:
+            return ca.nlpsol(name, "ipopt", nlp, self._solver_opts)
+        with tempfile.TemporaryDirectory(prefix="modelgen-recovery-") as tmp, contextlib.chdir(tmp):
+            ca.nlpsol(name, "ipopt", nlp).generate_dependencies(f"{name}_nlp.c")
+            source = Path(f"{name}_nlp.c").read_text()
+        lib = compile_sources({f"{name}_nlp.c": source}, main=f"{name}_nlp.c", prefix=name,
+                              flags=("-O1", "-fPIC", "-shared"), libs=("-lm",))
+        return ca.nlpsol(name, "ipopt", str(lib), self._solver_opts)
+
+    def _nlpsol(self):
+        """IPOPT on the fixed-start NLP (_compile), made once."""
         if self._solver is None:
-            if self.compiled:
-                with tempfile.TemporaryDirectory(prefix="modelgen-recovery-") as tmp, contextlib.chdir(tmp):
-                    ca.nlpsol("recovery", "ipopt", self._nlp).generate_dependencies("recovery_nlp.c")
-                    source = Path("recovery_nlp.c").read_text()
-                lib = compile_sources({"recovery_nlp.c": source}, main="recovery_nlp.c", prefix="recovery",
-                                      flags=("-O1", "-fPIC", "-shared"), libs=("-lm",))
-                self._solver = ca.nlpsol("recovery", "ipopt", str(lib), self._solver_opts)
-            else:
-                self._solver = ca.nlpsol("recovery", "ipopt", self._nlp, self._solver_opts)
+            self._solver = self._compile(self._nlp, "recovery")
         return self._solver
 
     # --- starts -------------------------------------------------------------------------------
@@ -277,7 +333,7 @@ class RecoveryProblem:
         """(states, torques) to start IPOPT from. straight: a straight line to the steady state at
         the equilibrium torque; lqr: the clamped LQR's rollout from x0; continuation/neighbour:
         ``rec`` (from another error, or another discretisation) resampled onto this problem's
-        nodes, continued by the LQR past its horizon, and shifted to start at x0."""
+        nodes, continued past its horizon straight to the steady state, and shifted to start at x0."""
         x0 = np.asarray(x0, float)
         if kind == "straight":
             s = np.linspace(0.0, 1.0, len(self.t))[:, None]
@@ -291,6 +347,13 @@ class RecoveryProblem:
         mid = (np.arange(self.intervals) + 0.5) * self.method.control_interval
         k = np.floor(mid / dt_rec).astype(int)
         tq = rec.torques[k[k < len(rec.torques)]]
+        if not inside.all():
+            # a longer horizon: on from the recovery's end straight to the steady state at the
+            # equilibrium torque (the clamped LQR held over a control interval can diverge there:
+            # from its rollout a 1 s recovery continued to 1.5 s failed along 22.5, 90, 112.5 deg)
+            w = np.linspace(0.0, 1.0, int((~inside).sum()) + 1)[1:, None]
+            xs = np.vstack([xs, (1 - w) * xs[-1] + w * self.certificate.x_ss])
+            tq = np.vstack([tq, np.tile(self.torque_eq, (self.intervals - len(tq), 1))])
         xs, tq = self.rollout(xs[0], x_init=xs, torques=tq)
         shift = np.clip(1.0 - self.t / max(t_rec[-1], 1e-9), 0.0, 1.0)[:, None] * (x0 - rec.x0)
         return xs + shift, tq
@@ -345,6 +408,55 @@ class RecoveryProblem:
         rec = Recovery(x0, status in SUCCESS, status, int(stats.get("iter_count", -1)), self.t.copy(), xs, ts,
                        self.V(xs[-1]))
         return self.verify(rec)
+
+    def solve_farthest(self, direction_deg: float, xs, ts, r_init: float, r_max: float = 45.0) -> Recovery:
+        """One IPOPT solve of the farthest-start problem along ``direction_deg`` (the largest error
+        r <= r_max from which the constraints can be met, and its recovery) from the guess
+        (xs, ts) at r_init, verified by its adaptive replay. A converged solve is a local maximum
+        of r: no error a little farther along the ray has a recovery near this one."""
+        solver, bounds = self._far_problem()
+        d = self.initial_state(1.0, direction_deg) - np.asarray(self.x_eq, float)   # per degree
+        p = np.r_[d, r_max]
+        lbg, ubg = bounds(p)
+        xs, ts = np.asarray(xs, float), np.asarray(ts, float)
+        sol = solver(x0=np.r_[xs.ravel(), ts.ravel(), r_init], p=p, lbg=lbg, ubg=ubg)
+        stats, w = solver.stats(), np.array(sol["x"]).ravel()
+        status = str(stats.get("return_status", "unknown"))
+        xs, ts, r = w[:xs.size].reshape(xs.shape), w[xs.size:xs.size + ts.size].reshape(ts.shape), float(w[-1])
+        rec = Recovery(self.initial_state(r, direction_deg), status in SUCCESS, status, int(stats.get("iter_count", -1)),
+                       self.t.copy(), xs, ts, self.V(xs[-1]), r_deg=r)
+        return self.verify(rec)
+
+    def farthest(self, direction_deg: float, starts, r_max: float = 45.0, skip: dict | None = None) -> Recovery:
+        """The farthest verified recovery along ``direction_deg`` over ``starts`` [(kind, r_init,
+        recovery or None)], every one of them solved (kind: continuation, neighbour, straight,
+        lqr, as ``guess``; the guess is made at r_init): the one of largest r, every start's
+        (kind, status, iterations, r, key) in its ``attempts`` (key: start_key of the start);
+        infeasible only when every start failed. ``skip``: {key: status} of starts solved before
+        (IPOPT is deterministic): not solved again, recorded with that status and no iterations, as
+        they are kept already."""
+        attempts, best, last = [], None, None
+        for kind, r_init, rec0 in starts:
+            r_init = float(np.clip(r_init, 0.0, r_max))
+            xs, ts = self.guess(self.initial_state(r_init, direction_deg), kind, rec0)
+            key = start_key(np.r_[direction_deg, r_init, r_max], xs, ts)
+            if skip and key in skip:
+                attempts.append((kind, skip[key], 0, float("nan"), key))
+                continue
+            t0 = time.perf_counter()
+            rec = self.solve_farthest(direction_deg, xs, ts, r_init, r_max)
+            log.debug("%s along %g from %s at %.2f: %s, r %.4f after %d iterations, %.1f s", self.method.text(),
+                      direction_deg, kind, r_init, rec.status, rec.r_deg, rec.iterations, time.perf_counter() - t0)
+            attempts.append((kind, rec.status, rec.iterations, rec.r_deg if rec.feasible else float("nan"), key))
+            last = rec
+            if rec.feasible and (best is None or rec.r_deg > best.r_deg + SAME_R_DEG):
+                best = rec
+        out = best if best is not None else last
+        if out is None:   # every start was solved before
+            xs, ts = self.guess(self.x_eq, "straight")
+            out = Recovery(np.asarray(self.x_eq, float), False, REPEATED, 0, self.t.copy(), xs, ts, self.V(xs[-1]))
+        out.attempts = attempts
+        return out
 
     def verify(self, rec: Recovery) -> Recovery:
         """``rec`` judged by its adaptive replay: the optimiser's RK4 is a model of the dynamics,

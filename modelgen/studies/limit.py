@@ -32,7 +32,8 @@ import numpy as np
 
 from modelgen.errors import InputError
 from modelgen.design.mirror import mirrored, problem_mirror
-from modelgen.design.recovery import IPOPT_EFFORT, Method, Recovery, RecoveryProblem
+from modelgen.design.recovery import (IPOPT_EFFORT, REPEATED, SAME_R_DEG, SOLVED_BEFORE, Method, Recovery,
+                                      RecoveryProblem)
 
 HORIZON_FACTORS = (1.0, 1.5, 2.0, 3.0, 4.0)
 HALVINGS = 2   # at most this many halvings of the control interval, then of the step
@@ -42,78 +43,70 @@ HALVINGS = 2   # at most this many halvings of the control interval, then of the
 class RayLimit:
     direction_deg: float
     radius_deg: float            # largest error (deg) with a verified recovery
-    first_failure_deg: float     # smallest error above it where every start failed (inf: none up to r_max)
-    resolution_deg: float
-    solves: list = field(default_factory=list)  # [{"r_deg", "feasible", "attempts": [(start, status, iterations)]}]
+    first_failure_deg: float     # the farthest search's local maximum: the radius itself (inf: r_max reached)
+    resolution_deg: float        # the convergence criterion's (the radius itself is IPOPT's to its tolerance)
+    solves: list = field(default_factory=list)  # per start: {"r_deg", "feasible", "attempts": [(start, status, iterations)]}
     recovery: Recovery | None = field(default=None, repr=False)  # the recovery at radius_deg
     mirror_of: float | None = None   # the direction this ray is the mirror image of (None: searched)
-    failed_starts: frozenset = field(default=frozenset(), repr=False)  # start_key of every start that failed
+    solved_starts: frozenset = field(default=frozenset(), repr=False)  # start keys of every start solved
+    failed: tuple = field(default=(), repr=False)   # the starts (kind, r_init, recovery) that failed
 
 
 def ray_limit(problem: RecoveryProblem, direction_deg: float, r_start: float = 2.0, r_max: float = 45.0,
-              resolution: float = 0.25, seed: RayLimit | None = None, neighbours=(), trusted: bool = False) -> RayLimit:
-    """Largest error along one ray with a verified recovery. Without ``seed``: steps of r_start,
-    then bisection. With it (the same ray under another method, or this one when
-    ``trusted``): from its bracket, confirmed or moved in steps of the resolution that double,
-    then bisection. ``neighbours``: recoveries tried as starts at every error (other rays')."""
-    solves, best, lo, hi = [], None, 0.0, float("inf")
-    extra = list(neighbours) + ([seed.recovery] if seed is not None and seed.recovery is not None and not trusted else [])
-    # a ray searched again under the same method (trusted) does not solve a start that failed on it
-    failed = set(seed.failed_starts) if seed is not None and trusted else set()
-
-    def attempt(r):
-        rec = problem.solve(problem.initial_state(r, direction_deg), best, extra, failed=failed)
-        solves.append({"r_deg": round(r, 6), "feasible": rec.feasible, "attempts": rec.attempts})
-        return rec
-
-    if seed is None or (seed.radius_deg <= 0 and seed.recovery is None):
-        # up in steps of r_start (continuation from near; doubling made far failures, each
-        # several starts of hundreds of iterations), then bisection
-        r = r_start
-        while r <= r_max + 1e-9:
-            rec = attempt(r)
-            if not rec.feasible:
-                hi = r
-                break
-            lo, best = r, rec
-            r = min(r + r_start, r_max) if r < r_max else r_max + 1
+              resolution: float = 0.25, seed: RayLimit | None = None, neighbours=(), trusted: bool = False,
+              same_method: bool = False, cold: bool = False) -> RayLimit:
+    """The farthest verified recovery along one ray (RecoveryProblem.farthest), every start solved:
+    the continuation from ``seed`` (the same ray under another method), the recoveries of
+    ``neighbours`` (other rays' RayLimits) shifted here, and without a seed the straight line and
+    the clamped LQR's rollout from r_start (with a seed too if ``cold``, or if no other start came
+    within the resolution of the seed's radius). ``trusted``: the seed is this ray under this very
+    problem (a sweep): only the neighbours are new starts, and one solved on it before is not
+    solved again; ``same_method``: the seed is this ray under this method with less IPOPT effort:
+    only its failed starts are solved again (a converged one would repeat its path, which does
+    not depend on IPOPT's caps)."""
+    again = seed is not None and (trusted or same_method)
+    # a neighbour's recovery shifted to this ray at this ray's radius where known (at the
+    # neighbour's, 45 deg along 135, one start along 157.5 took 192 s for nothing)
+    own = seed.radius_deg if seed is not None and seed.recovery is not None else None
+    nbs = [("neighbour", nb.radius_deg if own is None else own, nb.recovery) for nb in neighbours
+           if nb.recovery is not None]
+    cold_starts = [("straight", r_start, None), ("lqr", r_start, None)]
+    warm = seed is not None and seed.recovery is not None
+    if same_method:
+        starts = list(seed.failed)
+    elif trusted:
+        starts = nbs
     else:
-        if trusted:
-            lo, best = seed.radius_deg, seed.recovery
-        else:
-            rec = attempt(seed.radius_deg)
-            if rec.feasible:
-                lo, best = seed.radius_deg, rec
-            else:
-                hi = seed.radius_deg
-        step = resolution
-        if best is not None:  # upwards (unless at r_max): the seed's first failure first
-            r = seed.first_failure_deg if np.isfinite(seed.first_failure_deg) else min(2 * lo, r_max)
-            while lo < r_max - 1e-9 and r <= r_max + 1e-9:
-                rec = attempt(r)
-                if not rec.feasible:
-                    hi = r
-                    break
-                lo, best, step = r, rec, 2 * step
-                r = lo + step if lo < r_max else r_max + 1
-        else:  # downwards
-            r = hi - step
-            while r > 0:
-                rec = attempt(r)
-                if rec.feasible:
-                    lo, best = r, rec
-                    break
-                hi, step = r, 2 * step
-                r = max(hi - step, 0.0) if hi - step > resolution / 2 else 0.0
-    while hi - lo > resolution + 1e-9 and np.isfinite(hi):
-        mid = (lo + hi) / 2
-        rec = attempt(mid)
-        if rec.feasible:
-            lo, best = mid, rec
-        else:
-            hi = mid
-    prior = seed.solves if seed is not None and trusted else []
-    return RayLimit(direction_deg, lo, hi, resolution, prior + solves, best, failed_starts=frozenset(failed))
+        starts = ([("continuation", seed.radius_deg, seed.recovery)] if warm else []) + nbs + \
+            (cold_starts if cold or not warm else [])
+    rec = problem.farthest(direction_deg, starts, r_max, skip={k: SOLVED_BEFORE for k in seed.solved_starts} if trusted
+                           else None)
+    if warm and not again and not (cold or rec.feasible and rec.r_deg >= seed.radius_deg - resolution):
+        # no warm start came within the resolution of the seed's radius: the cold ones too
+        other = problem.farthest(direction_deg, cold_starts, r_max)
+        attempts = rec.attempts + other.attempts
+        if other.feasible and not (rec.feasible and rec.r_deg >= other.r_deg - SAME_R_DEG):
+            rec = other
+        rec.attempts, starts = attempts, starts + cold_starts
+    solved = set(seed.solved_starts) if again else set()
+    failed = list(seed.failed) if trusted else []
+    for spec, a in zip(starts, rec.attempts):
+        if a[1] in (REPEATED, SOLVED_BEFORE):
+            continue
+        solved.add(a[4])
+        if not np.isfinite(a[3]):
+            failed.append(spec)
+    best = seed.recovery if again else None
+    if rec.feasible and (best is None or rec.r_deg > best.r_deg + SAME_R_DEG):
+        best = rec
+    solves = [{"r_deg": float(a[3]) if np.isfinite(a[3]) else None, "feasible": bool(np.isfinite(a[3])),
+               "attempts": [tuple(a[:3])]} for a in rec.attempts]
+    kw = {"solved_starts": frozenset(solved), "failed": tuple(failed)}
+    prior = seed.solves if again else []
+    if best is None:
+        return RayLimit(direction_deg, 0.0, 0.0, resolution, prior + solves, None, **kw)
+    r = float(best.r_deg)
+    return RayLimit(direction_deg, r, float("inf") if r >= r_max - 1e-6 else r, resolution, prior + solves, best, **kw)
 
 
 _PROBLEMS: dict = {}  # per process: problems built by ray tasks, keyed by what defines them
@@ -163,6 +156,8 @@ def mirror_ray(problem: RecoveryProblem, ray: RayLimit, direction_deg: float) ->
     rec = mirrored(problem, ray.recovery) if ray.recovery is not None else None
     if rec is not None and not rec.feasible:
         return None
+    if rec is not None:
+        rec.r_deg = ray.radius_deg
     return RayLimit(direction_deg, ray.radius_deg, ray.first_failure_deg, ray.resolution_deg,
                     [dict(sv) for sv in ray.solves], rec, ray.direction_deg)
 
@@ -182,13 +177,17 @@ def mirror_sources(problem: RecoveryProblem, directions_deg) -> dict:
 
 
 def ray_limits(model, cfg, directions_deg, executor=None, problem_kw: dict | None = None, progress=None,
-               seeds=None, symmetric: bool = False, **ray_kw) -> list[RayLimit]:
-    """ray_limit along every direction (seeded by ``seeds``, rays of another method), then the
-    sweep: each ray a neighbour beat is tried from the neighbour's recovery, until none moves.
+               seeds=None, symmetric: bool = False, same_method: bool = False, **ray_kw) -> list[RayLimit]:
+    """ray_limit along every direction, then at the first stage (no seeds, or ``cold`` in
+    ray_kw) the sweep: each ray tries its neighbours' recoveries, at first all of them, then
+    those of neighbours that reached farther, until no ray moves. ``seeds``: the rays of another method (each ray starts from its own and from its
+    neighbours' recoveries there); ``same_method``: of this method with less IPOPT effort (only
+    their failed starts are solved again, and no sweep: nothing else can change).
     ``symmetric``: directions that are mirror images of others are mirrored, not searched, where
     the problem's mirror is proven."""
     problem_kw = dict(problem_kw or {})
     dirs = [float(a) for a in directions_deg]
+    seeded = seeds is not None
     seeds = list(seeds or [None] * len(dirs))
     source = mirror_sources(problem_for(model, cfg, problem_kw), dirs) if symmetric else {}
     rays: list = [None] * len(dirs)
@@ -197,6 +196,10 @@ def ray_limits(model, cfg, directions_deg, executor=None, problem_kw: dict | Non
         for i, new in zip(idx, _run(model, cfg, problem_kw, [(dirs[i], kw) for i, kw in zip(idx, kws)], executor,
                                     progress)):
             rays[i] = new
+
+    def first(i):
+        nbs = _neighbours(seeds, i) if seeded and not same_method else []
+        return {**ray_kw, "seed": seeds[i], "neighbours": nbs, "same_method": same_method}
 
     def mirror_all():
         direct = []
@@ -207,24 +210,28 @@ def ray_limits(model, cfg, directions_deg, executor=None, problem_kw: dict | Non
         for i in direct:
             del source[i]
         if direct:
-            search(direct, [{**ray_kw, "seed": seeds[i]} for i in direct])
+            search(direct, [first(i) for i in direct])
 
     primary = [i for i in range(len(dirs)) if i not in source]
-    search(primary, [{**ray_kw, "seed": seeds[i]} for i in primary])
+    search(primary, [first(i) for i in primary])
     mirror_all()
-    for _ in range(len(rays)):
+    # the sweep at a chain's first stage only: later stages start from the neighbours' recoveries
+    # of the stage before (first); in the conservative study a sweep in every stage solved 40 %
+    # more starts and moved no ray at all (in each stage the first three starts found the radius)
+    for sweep in range(len(rays) if (not seeded or ray_kw.get("cold")) and not same_method else 0):
         retry = []
         for i, ray in enumerate(rays):
-            better = [nb.recovery for nb in _neighbours(rays, i)
-                      if nb.recovery is not None and nb.radius_deg > ray.radius_deg + 1e-9]
-            if i not in source and better and np.isfinite(ray.first_failure_deg):
-                retry.append((i, {**ray_kw, "seed": ray, "neighbours": better, "trusted": True}))
+            # unseeded, every ray tries its neighbours once (a third start and more); then only farther ones
+            nbs = [nb for nb in _neighbours(rays, i) if nb.recovery is not None and
+                   ((sweep == 0 and not seeded) or nb.radius_deg > ray.radius_deg + SAME_R_DEG)]
+            if i not in source and nbs and np.isfinite(ray.first_failure_deg):
+                retry.append((i, {**ray_kw, "seed": ray, "neighbours": nbs, "trusted": True}))
         if not retry:
             break
         before = [rays[i].radius_deg for i, _ in retry]
         search([i for i, _ in retry], [kw for _, kw in retry])
         mirror_all()
-        if not any(rays[i].radius_deg > r for (i, _), r in zip(retry, before)):
+        if not any(rays[i].radius_deg > r + SAME_R_DEG for (i, _), r in zip(retry, before)) and (sweep > 0 or seeded):
             break
     return rays
 
@@ -267,7 +274,7 @@ def converged_limit(model, cfg, directions_deg, base: Method = Method(), executo
     resume = list(resume)
     stages: list = []
 
-    def stage(knob, m, seeds, e, before):
+    def stage(knob, m, seeds, e, before, same_method=False, cold=False):
         """The Stage of (knob, m, e), run (seeded by ``seeds``) or taken from ``resume``."""
         if resume:
             st = resume.pop(0)
@@ -278,8 +285,8 @@ def converged_limit(model, cfg, directions_deg, base: Method = Method(), executo
         else:
             kw = {**problem_kw, "ipopt": {**problem_kw.get("ipopt", {}), **e}, "method": m}
             t0 = time.perf_counter()
-            rays = ray_limits(model, cfg, directions_deg, executor, kw, progress, seeds, symmetric,
-                              resolution=resolution, **ray_kw)
+            rays = ray_limits(model, cfg, directions_deg, executor, kw, progress, seeds, symmetric, same_method,
+                              resolution=resolution, **({"cold": True} if cold else {}), **ray_kw)
             ch = float("nan") if before is None else \
                 max(abs(a.radius_deg - b.radius_deg) for a, b in zip(rays, before))
             st = Stage(knob, m, rays, ch, e, time.perf_counter() - t0)
@@ -290,7 +297,7 @@ def converged_limit(model, cfg, directions_deg, base: Method = Method(), executo
 
     held = lambda st: st.change_deg <= resolution + 1e-9
     method = replace(base, horizon=base.horizon * horizon_factors[0])
-    rays = stage("horizon", method, seeds, effort, None).rays
+    rays = stage("horizon", method, seeds, effort, None, cold=True).rays
     converged_h = False
     for f in horizon_factors[1:]:
         m2 = replace(base, horizon=base.horizon * f)
@@ -311,7 +318,7 @@ def converged_limit(model, cfg, directions_deg, base: Method = Method(), executo
                     break
             ok &= held(st)
         doubled = {k: 2 * v for k, v in effort.items()}
-        st = stage("IPOPT effort", method, rays, doubled, rays)
+        st = stage("IPOPT effort", method, rays, doubled, rays, same_method=True)
         ok &= held(st)
         rays = st.rays
     return LimitResult(method, rays, stages, converged_h, ok, resolution)

@@ -18,7 +18,8 @@ from modelgen.studies.basin import N_DIRECTIONS, PAPER_LINE_DEG, RESOLUTION_DEG,
 from modelgen.studies.limit import HALVINGS, converged_limit, problem_for
 from modelgen.design.mirror import problem_mirror
 from modelgen.studies.pages import StudyResult, claim, claims_md, criteria_text, json_text, markdown_table, write_csv
-from modelgen.design.recovery import ADMISSIBLE_SETS, IPOPT_EFFORT, REPEATED, Method, Recovery
+from modelgen.design.recovery import (ADMISSIBLE_SETS, FARTHEST_REGULARISER, IPOPT_EFFORT, REPEATED, SOLVED_BEFORE,
+                                      Method, Recovery)
 from modelgen.design.replay import TOLERANCES, worst_pitch_deg
 from modelgen.symbolic.model import model_hash
 
@@ -30,7 +31,8 @@ def settings(opts) -> dict:
     quick = opts.grid < 11  # tests and --grid < 11: 4 directions, 4 deg, one horizon, no halving
     return {"resolution_deg": 4.0 if quick else 0.25, "r_start_deg": 4.0 if quick else 2.0,
             "horizon_factors": [1.0] if quick else [1.0, 1.5, 2.0, 3.0, 4.0], "refine": not quick,
-            "halvings": HALVINGS,
+            "halvings": HALVINGS, "search": "farthest start (the error maximised), regulariser "
+            f"{FARTHEST_REGULARISER:g}",
             "mu": opts.settings.mu, "quick": quick, "mirror_symmetry": True, "replay_tolerances": dict(TOLERANCES),
             "ipopt_effort": dict(IPOPT_EFFORT), "sets": limit_sets(opts)}
 
@@ -44,8 +46,8 @@ LIMIT_SET = "conservative"   # the set designs are measured against (converged a
 
 
 def shipped_limit_path(model):
-    """The shipped result of this study for ``model``'s built-in config (examples/), which its
-    16-direction stages took hours to make."""
+    """The shipped result of this study for ``model``'s built-in config (examples/): both sets'
+    16-direction stages, about half an hour on 2 cores, which the tests and designs read."""
     return EXAMPLES / f"{model.name}.recoverable.json"
 
 
@@ -133,8 +135,9 @@ def recovery_from_record(problem, record: dict) -> Recovery:
 
 
 def stage_starts(stage) -> int:
-    """IPOPT starts a stage solved (searched rays; a repeat of a failed start is recorded, not solved)."""
-    return sum(a[1] != REPEATED for r in stage.rays if r.mirror_of is None for sv in r.solves for a in sv["attempts"])
+    """IPOPT starts a stage solved (searched rays; a repeated start is recorded, not solved)."""
+    return sum(a[1] not in (REPEATED, SOLVED_BEFORE) for r in stage.rays if r.mirror_of is None for sv in r.solves
+               for a in sv["attempts"])
 
 
 STAGES_DIR = "recoverable.stages"   # in the report directory: each finished stage, to go on from
@@ -244,9 +247,10 @@ def study_recoverable(model, cfg, opts, out, resume=None):
         worst = min(lim.rays, key=lambda r: r.radius_deg)
         table = [{"knob": s.knob, "horizon_s": s.method.horizon, "control_interval_s": s.method.control_interval,
                   "step_s": s.method.step, "ipopt_effort": s.effort,
-                  "radius_min_deg": min(r.radius_deg for r in s.rays),
-                  "radius_deg": [r.radius_deg for r in s.rays],
-                  "max_change_deg": None if np.isnan(s.change_deg) else s.change_deg,
+                  # radii to 1e-4 deg (IPOPT's maxima carry more digits than they mean)
+                  "radius_min_deg": round(min(r.radius_deg for r in s.rays), 4),
+                  "radius_deg": [round(r.radius_deg, 4) for r in s.rays],
+                  "max_change_deg": None if np.isnan(s.change_deg) else round(s.change_deg, 4),
                   "ipopt_starts": stage_starts(s),
                   "elapsed_s": None if np.isnan(s.elapsed_s) else round(s.elapsed_s, 1)} for s in lim.stages]
         cases = []
@@ -286,9 +290,9 @@ def study_recoverable(model, cfg, opts, out, resume=None):
                         + f"; the body swings {worst_pitch_deg(problem, worst.recovery):.0f} deg from upright; the closed-loop "
                         f"simulator (the generated C controller) started where it ends: **{handover}**.", ""]
         for ray in lim.rays:
-            fail = "none up to 45" if not np.isfinite(ray.first_failure_deg) else f"{ray.first_failure_deg:.2f}"
+            fail = "r_max (45) reached" if not np.isfinite(ray.first_failure_deg) else "local maximum"
             # starts IPOPT ran (a repeat of a failed one is kept in the record, not solved again)
-            starts = sum(a[1] != REPEATED for s in ray.solves for a in s["attempts"])
+            starts = sum(a[1] not in (REPEATED, SOLVED_BEFORE) for s in ray.solves for a in s["attempts"])
             where = f"{ray.direction_deg:g}" + (f" (mirror of {ray.mirror_of:g})" if ray.mirror_of is not None else "")
             rows.append([set_name, where, f"{ray.radius_deg:.2f}", fail,
                          f"{lqr_at[ray.direction_deg]:.1f}", len(ray.solves), starts])
@@ -315,9 +319,9 @@ def study_recoverable(model, cfg, opts, out, resume=None):
                      "limit is a verified recovery found, not a bound proven")]
     results["claims"] = claims
     (out / f"{name}.json").write_text(json_text(results))
-    header = ["admissible set", "direction (deg)", f"recoverable radius (deg, +{res:g})",
-              "first error every start failed (deg)", f"default LQR radius (deg, +-{RESOLUTION_DEG:g})", "errors tried",
-              "IPOPT starts"]
+    header = ["admissible set", "direction (deg)", "recoverable radius (deg)",
+              "a local maximum (or r_max reached)", f"default LQR radius (deg, +-{RESOLUTION_DEG:g})",
+              "starts recorded", "IPOPT starts"]
     write_csv(out / f"{name}.csv", header, rows)
     plots.radius(angles, [c["radius_deg"] for c in sets[top]["cases"]], out / f"{name}.png",
                  xlabel="direction in (gamma0, phi0 - 90) (deg)",
@@ -329,11 +333,13 @@ def study_recoverable(model, cfg, opts, out, resume=None):
           "Per direction in (gamma0, phi0 - 90), the largest initial error (zero initial velocities, leg at delta) "
           "from which *some* admissible motor-torque history brings the stance model into the set where the "
           "simulator calls a run converged, from which the LQR holds it. Direct multiple shooting in CasADi with a "
-          "state node at every RK4 step and every constraint at both ends of every step, IPOPT; every solve "
-          "replayed by adaptive RK45 and rejected if the replay misses a node or violates a constraint between the "
-          "nodes beyond its tolerance; per error at least three starts (continuation along the ray, the straight "
-          "line, the clamped LQR's rollout; the neighbouring direction's recovery where it reached farther) before "
-          f"the error counts as not recoverable; up in steps of {st['r_start_deg']:g} deg, then bisection to {res:g} deg.", "",
+          "state node at every RK4 step and every constraint at both ends of every step, IPOPT; per direction the "
+          "error itself is a decision and maximised (the farthest start along the ray: a converged solve is a "
+          "local maximum, so no error a little farther has a recovery near it); every solve replayed by adaptive "
+          "RK45 and rejected if the replay misses a node or violates a constraint between the nodes beyond its "
+          "tolerance; per direction and stage at least three starts (the previous stage's recovery continued and "
+          "the neighbouring directions'; at the first stage the straight line, the clamped LQR's rollout and the "
+          "neighbours'), the radius the farthest verified one.", "",
           f"- terminal set: {results['terminal_set']}",
           "- symmetry: " + (f"{results['symmetry']['proven']}; so the recovery problem is mirror-symmetric (every "
                             "constraint, the start and the LQR's certified set invariant, the motor torques mapped "
