@@ -12,6 +12,7 @@ import sys
 import time
 
 from modelgen.config import builtin
+from modelgen.design import farthest
 from modelgen.design.recovery import CONSERVATIVE, Method, RecoveryProblem
 from modelgen.studies.limit import ray_limit
 from modelgen.symbolic import models
@@ -48,7 +49,7 @@ def main(directions):
     problem = RecoveryProblem(models.get("minitaur"), builtin("minitaur"), Method(1.0, 0.02, 0.005),
                               admissible=CONSERVATIVE)
     problem.initial_state(2.0, 0.0)
-    problem._nlpsol(), problem._far_problem()   # both compiled before the clocks start
+    problem._nlpsol(), farthest.nlp(problem)   # both compiled before the clocks start
     print(f"{'direction':>9} | {'bisection bracket (deg)':>23} | {'starts':>6} | {'s':>6} | "
           f"{'farthest (deg)':>14} | {'starts':>6} | {'s':>5} | ratio")
     total_b = total_f = 0.0

@@ -69,14 +69,6 @@ def start_key(x0, xs, ts) -> str:
 # failed anyway; five directions' conservative rays at 1 s took 313 s with the cap against 647 s
 # without, 1.0-5.6x per ray, with the same radii)
 IPOPT_EFFORT = {"max_iter": 300, "max_resto_iter": 30}
-# the farthest-start problem maximises r - FARTHEST_REGULARISER x effort: the effort makes the
-# torques of the maximum unique (without it IPOPT wandered: 227 iterations from a continuation at
-# 1e-3 against 89 at 1e-2) and biases r below its supremum; measured at 45 deg (2 s, 20 ms): the
-# bias is 1.4e-3 deg at 1e-2, 9.5e-3 at 1e-1 (against 1e-3), far below the study's 0.25 deg
-FARTHEST_REGULARISER = 1e-2
-# two farthest errors this close are the same maximum (IPOPT's tolerance; the first one found is kept,
-# so a sweep does not chase round-off: two starts reached 6.2854 at 45 deg 4e-15 apart)
-SAME_R_DEG = 1e-6
 
 
 @dataclass
@@ -239,29 +231,7 @@ class RecoveryProblem:
         self._solver_opts = {"print_time": False, "ipopt.sb": "yes", "show_eval_warnings": False,
                              **{f"ipopt.{k}": v for k, v in opts.items()}}
         self._solver = None   # made at the first solve (a problem built only to replay or mirror never compiles)
-        self._far = None      # the farthest-start problem (farthest), built at its first solve
-
-    def _far_problem(self):
-        """The farthest-start NLP: the same decisions and constraints, the start x_eq + r d with the
-        error r (deg) a decision along the direction d (a parameter), maximised (the effort
-        regularises, FARTHEST_REGULARISER of it)."""
-        import casadi as ca
-
-        if self._far is None:
-            nx = len(self.model.states)
-
-            def along(opti, X):
-                r, d = opti.variable(), opti.parameter(nx)
-                opti.subject_to(X[:, 0] == ca.DM(self.x_eq) + r * d)
-                return r, d
-
-            opti, X, T, (r, d) = self._ocp(ca, nx, along)
-            r_max = opti.parameter()
-            opti.subject_to(opti.bounded(0.0, r, r_max))
-            opti.minimize(-r + FARTHEST_REGULARISER * self._effort(ca, T))
-            nlp, bounds = self._nlp_of(opti)
-            self._far = (self._compile(nlp, "farthest"), bounds)
-        return self._far
+        self._far = None      # the farthest-start NLP (design.farthest), built at its first solve
 
     def _compile(self, nlp, name):
         """IPOPT on ``nlp``. Compiled: CasADi's C of the NLP functions (they do not depend on
@@ -408,55 +378,6 @@ class RecoveryProblem:
         rec = Recovery(x0, status in SUCCESS, status, int(stats.get("iter_count", -1)), self.t.copy(), xs, ts,
                        self.V(xs[-1]))
         return self.verify(rec)
-
-    def solve_farthest(self, direction_deg: float, xs, ts, r_init: float, r_max: float = 45.0) -> Recovery:
-        """One IPOPT solve of the farthest-start problem along ``direction_deg`` (the largest error
-        r <= r_max from which the constraints can be met, and its recovery) from the guess
-        (xs, ts) at r_init, verified by its adaptive replay. A converged solve is a local maximum
-        of r: no error a little farther along the ray has a recovery near this one."""
-        solver, bounds = self._far_problem()
-        d = self.initial_state(1.0, direction_deg) - np.asarray(self.x_eq, float)   # per degree
-        p = np.r_[d, r_max]
-        lbg, ubg = bounds(p)
-        xs, ts = np.asarray(xs, float), np.asarray(ts, float)
-        sol = solver(x0=np.r_[xs.ravel(), ts.ravel(), r_init], p=p, lbg=lbg, ubg=ubg)
-        stats, w = solver.stats(), np.array(sol["x"]).ravel()
-        status = str(stats.get("return_status", "unknown"))
-        xs, ts, r = w[:xs.size].reshape(xs.shape), w[xs.size:xs.size + ts.size].reshape(ts.shape), float(w[-1])
-        rec = Recovery(self.initial_state(r, direction_deg), status in SUCCESS, status, int(stats.get("iter_count", -1)),
-                       self.t.copy(), xs, ts, self.V(xs[-1]), r_deg=r)
-        return self.verify(rec)
-
-    def farthest(self, direction_deg: float, starts, r_max: float = 45.0, skip: dict | None = None) -> Recovery:
-        """The farthest verified recovery along ``direction_deg`` over ``starts`` [(kind, r_init,
-        recovery or None)], every one of them solved (kind: continuation, neighbour, straight,
-        lqr, as ``guess``; the guess is made at r_init): the one of largest r, every start's
-        (kind, status, iterations, r, key) in its ``attempts`` (key: start_key of the start);
-        infeasible only when every start failed. ``skip``: {key: status} of starts solved before
-        (IPOPT is deterministic): not solved again, recorded with that status and no iterations, as
-        they are kept already."""
-        attempts, best, last = [], None, None
-        for kind, r_init, rec0 in starts:
-            r_init = float(np.clip(r_init, 0.0, r_max))
-            xs, ts = self.guess(self.initial_state(r_init, direction_deg), kind, rec0)
-            key = start_key(np.r_[direction_deg, r_init, r_max], xs, ts)
-            if skip and key in skip:
-                attempts.append((kind, skip[key], 0, float("nan"), key))
-                continue
-            t0 = time.perf_counter()
-            rec = self.solve_farthest(direction_deg, xs, ts, r_init, r_max)
-            log.debug("%s along %g from %s at %.2f: %s, r %.4f after %d iterations, %.1f s", self.method.text(),
-                      direction_deg, kind, r_init, rec.status, rec.r_deg, rec.iterations, time.perf_counter() - t0)
-            attempts.append((kind, rec.status, rec.iterations, rec.r_deg if rec.feasible else float("nan"), key))
-            last = rec
-            if rec.feasible and (best is None or rec.r_deg > best.r_deg + SAME_R_DEG):
-                best = rec
-        out = best if best is not None else last
-        if out is None:   # every start was solved before
-            xs, ts = self.guess(self.x_eq, "straight")
-            out = Recovery(np.asarray(self.x_eq, float), False, REPEATED, 0, self.t.copy(), xs, ts, self.V(xs[-1]))
-        out.attempts = attempts
-        return out
 
     def verify(self, rec: Recovery) -> Recovery:
         """``rec`` judged by its adaptive replay: the optimiser's RK4 is a model of the dynamics,

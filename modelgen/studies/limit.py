@@ -32,8 +32,9 @@ import numpy as np
 
 from modelgen.errors import InputError
 from modelgen.design.mirror import mirrored, problem_mirror
-from modelgen.design.recovery import (IPOPT_EFFORT, REPEATED, SAME_R_DEG, SOLVED_BEFORE, Method, Recovery,
-                                      RecoveryProblem)
+from modelgen.design import farthest
+from modelgen.design.farthest import SAME_R_DEG
+from modelgen.design.recovery import IPOPT_EFFORT, REPEATED, SOLVED_BEFORE, Method, Recovery, RecoveryProblem
 
 HORIZON_FACTORS = (1.0, 1.5, 2.0, 3.0, 4.0)
 HALVINGS = 2   # at most this many halvings of the control interval, then of the step
@@ -55,7 +56,7 @@ class RayLimit:
 def ray_limit(problem: RecoveryProblem, direction_deg: float, r_start: float = 2.0, r_max: float = 45.0,
               resolution: float = 0.25, seed: RayLimit | None = None, neighbours=(), trusted: bool = False,
               same_method: bool = False, cold: bool = False) -> RayLimit:
-    """The farthest verified recovery along one ray (RecoveryProblem.farthest), every start solved:
+    """The farthest verified recovery along one ray (design.farthest.search), every start solved:
     the continuation from ``seed`` (the same ray under another method), the recoveries of
     ``neighbours`` (other rays' RayLimits) shifted here, and without a seed the straight line and
     the clamped LQR's rollout from r_start (with a seed too if ``cold``, or if no other start came
@@ -79,11 +80,11 @@ def ray_limit(problem: RecoveryProblem, direction_deg: float, r_start: float = 2
     else:
         starts = ([("continuation", seed.radius_deg, seed.recovery)] if warm else []) + nbs + \
             (cold_starts if cold or not warm else [])
-    rec = problem.farthest(direction_deg, starts, r_max, skip={k: SOLVED_BEFORE for k in seed.solved_starts} if trusted
+    rec = farthest.search(problem, direction_deg, starts, r_max, skip={k: SOLVED_BEFORE for k in seed.solved_starts} if trusted
                            else None)
     if warm and not again and not (cold or rec.feasible and rec.r_deg >= seed.radius_deg - resolution):
         # no warm start came within the resolution of the seed's radius: the cold ones too
-        other = problem.farthest(direction_deg, cold_starts, r_max)
+        other = farthest.search(problem, direction_deg, cold_starts, r_max)
         attempts = rec.attempts + other.attempts
         if other.feasible and not (rec.feasible and rec.r_deg >= other.r_deg - SAME_R_DEG):
             rec = other

@@ -18,8 +18,8 @@ from modelgen.studies.basin import N_DIRECTIONS, PAPER_LINE_DEG, RESOLUTION_DEG,
 from modelgen.studies.limit import HALVINGS, converged_limit, problem_for
 from modelgen.design.mirror import problem_mirror
 from modelgen.studies.pages import StudyResult, claim, claims_md, criteria_text, json_text, markdown_table, write_csv
-from modelgen.design.recovery import (ADMISSIBLE_SETS, FARTHEST_REGULARISER, IPOPT_EFFORT, REPEATED, SOLVED_BEFORE,
-                                      Method, Recovery)
+from modelgen.design.farthest import FARTHEST_REGULARISER
+from modelgen.design.recovery import ADMISSIBLE_SETS, IPOPT_EFFORT, REPEATED, SOLVED_BEFORE, Method, Recovery
 from modelgen.design.replay import TOLERANCES, worst_pitch_deg
 from modelgen.symbolic.model import model_hash
 

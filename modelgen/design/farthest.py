@@ -1,0 +1,100 @@
+"""The farthest start (issue 23, section 4): the recovery problem (design.recovery) with the
+initial error r along a direction a decision of the NLP, maximised. A converged solve is a local
+maximum of r: no error a little farther along the ray has a recovery near this one, which is more
+than failed fixed-start solves say (a start stopped at IPOPT's cap says only that it stopped).
+The physical limit's search (studies.limit) is made of these; the trajectory library plans with
+the fixed-start problem.
+"""
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from modelgen.design.recovery import REPEATED, SUCCESS, Recovery, RecoveryProblem, start_key
+
+log = logging.getLogger(__name__)
+
+# the farthest-start problem maximises r - FARTHEST_REGULARISER x effort: the effort makes the
+# torques of the maximum unique (without it IPOPT wandered: 227 iterations from a continuation at
+# 1e-3 against 89 at 1e-2) and biases r below its supremum; measured at 45 deg (2 s, 20 ms): the
+# bias is 1.4e-3 deg at 1e-2, 9.5e-3 at 1e-1 (against 1e-3), far below the study's 0.25 deg
+FARTHEST_REGULARISER = 1e-2
+# two farthest errors this close are the same maximum (IPOPT's tolerance; the first one found is kept,
+# so a sweep does not chase round-off: two starts reached 6.2854 at 45 deg 4e-15 apart)
+SAME_R_DEG = 1e-6
+
+
+def nlp(problem):
+    """``problem``'s farthest-start NLP (compiled) and its bounds function, made once: the same
+    decisions and constraints, the start x_eq + r d with the error r (deg) a decision along the
+    direction d (a parameter), maximised (the effort regularises, FARTHEST_REGULARISER of it)."""
+    import casadi as ca
+
+    if problem._far is None:
+        nx = len(problem.model.states)
+
+        def along(opti, X):
+            r, d = opti.variable(), opti.parameter(nx)
+            opti.subject_to(X[:, 0] == ca.DM(problem.x_eq) + r * d)
+            return r, d
+
+        opti, X, T, (r, d) = problem._ocp(ca, nx, along)
+        r_max = opti.parameter()
+        opti.subject_to(opti.bounded(0.0, r, r_max))
+        opti.minimize(-r + FARTHEST_REGULARISER * problem._effort(ca, T))
+        made, bounds = problem._nlp_of(opti)
+        problem._far = (problem._compile(made, "farthest"), bounds)
+    return problem._far
+
+
+def solve(problem: RecoveryProblem, direction_deg: float, xs, ts, r_init: float, r_max: float = 45.0) -> Recovery:
+    """One IPOPT solve of the farthest-start problem along ``direction_deg`` (the largest error
+    r <= r_max from which the constraints can be met, and its recovery) from the guess
+    (xs, ts) at r_init, verified by its adaptive replay. A converged solve is a local maximum
+    of r: no error a little farther along the ray has a recovery near this one."""
+    solver, bounds = nlp(problem)
+    d = problem.initial_state(1.0, direction_deg) - np.asarray(problem.x_eq, float)   # per degree
+    p = np.r_[d, r_max]
+    lbg, ubg = bounds(p)
+    xs, ts = np.asarray(xs, float), np.asarray(ts, float)
+    sol = solver(x0=np.r_[xs.ravel(), ts.ravel(), r_init], p=p, lbg=lbg, ubg=ubg)
+    stats, w = solver.stats(), np.array(sol["x"]).ravel()
+    status = str(stats.get("return_status", "unknown"))
+    xs, ts, r = w[:xs.size].reshape(xs.shape), w[xs.size:xs.size + ts.size].reshape(ts.shape), float(w[-1])
+    rec = Recovery(problem.initial_state(r, direction_deg), status in SUCCESS, status, int(stats.get("iter_count", -1)),
+                   problem.t.copy(), xs, ts, problem.V(xs[-1]), r_deg=r)
+    return problem.verify(rec)
+
+
+def search(problem: RecoveryProblem, direction_deg: float, starts, r_max: float = 45.0, skip: dict | None = None) -> Recovery:
+    """The farthest verified recovery along ``direction_deg`` over ``starts`` [(kind, r_init,
+    recovery or None)], every one of them solved (kind: continuation, neighbour, straight,
+    lqr, as ``guess``; the guess is made at r_init): the one of largest r, every start's
+    (kind, status, iterations, r, key) in its ``attempts`` (key: start_key of the start);
+    infeasible only when every start failed. ``skip``: {key: status} of starts solved before
+    (IPOPT is deterministic): not solved again, recorded with that status and no iterations, as
+    they are kept already."""
+    attempts, best, last = [], None, None
+    for kind, r_init, rec0 in starts:
+        r_init = float(np.clip(r_init, 0.0, r_max))
+        xs, ts = problem.guess(problem.initial_state(r_init, direction_deg), kind, rec0)
+        key = start_key(np.r_[direction_deg, r_init, r_max], xs, ts)
+        if skip and key in skip:
+            attempts.append((kind, skip[key], 0, float("nan"), key))
+            continue
+        t0 = time.perf_counter()
+        rec = solve(problem, direction_deg, xs, ts, r_init, r_max)
+        log.debug("%s along %g from %s at %.2f: %s, r %.4f after %d iterations, %.1f s", problem.method.text(),
+                  direction_deg, kind, r_init, rec.status, rec.r_deg, rec.iterations, time.perf_counter() - t0)
+        attempts.append((kind, rec.status, rec.iterations, rec.r_deg if rec.feasible else float("nan"), key))
+        last = rec
+        if rec.feasible and (best is None or rec.r_deg > best.r_deg + SAME_R_DEG):
+            best = rec
+    out = best if best is not None else last
+    if out is None:   # every start was solved before
+        xs, ts = problem.guess(problem.x_eq, "straight")
+        out = Recovery(np.asarray(problem.x_eq, float), False, REPEATED, 0, problem.t.copy(), xs, ts, problem.V(xs[-1]))
+    out.attempts = attempts
+    return out
