@@ -1,14 +1,14 @@
-"""The physical limit's search (issue 23): per direction the largest error with a verified
-recovery (design.recovery), found from several starts and across neighbouring directions,
-and the evidence that the method's knobs do not bind it.
+"""The physical limit's search (issue 23): per direction the farthest error with a verified
+recovery (design.farthest: the error a decision of the NLP, maximised), found from several
+starts and across neighbouring directions, and the evidence that the method's knobs do not bind it.
 
-- a ray: up in steps of 2 deg, then bisection to the resolution; at each error the starts of
-  ``RecoveryProblem.solve`` (continuation from the last success, recoveries given, the straight
-  line, the clamped LQR's rollout), so an error counts as not recoverable only after at least
-  three starts failed;
-- a sweep: a ray whose neighbour reached farther is tried again from the neighbour's recovery,
-  until no ray moves; a start that failed on the ray before (the same guess, bit for bit) is not
-  solved again (IPOPT would repeat its iterations and its answer);
+- a ray: every start solved, the radius the farthest verified (a converged solve is a local
+  maximum): at a chain's first stage the straight line and the clamped LQR's rollout from
+  r_start, then a sweep: each ray tries its neighbours' recoveries (all once, then those that
+  reached farther, until no ray moves; a start solved on the ray before, the same guess bit for
+  bit, is not solved again); at every later stage the ray's own recovery of the stage before and
+  its neighbours' there (at least three starts), and the cold starts too if none of those came
+  within the resolution of the stage before;
 - symmetry: where the problem's mirror is proven (design.mirror: the model's symmetry
   shown symbolically, every constraint, the start and the target invariant), a direction whose
   mirror image is another direction of the study is not searched: its ray is the mirror of that
@@ -17,7 +17,8 @@ and the evidence that the method's knobs do not bind it.
   more than the resolution; at that horizon the control interval, then the RK4 step, is halved
   until it too moves no direction by more than the resolution (at most ``halvings`` times), and
   last IPOPT's effort per start (iterations, restoration iterations) is doubled, by the same
-  criterion; every stage is seeded by the one before and the finer setting is kept. The radius is
+  criterion (only the starts that failed are solved again: a converged one would repeat itself);
+  every stage is seeded by the one before and the finer setting is kept. The radius is
   reported at the last setting, with the table of every stage and whether each criterion held.
   A study cut off after some stages goes on from them (``resume``).
 """
@@ -80,8 +81,8 @@ def ray_limit(problem: RecoveryProblem, direction_deg: float, r_start: float = 2
     else:
         starts = ([("continuation", seed.radius_deg, seed.recovery)] if warm else []) + nbs + \
             (cold_starts if cold or not warm else [])
-    rec = farthest.search(problem, direction_deg, starts, r_max, skip={k: SOLVED_BEFORE for k in seed.solved_starts} if trusted
-                           else None)
+    skip = {k: SOLVED_BEFORE for k in seed.solved_starts} if trusted else None
+    rec = farthest.search(problem, direction_deg, starts, r_max, skip=skip)
     if warm and not again and not (cold or rec.feasible and rec.r_deg >= seed.radius_deg - resolution):
         # no warm start came within the resolution of the seed's radius: the cold ones too
         other = farthest.search(problem, direction_deg, cold_starts, r_max)
@@ -181,9 +182,10 @@ def ray_limits(model, cfg, directions_deg, executor=None, problem_kw: dict | Non
                seeds=None, symmetric: bool = False, same_method: bool = False, **ray_kw) -> list[RayLimit]:
     """ray_limit along every direction, then at the first stage (no seeds, or ``cold`` in
     ray_kw) the sweep: each ray tries its neighbours' recoveries, at first all of them, then
-    those of neighbours that reached farther, until no ray moves. ``seeds``: the rays of another method (each ray starts from its own and from its
-    neighbours' recoveries there); ``same_method``: of this method with less IPOPT effort (only
-    their failed starts are solved again, and no sweep: nothing else can change).
+    those of neighbours that reached farther, until no ray moves. ``seeds``: the rays of another
+    method (each ray starts from its own and from its neighbours' recoveries there);
+    ``same_method``: of this method with less IPOPT effort (only their failed starts are solved
+    again, and no sweep: nothing else can change).
     ``symmetric``: directions that are mirror images of others are mirrored, not searched, where
     the problem's mirror is proven."""
     problem_kw = dict(problem_kw or {})
@@ -232,7 +234,8 @@ def ray_limits(model, cfg, directions_deg, executor=None, problem_kw: dict | Non
         before = [rays[i].radius_deg for i, _ in retry]
         search([i for i, _ in retry], [kw for _, kw in retry])
         mirror_all()
-        if not any(rays[i].radius_deg > r + SAME_R_DEG for (i, _), r in zip(retry, before)) and (sweep > 0 or seeded):
+        moved = any(rays[i].radius_deg > r + SAME_R_DEG for (i, _), r in zip(retry, before))
+        if not moved and (sweep > 0 or seeded):
             break
     return rays
 
