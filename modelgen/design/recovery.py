@@ -329,24 +329,17 @@ class RecoveryProblem:
         return xs + shift, tq
 
     # --- solves -------------------------------------------------------------------------------
-    def solve(self, x0, continuation: Recovery | None = None, neighbours=(), kinds=START_KINDS,
-              failed: set | None = None) -> Recovery:
+    def solve(self, x0, continuation: Recovery | None = None, neighbours=(), kinds=START_KINDS) -> Recovery:
         """A recovery from x0, trying the starts in order until one is verified: continuation from
         ``continuation`` (the last success along the ray), each of ``neighbours`` (recoveries of
         other directions or discretisations), the straight line, the clamped LQR's rollout. The
-        answer keeps every start's status; infeasible only when every start failed. ``failed``:
-        the keys (start_key) of starts of this problem that failed before; such a start is not
-        solved again (its attempt says REPEATED) and each new failure's key is added."""
+        answer keeps every start's status; infeasible only when every start failed."""
         attempts, last = [], None
         for kind in kinds:
             recs = ([continuation] if continuation is not None else []) if kind == "continuation" else \
                 list(neighbours) if kind == "neighbour" else [None]
             for r in recs:
                 xs, ts = self.guess(x0, kind, r)
-                key = start_key(x0, xs, ts) if failed is not None else None
-                if key is not None and key in failed:
-                    attempts.append((kind, REPEATED, 0))
-                    continue
                 t0 = time.perf_counter()
                 rec = self.solve_from(x0, xs, ts)
                 log.debug("%s x0=%s from %s: %s after %d iterations, %.1f s", self.method.text(), np.round(x0, 4),
@@ -356,9 +349,7 @@ class RecoveryProblem:
                 if rec.feasible:
                     rec.attempts = attempts
                     return rec
-                if key is not None:
-                    failed.add(key)
-        if last is None:  # every start failed before: the answer is theirs
+        if last is None:  # no start to try (no neighbours given): infeasible, with the status it always had
             xs, ts = self.guess(x0, "straight")
             last = Recovery(np.asarray(x0, float), False, REPEATED, 0, self.t.copy(), xs, ts, self.V(xs[-1]))
         last.attempts = attempts
