@@ -227,7 +227,8 @@ def test_a_sweep_solves_only_new_starts_and_more_effort_only_the_failed(conserva
     nb = ray_limit(problem, 22.5, r_start=2.0)
     again = ray_limit(problem, 45.0, seed=ray, trusted=True, neighbours=[nb, ray])
     new = [sv["attempts"][0] for sv in again.solves[len(ray.solves):]]
-    assert [a[0] for a in new] == ["neighbour", "neighbour"] and new[0][2] > 0
+    # the neighbours' recoveries are over this horizon: warm starts (farthest.warm_from)
+    assert [a[0] for a in new] == ["neighbour, warm", "neighbour, warm"] and new[0][2] > 0
     assert again.radius_deg >= ray.radius_deg
     twice = ray_limit(problem, 45.0, seed=again, trusted=True, neighbours=[nb])
     assert [sv["attempts"][0][1:] for sv in twice.solves[len(again.solves):]] == [(SOLVED_BEFORE, 0)]
@@ -236,6 +237,59 @@ def test_a_sweep_solves_only_new_starts_and_more_effort_only_the_failed(conserva
     more = ray_limit(problem, 45.0, seed=failed, same_method=True)
     assert [sv["attempts"][0][0] for sv in more.solves[len(again.solves):]] == ["straight"]
     assert more.radius_deg >= again.radius_deg
+
+
+def test_multipliers_mapped_onto_their_own_problem_are_themselves():
+    """warmstart.mapped onto the blocks and method they came from is the identity, bit for bit,
+    in every layout (vec of a matrix, sub-blocks of a double inequality) and density."""
+    from modelgen.design.warmstart import Block, Duals, lengths, mapped
+
+    m = Method(horizon=0.04, control_interval=0.02, step=0.01)
+    t = (0.0, 0.01, 0.02, 0.03, 0.04)
+    blocks = (Block("start", (0.0,), 3, True, None), Block("dynamics", t[1:], 3, True, None),
+              Block("torque", (0.0, 0.02), 2, True, "interval"), Block("friction@start", t[:-1], 2, False, "step"),
+              Block("terminal", (0.04,), 1, True, None))
+    lam = np.random.default_rng(1).normal(size=sum(b.rows for b in blocks))
+    src = Duals(blocks, lam, lengths(m))
+    assert np.array_equal(mapped(src, blocks, m), lam)
+    # on a grid of half the step: a step density halves, an interval's and the costate do not
+    fine = Method(horizon=0.04, control_interval=0.02, step=0.005)
+    tf = tuple(np.arange(9) * 0.005)
+    out = mapped(src, (Block("friction@start", tf[:-1], 2, False, "step"), Block("torque", (0.0, 0.02), 2, True,
+                                                                                      "interval")), fine)
+    fr = blocks[3].table(lam[19:27])
+    np.testing.assert_allclose(out[:16].reshape(2, 8).T[::2], fr / 2, rtol=1e-15)
+    np.testing.assert_array_equal(out[16:], lam[15:19])
+
+
+@pytest.mark.slow
+def test_a_warm_start_reaches_the_cold_maximum_in_fewer_iterations(conservative, farthest_45):
+    """The farthest recovery at 5 ms continued onto the grid of half the step, from the same
+    primal guess: warm (its multipliers mapped, farthest.WARM_START) it reaches the maximum the
+    cold start reaches (measured 5e-7 deg apart) in under half the iterations (21 against 73),
+    and the mapped costate is within 3 % of the one the finer problem solves for (measured 1.3 %;
+    the inequalities' multipliers sit at a few active nodes, interpolation smears them)."""
+    from modelgen.design import farthest
+    from modelgen.design.warmstart import mapped
+
+    src = farthest_45.recovery
+    fine = RecoveryProblem(models.get("minitaur"), builtin("minitaur"), Method(1.0, 0.02, 0.0025),
+                           admissible=CONSERVATIVE)
+    assert farthest.warm_from(fine, src) is src.duals
+    xs, ts = fine.guess(fine.initial_state(src.r_deg, 45.0), "continuation", src)
+    cold = farthest.solve(fine, 45.0, xs, ts, src.r_deg)
+    warm = farthest.solve(fine, 45.0, xs, ts, src.r_deg, duals=src.duals)
+    assert cold.feasible and warm.feasible and abs(warm.r_deg - cold.r_deg) < 1e-5
+    assert warm.iterations < cold.iterations / 2, (warm.iterations, cold.iterations)
+    blocks = farthest.nlp(fine)[2]
+    at = sum(b.rows for b in blocks[:[b.name for b in blocks].index("dynamics")])
+    n = blocks[[b.name for b in blocks].index("dynamics")].rows
+    guess, true = mapped(src.duals, blocks, fine.method)[at:at + n], cold.duals.lam_g[at:at + n]
+    assert np.linalg.norm(guess - true) < 0.03 * np.linalg.norm(true)
+    # a recovery over a shorter horizon says nothing past its end: cold
+    longer = RecoveryProblem(models.get("minitaur"), builtin("minitaur"), Method(1.5, 0.02, 0.005),
+                             admissible=CONSERVATIVE, compiled=False)
+    assert farthest.warm_from(longer, src) is None
 
 
 @pytest.mark.slow

@@ -42,6 +42,7 @@ from modelgen.design.admissible import (ADMISSIBLE_SETS, CONSERVATIVE, PERMISSIV
                                         Method)
 from modelgen.design import replay
 from modelgen.design.certificate import certificate
+from modelgen.design.warmstart import Duals, Rows
 from modelgen.symbolic.kinematics import FiveBarLeg
 from modelgen.symbolic.model import ddot, time_derivative
 from modelgen.symbolic.numerics import casadi_model, to_casadi
@@ -84,6 +85,7 @@ class Recovery:
     attempts: list = field(default_factory=list)   # [(start, status, iterations)] in the order tried
     margins: dict | None = None               # the replay's worst margins (design.replay)
     r_deg: float = float("nan")               # the error along its direction (farthest starts: the one found)
+    duals: Duals | None = field(default=None, repr=False)   # its constraint multipliers (a warm start's)
 
 
 class RecoveryProblem:
@@ -161,48 +163,51 @@ class RecoveryProblem:
         k4 = self.f(x + h * k3, tq)
         return ca.Function(name, [x, tq], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
 
-    def keep_admissible(self, opti, X):
-        """The admissible set's state constraints on ``X`` (a node, or nodes as columns): the
-        leg inside its reach by the margin, hip and body front end above the clearance, the
-        pitch in its range."""
+    def keep_admissible(self, rows, X, times):
+        """The admissible set's state constraints on the nodes ``X`` (columns, at ``times``) into
+        ``rows`` (warmstart.Rows): the leg inside its reach by the margin, hip and body front end
+        above the clearance, the pitch in its range."""
         import casadi as ca
 
-        ad, (il, ig, ip) = self.admissible, self.index
+        ad, (il, ig, ip), opti = self.admissible, self.index, rows.opti
         l, g, p = X[il, :], X[ig, :], X[ip, :]
-        opti.subject_to(opti.bounded(self.reach[0] + ad.reach_margin, l, self.reach[1] - ad.reach_margin))
-        opti.subject_to(l * ca.cos(g) >= ad.body_clearance)
-        opti.subject_to(l * ca.cos(g) + self.body_length * ca.sin(p) >= ad.body_clearance)
-        if ad.max_pitch_deg is not None:
-            w = np.radians(ad.max_pitch_deg)
-            opti.subject_to(opti.bounded(np.pi / 2 - w, p, np.pi / 2 + w))
+        w = np.radians(ad.max_pitch_deg) if ad.max_pitch_deg is not None else None
+        for name, c in (("reach", opti.bounded(self.reach[0] + ad.reach_margin, l, self.reach[1] - ad.reach_margin)),
+                        ("hip clearance", l * ca.cos(g) >= ad.body_clearance),
+                        ("front clearance", l * ca.cos(g) + self.body_length * ca.sin(p) >= ad.body_clearance),
+                        ("pitch", opti.bounded(np.pi / 2 - w, p, np.pi / 2 + w) if w is not None else None)):
+            if c is not None:
+                rows.add(c, name, times, density="step")
 
     def _ocp(self, ca, nx, start):
-        """The recovery OCP's decisions and constraints on a new Opti: ``start(opti, X)`` adds the
-        start's constraint (the NLP's first rows) and returns what it made; (opti, X, T, that)."""
+        """The recovery OCP's decisions and constraints on a new Opti: ``start(rows, X)`` adds the
+        start's constraint (the NLP's first rows) and returns what it made; (rows, X, T, that),
+        rows the warmstart.Rows of its constraint blocks (rows.opti the Opti)."""
         ad = self.admissible
         N, s = self.intervals * self.substeps, self.substeps
-        opti = ca.Opti()
+        opti = (rows := Rows(ca.Opti())).opti
         X = opti.variable(nx, N + 1)
         T = opti.variable(2, self.intervals)
-        made = start(opti, X)
+        made = start(rows, X)
         lim = self.cfg.motor_torque_limit
         # each step's torque is its interval's (sparse: a dense map would couple every step to every torque)
         hold = ca.sparsify(ca.DM(np.kron(np.eye(self.intervals), np.ones((1, s)))))
         Ts = ca.mtimes(T, hold)
         # all steps in one mapped call each (one node of the expression graph, not one per step:
         # IPOPT's derivative evaluations stay cheap)
-        opti.subject_to(X[:, 1:] == self.rk4.map(N)(X[:, :-1], Ts))
-        opti.subject_to(opti.bounded(-lim, ca.vec(T), lim))
+        rows.add(X[:, 1:] == self.rk4.map(N)(X[:, :-1], Ts), "dynamics", self.t[1:])
+        rows.add(opti.bounded(-lim, ca.vec(T), lim), "torque", self.t[:-1:s], density="interval")
         # the ground force at both ends of every step under its held torque (a torque switch
         # changes the force at a node: both sides of it count)
-        for Xe in (X[:, :-1], X[:, 1:]):
+        for end, Xe, te in (("start", X[:, :-1], self.t[:-1]), ("end", X[:, 1:], self.t[1:])):
             G = self.grf.map(N)(Xe, Ts)
-            opti.subject_to(G[1, :] >= ad.normal_floor)
-            opti.subject_to(opti.bounded(-ad.mu * G[1, :], G[0, :], ad.mu * G[1, :]))
-        self.keep_admissible(opti, X)
+            rows.add(G[1, :] >= ad.normal_floor, f"normal@{end}", te, density="step")
+            rows.add(opti.bounded(-ad.mu * G[1, :], G[0, :], ad.mu * G[1, :]), f"friction@{end}", te,
+                     point_major=False, density="step")
+        self.keep_admissible(rows, X, self.t)
         dx = X[:, -1] - self.certificate.x_ss
-        opti.subject_to(ca.bilin(ca.DM(self.certificate.P), dx, dx) <= self.certificate.level)
-        return opti, X, T, made
+        rows.add(ca.bilin(ca.DM(self.certificate.P), dx, dx) <= self.certificate.level, "terminal", self.t[-1:])
+        return rows, X, T, made
 
     def _effort(self, ca, T):
         """The squared motor torques' integral, in units of the limit (the recovery's regulariser)."""
@@ -217,39 +222,44 @@ class RecoveryProblem:
             ca.Function("bounds", [opti.p], [opti.lbg, opti.ubg])
 
     def _build(self, ca, nx):
-        def fixed(opti, X):
-            X0 = opti.parameter(nx)
-            opti.subject_to(X[:, 0] == X0)
+        def fixed(rows, X):
+            X0 = rows.opti.parameter(nx)
+            rows.add(X[:, 0] == X0, "start", [0.0])
             return X0
 
-        opti, X, T, _ = self._ocp(ca, nx, fixed)
+        rows, X, T, _ = self._ocp(ca, nx, fixed)
+        opti = rows.opti
         opti.minimize(self._effort(ca, T))
         # the iteration limit decides (deterministic); the wall-time cap is only a safety net
         opts = {"print_level": 0, **IPOPT_EFFORT, "max_wall_time": 300.0, "tol": 1e-8, "acceptable_tol": 1e-6,
                 "constr_viol_tol": 1e-8, "acceptable_constr_viol_tol": 1e-6, **self._ipopt}
         self._nlp, self._bounds = self._nlp_of(opti)   # X[:, 0] == X0 bounds by x0
+        self._blocks = tuple(rows.blocks)
         self._solver_opts = {"print_time": False, "ipopt.sb": "yes", "show_eval_warnings": False,
                              **{f"ipopt.{k}": v for k, v in opts.items()}}
         self._solver = None   # made at the first solve (a problem built only to replay or mirror never compiles)
         self._far = None      # the farthest-start NLP (design.farthest), built at its first solve
+        self._far_warm = None  # ... and IPOPT on it warm-started (farthest.WARM_START)
+        self._libs = {}       # compiled NLP libraries by name
 
-    def _compile(self, nlp, name):
-        """IPOPT on ``nlp``. Compiled: CasADi's C of the NLP functions (they do not depend on
-        IPOPT's options) through the system's C compiler at -O1 into the compile cache
-        (modelgen.cache), once per problem definition and host for every process and run; a 1 s
-        problem at 2.5 ms steps solved in 2.7 s instead of 19 s interpreted (IPOPT's time is then
-        the Hessian and Jacobian evaluations) after 15 s of compiling; -O2 compiles 9 s longer for
-        no faster solve (measured). Without gcc: interpreted (CasADi's virtual machines)."""
+    def _compile(self, nlp, name, options: dict | None = None):
+        """IPOPT on ``nlp`` (``options`` over the problem's). Compiled: CasADi's C of the NLP functions
+        (they do not depend on IPOPT's options) by the system's C compiler at -O1 into the compile
+        cache (modelgen.cache), once per problem definition and host; a 1 s problem at 2.5 ms steps
+        solved in 2.7 s instead of 19 s interpreted after 15 s of compiling; -O2 compiles 9 s
+        longer for no faster solve (measured). Without gcc: interpreted (CasADi's VMs)."""
         import casadi as ca
 
+        opts = {**self._solver_opts, **{f"ipopt.{k}": v for k, v in (options or {}).items()}}
         if not self.compiled:
-            return ca.nlpsol(name, "ipopt", nlp, self._solver_opts)
-        with tempfile.TemporaryDirectory(prefix="modelgen-recovery-") as tmp, contextlib.chdir(tmp):
-            ca.nlpsol(name, "ipopt", nlp).generate_dependencies(f"{name}_nlp.c")
-            source = Path(f"{name}_nlp.c").read_text()
-        lib = compile_sources({f"{name}_nlp.c": source}, main=f"{name}_nlp.c", prefix=name,
-                              flags=("-O1", "-fPIC", "-shared"), libs=("-lm",))
-        return ca.nlpsol(name, "ipopt", str(lib), self._solver_opts)
+            return ca.nlpsol(name, "ipopt", nlp, opts)
+        if name not in self._libs:
+            with tempfile.TemporaryDirectory(prefix="modelgen-recovery-") as tmp, contextlib.chdir(tmp):
+                ca.nlpsol(name, "ipopt", nlp).generate_dependencies(f"{name}_nlp.c")
+                source = Path(f"{name}_nlp.c").read_text()
+            self._libs[name] = compile_sources({f"{name}_nlp.c": source}, main=f"{name}_nlp.c", prefix=name,
+                                               flags=("-O1", "-fPIC", "-shared"), libs=("-lm",))
+        return ca.nlpsol(name, "ipopt", str(self._libs[name]), opts)
 
     def _nlpsol(self):
         """IPOPT on the fixed-start NLP (_compile), made once."""
@@ -367,7 +377,7 @@ class RecoveryProblem:
         status = str(stats.get("return_status", "unknown"))
         xs, ts = w[:xs.size].reshape(xs.shape), w[xs.size:].reshape(ts.shape)
         rec = Recovery(x0, status in SUCCESS, status, int(stats.get("iter_count", -1)), self.t.copy(), xs, ts,
-                       self.V(xs[-1]))
+                       self.V(xs[-1]), duals=Duals.of(self._blocks, sol, self.method))
         return self.verify(rec)
 
     def verify(self, rec: Recovery) -> Recovery:

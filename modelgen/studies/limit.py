@@ -102,7 +102,7 @@ def ray_limit(problem: RecoveryProblem, direction_deg: float, r_start: float = 2
     if rec.feasible and (best is None or rec.r_deg > best.r_deg + SAME_R_DEG):
         best = rec
     solves = [{"r_deg": float(a[3]) if np.isfinite(a[3]) else None, "feasible": bool(np.isfinite(a[3])),
-               "attempts": [tuple(a[:3])]} for a in rec.attempts]
+               "attempts": [tuple(t) for t in a[5]]} for a in rec.attempts]
     kw = {"solved_starts": frozenset(solved), "failed": tuple(failed)}
     prior = seed.solves if again else []
     if best is None:
