@@ -227,8 +227,8 @@ def test_a_sweep_solves_only_new_starts_and_more_effort_only_the_failed(conserva
     nb = ray_limit(problem, 22.5, r_start=2.0)
     again = ray_limit(problem, 45.0, seed=ray, trusted=True, neighbours=[nb, ray])
     new = [sv["attempts"][0] for sv in again.solves[len(ray.solves):]]
-    # the neighbours' recoveries are over this horizon: warm starts (farthest.warm_from)
-    assert [a[0] for a in new] == ["neighbour, warm", "neighbour, warm"] and new[0][2] > 0
+    # a neighbour's multipliers are another manoeuvre's: cold (farthest.warm_from)
+    assert [a[0] for a in new] == ["neighbour", "neighbour"] and new[0][2] > 0
     assert again.radius_deg >= ray.radius_deg
     twice = ray_limit(problem, 45.0, seed=again, trusted=True, neighbours=[nb])
     assert [sv["attempts"][0][1:] for sv in twice.solves[len(again.solves):]] == [(SOLVED_BEFORE, 0)]
@@ -275,7 +275,8 @@ def test_a_warm_start_reaches_the_cold_maximum_in_fewer_iterations(conservative,
     src = farthest_45.recovery
     fine = RecoveryProblem(models.get("minitaur"), builtin("minitaur"), Method(1.0, 0.02, 0.0025),
                            admissible=CONSERVATIVE)
-    assert farthest.warm_from(fine, src) is src.duals
+    assert farthest.warm_from(fine, "continuation", src) is src.duals
+    assert farthest.warm_from(fine, "neighbour", src) is None
     xs, ts = fine.guess(fine.initial_state(src.r_deg, 45.0), "continuation", src)
     cold = farthest.solve(fine, 45.0, xs, ts, src.r_deg)
     warm = farthest.solve(fine, 45.0, xs, ts, src.r_deg, duals=src.duals)
@@ -289,7 +290,7 @@ def test_a_warm_start_reaches_the_cold_maximum_in_fewer_iterations(conservative,
     # a recovery over a shorter horizon says nothing past its end: cold
     longer = RecoveryProblem(models.get("minitaur"), builtin("minitaur"), Method(1.5, 0.02, 0.005),
                              admissible=CONSERVATIVE, compiled=False)
-    assert farthest.warm_from(longer, src) is None
+    assert farthest.warm_from(longer, "continuation", src) is None
 
 
 @pytest.mark.slow
@@ -301,16 +302,20 @@ def test_the_convergence_table_has_every_knob():
     # r_max 4 deg (recoverable at every knob): the table's plumbing, every stage at the bound
     lim = converged_limit(model, cfg, [90.0], Method(horizon=1.0), resolution=2.0, horizon_factors=(1.0, 1.5),
                           r_start=4.0, r_max=4.0)
-    knobs = [(s.knob, s.method.horizon, s.method.control_interval, s.method.step, s.effort["max_iter"],
+    knobs = [(s.knob, s.method.horizon, s.method.control_interval, s.method.step, s.regulariser, s.effort["max_iter"],
               s.effort["max_resto_iter"]) for s in lim.stages]
     # each knob moved nothing (r_max): one halving each, the finer setting kept
-    assert knobs == [("horizon", 1.0, 0.02, 0.005, 300, 30), ("horizon", 1.5, 0.02, 0.005, 300, 30),
-                     ("control interval", 1.5, 0.01, 0.005, 300, 30), ("step", 1.5, 0.01, 0.0025, 300, 30),
-                     ("IPOPT effort", 1.5, 0.01, 0.0025, 600, 60)]
-    assert lim.method == Method(1.5, 0.01, 0.0025)
+    assert knobs == [("horizon", 1.0, 0.02, 0.005, 0.01, 300, 30), ("horizon", 1.5, 0.02, 0.005, 0.01, 300, 30),
+                     ("control interval", 1.5, 0.01, 0.005, 0.01, 300, 30), ("step", 1.5, 0.01, 0.0025, 0.01, 300, 30),
+                     ("regulariser", 1.5, 0.01, 0.0025, 0.005, 300, 30), ("IPOPT effort", 1.5, 0.01, 0.0025, 0.01, 600, 60)]
+    assert lim.method == Method(1.5, 0.01, 0.0025) and lim.regulariser == 0.01
+    # the regulariser's check: the continuation only, warm
+    assert [a[0] for sv in lim.stages[-2].rays[0].solves for a in sv["attempts"]] == ["continuation, warm"]
     # the doubled effort reaches IPOPT: the last stage solved on a problem built with it (here, no executor)
     assert {"max_iter": 600, "max_resto_iter": 60} in [p._ipopt for p in limit._PROBLEMS.values()]
-    for a, b in zip(lim.stages[1:], lim.stages[:-1]):
+    # each stage's change against the stage it refines (the effort's: the step's, the regulariser only a check)
+    st = lim.stages
+    for a, b in list(zip(st[1:-1], st[:-2])) + [(st[-1], st[-3])]:
         assert a.change_deg == abs(a.rays[0].radius_deg - b.rays[0].radius_deg)
     assert lim.converged == all(s.change_deg <= 2.0 for s in lim.stages[1:])
     for st in lim.stages:  # each stage's radius is a verified recovery under that stage's method
@@ -320,11 +325,14 @@ def test_the_convergence_table_has_every_knob():
 
 
 def _fake_rays(calls, radius):
-    """A stand-in for ray_limits whose radius is ``radius(method, effort)``: the stage logic of
-    converged_limit without IPOPT."""
+    """A stand-in for ray_limits whose radius is ``radius(method, effort)`` (or ``radius(method,
+    effort, regulariser)``): the stage logic of converged_limit without IPOPT."""
+    import inspect
+
     def fake(model, cfg, dirs, executor, kw, progress, seeds, symmetric, same_method, resolution, **ray_kw):
         calls.append((kw["method"], dict(kw["ipopt"])))
-        r = radius(kw["method"], kw["ipopt"])
+        args = (kw["method"], kw["ipopt"], ray_kw["regulariser"])
+        r = radius(*args[:len(inspect.signature(radius).parameters)])
         return [RayLimit(float(a), r, r + resolution, resolution) for a in dirs]
     return fake
 
@@ -343,9 +351,30 @@ def test_a_knob_that_moves_is_halved_again_until_it_does_not(monkeypatch):
     assert [(s.knob, s.method.control_interval, s.method.step, s.change_deg) for s in three.stages[2:]] == \
         [("control interval", 0.01, 0.005, 1.0), ("control interval", 0.005, 0.005, 0.5),
          ("control interval", 0.0025, 0.005, 0.25), ("step", 0.0025, 0.0025, 0.0),
-         ("IPOPT effort", 0.0025, 0.0025, 0.0)]
+         ("regulariser", 0.0025, 0.0025, 0.0), ("IPOPT effort", 0.0025, 0.0025, 0.0)]
     assert three.converged and three.method == Method(1.5, 0.0025, 0.0025)
     assert [r.radius_deg for r in three.rays] == [9.75, 9.75]
+
+
+def test_the_regulariser_is_checked_halved_and_the_radii_stay_at_it(monkeypatch):
+    """The farthest start's regulariser c biases every maximum by k c deg: halved from 0.01, the
+    check moves the radius by k x 0.005 deg, 0.2 at k = 40 (held: converged, the radii reported
+    at c = 0.01, the step stage's), 0.4 at k = 80 (not converged); the check solves each ray's
+    continuation only."""
+    for k, ok in ((40.0, True), (80.0, False)):
+        calls, kinds = [], []
+        fake = _fake_rays(calls, lambda m, e, c: 10.0 - k * c)
+
+        def spy(*a, **kw):
+            kinds.append(kw.get("check", False))
+            return fake(*a, **kw)
+
+        monkeypatch.setattr(limit, "ray_limits", spy)
+        lim = converged_limit(None, None, [0.0], Method(), resolution=0.25)
+        assert [(s.knob, s.regulariser, round(s.change_deg, 9)) for s in lim.stages[-2:]] == \
+            [("regulariser", 0.005, k * 0.005), ("IPOPT effort", 0.01, 0.0)]
+        assert kinds == [False] * (len(lim.stages) - 2) + [True, False]
+        assert lim.converged is ok and lim.regulariser == 0.01 and lim.rays[0].radius_deg == pytest.approx(10.0 - k * 0.01)
 
 
 def test_a_study_resumed_from_its_stages_runs_only_the_rest(monkeypatch):
@@ -459,16 +488,20 @@ def test_the_shipped_convergence_table_meets_its_own_criterion(shipped, name):
     least three starts at the last setting, each a local maximum or the search's r_max (section 3)."""
     st, res = shipped["sets"][name], shipped["settings"]["resolution_deg"]
     table = st["convergence"]
-    for a, b in zip(table, table[1:]):
+    a = table[0]
+    for b in table[1:]:
         # (radii and changes written to 1e-4 deg)
         assert b["max_change_deg"] == pytest.approx(max(abs(x - y) for x, y in zip(a["radius_deg"], b["radius_deg"])),
                                                     abs=1.5e-4)
         assert b["radius_min_deg"] == min(b["radius_deg"])
+        if b["knob"] != "regulariser":   # (a check: the next stage refines the one before it)
+            a = b
     last = {}
     for t in table:
         last[t["knob"]] = t
     held = {k: t["max_change_deg"] is not None and t["max_change_deg"] <= res + 1e-9 for k, t in last.items()}
-    assert set(held) == {"horizon", "control interval", "step", "IPOPT effort"}
+    assert set(held) == {"horizon", "control interval", "step", "regulariser", "IPOPT effort"}
+    assert last["regulariser"]["regulariser"] == st["regulariser"] / 2
     assert st["converged"] == all(held.values()) is True
     final = table[-1]
     assert (final["horizon_s"], final["control_interval_s"], final["step_s"]) == SHIPPED_SETS[name][1]

@@ -15,8 +15,9 @@ starts and across neighbouring directions, and the evidence that the method's kn
   one's, its recovery the mirrored recovery verified on its own adaptive replay;
 - convergence: the horizon grows (T, 1.5 T, 2 T, 3 T, 4 T) until no direction's radius moves by
   more than the resolution; at that horizon the control interval, then the RK4 step, is halved
-  until it too moves no direction by more than the resolution (at most ``halvings`` times), and
-  last IPOPT's effort per start (iterations, restoration iterations) is doubled, by the same
+  until it too moves no direction by more than the resolution (at most ``halvings`` times); the
+  farthest-start problem's regulariser (its bias on each maximum) is halved once as a check (each
+  ray's continuation, by the same criterion; the radii stay the step's); and last IPOPT's effort per start (iterations, restoration iterations) is doubled, by the same
   criterion (only the starts that failed are solved again: a converged one would repeat itself);
   every stage is seeded by the one before and the finer setting is kept. The radius is
   reported at the last setting, with the table of every stage and whether each criterion held.
@@ -34,7 +35,7 @@ import numpy as np
 from modelgen.errors import InputError
 from modelgen.design.mirror import mirrored, problem_mirror
 from modelgen.design import farthest
-from modelgen.design.farthest import SAME_R_DEG
+from modelgen.design.farthest import FARTHEST_REGULARISER, SAME_R_DEG
 from modelgen.design.recovery import IPOPT_EFFORT, REPEATED, SOLVED_BEFORE, Method, Recovery, RecoveryProblem
 
 HORIZON_FACTORS = (1.0, 1.5, 2.0, 3.0, 4.0)
@@ -56,7 +57,8 @@ class RayLimit:
 
 def ray_limit(problem: RecoveryProblem, direction_deg: float, r_start: float = 2.0, r_max: float = 45.0,
               resolution: float = 0.25, seed: RayLimit | None = None, neighbours=(), trusted: bool = False,
-              same_method: bool = False, cold: bool = False) -> RayLimit:
+              same_method: bool = False, cold: bool = False, regulariser: float = FARTHEST_REGULARISER,
+              check: bool = False) -> RayLimit:
     """The farthest verified recovery along one ray (design.farthest.search), every start solved:
     the continuation from ``seed`` (the same ray under another method), the recoveries of
     ``neighbours`` (other rays' RayLimits) shifted here, and without a seed the straight line and
@@ -65,7 +67,8 @@ def ray_limit(problem: RecoveryProblem, direction_deg: float, r_start: float = 2
     problem (a sweep): only the neighbours are new starts, and one solved on it before is not
     solved again; ``same_method``: the seed is this ray under this method with less IPOPT effort:
     only its failed starts are solved again (a converged one would repeat its path, which does
-    not depend on IPOPT's caps)."""
+    not depend on IPOPT's caps). ``regulariser``: the farthest-start problem's effort weight;
+    ``check``: only the continuation from the seed is solved (a knob's check, not a search)."""
     again = seed is not None and (trusted or same_method)
     # a neighbour's recovery shifted to this ray at this ray's radius where known (at the
     # neighbour's, 45 deg along 135, one start along 157.5 took 192 s for nothing)
@@ -74,7 +77,9 @@ def ray_limit(problem: RecoveryProblem, direction_deg: float, r_start: float = 2
            if nb.recovery is not None]
     cold_starts = [("straight", r_start, None), ("lqr", r_start, None)]
     warm = seed is not None and seed.recovery is not None
-    if same_method:
+    if check:
+        starts = [("continuation", seed.radius_deg, seed.recovery)] if warm else []
+    elif same_method:
         starts = list(seed.failed)
     elif trusted:
         starts = nbs
@@ -82,10 +87,10 @@ def ray_limit(problem: RecoveryProblem, direction_deg: float, r_start: float = 2
         starts = ([("continuation", seed.radius_deg, seed.recovery)] if warm else []) + nbs + \
             (cold_starts if cold or not warm else [])
     skip = {k: SOLVED_BEFORE for k in seed.solved_starts} if trusted else None
-    rec = farthest.search(problem, direction_deg, starts, r_max, skip=skip)
-    if warm and not again and not (cold or rec.feasible and rec.r_deg >= seed.radius_deg - resolution):
+    rec = farthest.search(problem, direction_deg, starts, r_max, skip=skip, regulariser=regulariser)
+    if warm and not again and not check and not (cold or rec.feasible and rec.r_deg >= seed.radius_deg - resolution):
         # no warm start came within the resolution of the seed's radius: the cold ones too
-        other = farthest.search(problem, direction_deg, cold_starts, r_max)
+        other = farthest.search(problem, direction_deg, cold_starts, r_max, regulariser=regulariser)
         attempts = rec.attempts + other.attempts
         if other.feasible and not (rec.feasible and rec.r_deg >= other.r_deg - SAME_R_DEG):
             rec = other
@@ -179,13 +184,15 @@ def mirror_sources(problem: RecoveryProblem, directions_deg) -> dict:
 
 
 def ray_limits(model, cfg, directions_deg, executor=None, problem_kw: dict | None = None, progress=None,
-               seeds=None, symmetric: bool = False, same_method: bool = False, **ray_kw) -> list[RayLimit]:
+               seeds=None, symmetric: bool = False, same_method: bool = False, check: bool = False,
+               **ray_kw) -> list[RayLimit]:
     """ray_limit along every direction, then at the first stage (no seeds, or ``cold`` in
     ray_kw) the sweep: each ray tries its neighbours' recoveries, at first all of them, then
     those of neighbours that reached farther, until no ray moves. ``seeds``: the rays of another
     method (each ray starts from its own and from its neighbours' recoveries there);
     ``same_method``: of this method with less IPOPT effort (only their failed starts are solved
-    again, and no sweep: nothing else can change).
+    again, and no sweep: nothing else can change); ``check``: each ray's continuation from its
+    seed only (a knob's check: no neighbours, no sweep).
     ``symmetric``: directions that are mirror images of others are mirrored, not searched, where
     the problem's mirror is proven."""
     problem_kw = dict(problem_kw or {})
@@ -201,8 +208,8 @@ def ray_limits(model, cfg, directions_deg, executor=None, problem_kw: dict | Non
             rays[i] = new
 
     def first(i):
-        nbs = _neighbours(seeds, i) if seeded and not same_method else []
-        return {**ray_kw, "seed": seeds[i], "neighbours": nbs, "same_method": same_method}
+        nbs = _neighbours(seeds, i) if seeded and not (same_method or check) else []
+        return {**ray_kw, "seed": seeds[i], "neighbours": nbs, "same_method": same_method, "check": check}
 
     def mirror_all():
         direct = []
@@ -221,7 +228,7 @@ def ray_limits(model, cfg, directions_deg, executor=None, problem_kw: dict | Non
     # the sweep at a chain's first stage only: later stages start from the neighbours' recoveries
     # of the stage before (first); in the conservative study a sweep in every stage solved 40 %
     # more starts and moved no ray at all (in each stage the first three starts found the radius)
-    for sweep in range(len(rays) if (not seeded or ray_kw.get("cold")) and not same_method else 0):
+    for sweep in range(len(rays) if (not seeded or ray_kw.get("cold")) and not (same_method or check) else 0):
         retry = []
         for i, ray in enumerate(rays):
             # unseeded, every ray tries its neighbours once (a third start and more); then only farther ones
@@ -242,12 +249,13 @@ def ray_limits(model, cfg, directions_deg, executor=None, problem_kw: dict | Non
 
 @dataclass
 class Stage:
-    knob: str                     # "horizon", "control interval", "step", "IPOPT effort"
+    knob: str                     # "horizon", "control interval", "step", "regulariser", "IPOPT effort"
     method: Method
     rays: list
     change_deg: float             # the largest change of a direction's radius from the stage it refines
     effort: dict = field(default_factory=lambda: dict(IPOPT_EFFORT))   # IPOPT's max_iter, max_resto_iter
     elapsed_s: float = float("nan")   # its wall time as run (nan: not measured)
+    regulariser: float = FARTHEST_REGULARISER   # the farthest-start problem's effort weight
 
 
 @dataclass
@@ -258,42 +266,47 @@ class LimitResult:
     horizon_converged: bool
     converged: bool               # every knob's criterion held
     resolution_deg: float
+    regulariser: float = FARTHEST_REGULARISER   # the farthest-start problem's effort weight the radii are at
 
 
 def converged_limit(model, cfg, directions_deg, base: Method = Method(), executor=None, problem_kw=None,
                     progress=None, resolution: float = 0.25, horizon_factors=HORIZON_FACTORS, refine=True,
                     seeds=None, symmetric: bool = False, on_stage=None, halvings: int = HALVINGS, resume=(),
-                    **ray_kw) -> LimitResult:
+                    regulariser: float = FARTHEST_REGULARISER, **ray_kw) -> LimitResult:
     """The limit per direction at the shortest horizon of ``horizon_factors`` x base.horizon
     beyond which no direction moves by more than the resolution, then (``refine``) the control
     interval and the RK4 step each halved until it no longer moves (at most ``halvings`` times
-    each) and IPOPT's effort doubled. ``seeds``: rays (of a subset of this admissible set, whose
+    each), the farthest-start ``regulariser`` halved (a check: the radii are reported at
+    ``regulariser``) and IPOPT's effort doubled. ``seeds``: rays (of a subset of this admissible set, whose
     recoveries are admissible here) the first stage starts from; ``symmetric``: mirror images of
     searched directions are mirrored (ray_limits); ``on_stage``: called with each Stage as it is
     done (a study of hours can show where it is); ``resume``: the Stages of an earlier call with
     the same arguments, taken in place of running them again (each must be the stage this call
-    would run next: same knob, method and effort)."""
+    would run next: same knob, method, effort and regulariser)."""
     problem_kw = dict(problem_kw or {})
     effort = {**IPOPT_EFFORT, **{k: v for k, v in problem_kw.get("ipopt", {}).items() if k in IPOPT_EFFORT}}
     resume = list(resume)
     stages: list = []
 
-    def stage(knob, m, seeds, e, before, same_method=False, cold=False):
-        """The Stage of (knob, m, e), run (seeded by ``seeds``) or taken from ``resume``."""
+    def stage(knob, m, seeds, e, before, same_method=False, cold=False, c=None, check=False):
+        """The Stage of (knob, m, e, c: the regulariser, by default the one kept), run (seeded by
+        ``seeds``; ``check``: their continuations only) or taken from ``resume``."""
+        c = regulariser if c is None else c
         if resume:
             st = resume.pop(0)
-            if (st.knob, st.method, dict(st.effort)) != (knob, m, e):
+            if (st.knob, st.method, dict(st.effort), st.regulariser) != (knob, m, e, c):
                 raise InputError(f"the resumed stage {len(stages) + 1} is {st.knob} at {st.method.text()} "
-                                 f"(effort {st.effort}), not the {knob} stage at {m.text()} (effort {e}) "
-                                 "this study runs next")
+                                 f"(effort {st.effort}, regulariser {st.regulariser:g}), not the {knob} stage at "
+                                 f"{m.text()} (effort {e}, regulariser {c:g}) this study runs next")
         else:
             kw = {**problem_kw, "ipopt": {**problem_kw.get("ipopt", {}), **e}, "method": m}
             t0 = time.perf_counter()
             rays = ray_limits(model, cfg, directions_deg, executor, kw, progress, seeds, symmetric, same_method,
-                              resolution=resolution, **({"cold": True} if cold else {}), **ray_kw)
+                              resolution=resolution, regulariser=c, **({"cold": True} if cold else {}),
+                              **({"check": True} if check else {}), **ray_kw)
             ch = float("nan") if before is None else \
                 max(abs(a.radius_deg - b.radius_deg) for a, b in zip(rays, before))
-            st = Stage(knob, m, rays, ch, e, time.perf_counter() - t0)
+            st = Stage(knob, m, rays, ch, e, time.perf_counter() - t0, c)
         stages.append(st)
         if on_stage is not None:
             on_stage(st)
@@ -321,8 +334,11 @@ def converged_limit(model, cfg, directions_deg, base: Method = Method(), executo
                 if held(st):
                     break
             ok &= held(st)
+        # the regulariser biases each maximum down (the effort's price): halved, each ray's
+        # continuation (warm, one start each: a check, its rays are not kept) must not move
+        ok &= held(stage("regulariser", method, rays, effort, rays, c=regulariser / 2, check=True))
         doubled = {k: 2 * v for k, v in effort.items()}
         st = stage("IPOPT effort", method, rays, doubled, rays, same_method=True)
         ok &= held(st)
         rays = st.rays
-    return LimitResult(method, rays, stages, converged_h, ok, resolution)
+    return LimitResult(method, rays, stages, converged_h, ok, resolution, regulariser)

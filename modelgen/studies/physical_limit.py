@@ -32,7 +32,7 @@ def settings(opts) -> dict:
     return {"resolution_deg": 4.0 if quick else 0.25, "r_start_deg": 4.0 if quick else 2.0,
             "horizon_factors": [1.0] if quick else [1.0, 1.5, 2.0, 3.0, 4.0], "refine": not quick,
             "halvings": HALVINGS, "search": "farthest start (the error maximised), regulariser "
-            f"{FARTHEST_REGULARISER:g}",
+            f"{FARTHEST_REGULARISER:g} (halved as a knob); warm starts from a recovery over the horizon",
             "mu": opts.settings.mu, "quick": quick, "mirror_symmetry": True, "replay_tolerances": dict(TOLERANCES),
             "ipopt_effort": dict(IPOPT_EFFORT), "sets": limit_sets(opts)}
 
@@ -89,11 +89,11 @@ def _record(data, source) -> dict:
 
 def convergence_md(table, resolution) -> list:
     """The convergence table as Markdown lines."""
-    return [markdown_table(["knob", "horizon (s)", "control interval (ms)", "RK4 step (ms)",
+    return [markdown_table(["knob", "horizon (s)", "control interval (ms)", "RK4 step (ms)", "regulariser",
                             "IPOPT iterations (restoration)", "worst-direction radius (deg)",
                             "largest change of a direction (deg)", "IPOPT starts", "wall time (min)"],
                            [[t["knob"], f"{t['horizon_s']:g}", f"{1000 * t['control_interval_s']:g}",
-                             f"{1000 * t['step_s']:g}",
+                             f"{1000 * t['step_s']:g}", f"{t['regulariser']:g}",
                              f"{t['ipopt_effort']['max_iter']} ({t['ipopt_effort']['max_resto_iter']})",
                              f"{t['radius_min_deg']:.2f}",
                              "-" if t["max_change_deg"] is None else f"{t['max_change_deg']:.2f}",
@@ -246,7 +246,7 @@ def study_recoverable(model, cfg, opts, out, resume=None):
                                "mirrored_directions_deg": mirrored}
         worst = min(lim.rays, key=lambda r: r.radius_deg)
         table = [{"knob": s.knob, "horizon_s": s.method.horizon, "control_interval_s": s.method.control_interval,
-                  "step_s": s.method.step, "ipopt_effort": s.effort,
+                  "step_s": s.method.step, "regulariser": s.regulariser, "ipopt_effort": s.effort,
                   # radii to 1e-4 deg (IPOPT's maxima carry more digits than they mean)
                   "radius_min_deg": round(min(r.radius_deg for r in s.rays), 4),
                   "radius_deg": [round(r.radius_deg, 4) for r in s.rays],
@@ -265,14 +265,16 @@ def study_recoverable(model, cfg, opts, out, resume=None):
                           "solves": ray.solves})
         r_min = worst.radius_deg
         results["sets"][set_name] = {
-            "admissible_set": ad.text(cfg), "method": lim.method.text(), "converged": lim.converged,
+            "admissible_set": ad.text(cfg), "method": lim.method.text(), "regulariser": lim.regulariser,
+            "converged": lim.converged,
             "horizon_converged": lim.horizon_converged, "resumed_stages": len(done), "radius_min_deg": round(r_min, 4),
             "worst_direction_deg": worst.direction_deg,
             "radius_paper_line_deg": round(lim.rays[angles.index(PAPER_LINE_DEG)].radius_deg, 4),
             "convergence": table, "cases": cases}
         label = "the limit" if lim.converged else "NOT CONVERGED (not the limit)"
         md_sets += [f"## {set_name} set: {r_min:.2f} deg in the worst direction ({worst.direction_deg:g} deg), {label}",
-                    "", f"- admissible: {ad.text(cfg)}", f"- reported at: {lim.method.text()}",
+                    "", f"- admissible: {ad.text(cfg)}",
+                    f"- reported at: {lim.method.text()}, farthest-start regulariser {lim.regulariser:g}",
                     *([f"- {len(done)} of its {len(lim.stages)} stages resumed from an earlier run (not solved again)"]
                       if done else []), "",
                     "Convergence (each stage seeded by the one before):", "",
