@@ -17,7 +17,8 @@ starts and across neighbouring directions, and the evidence that the method's kn
   more than the resolution; at that horizon the control interval, then the RK4 step, is halved
   until it too moves no direction by more than the resolution (at most ``halvings`` times); the
   farthest-start problem's regulariser (its bias on each maximum) is halved once as a check (each
-  ray's continuation, by the same criterion; the radii stay the step's); and last IPOPT's effort per start (iterations, restoration iterations) is doubled, by the same
+  ray's continuation, the other starts only if it fails, by the same criterion; the radii stay
+  the step's); and last IPOPT's effort per start (iterations, restoration iterations) is doubled, by the same
   criterion (only the starts that failed are solved again: a converged one would repeat itself);
   every stage is seeded by the one before and the finer setting is kept. The radius is
   reported at the last setting, with the table of every stage and whether each criterion held.
@@ -68,7 +69,8 @@ def ray_limit(problem: RecoveryProblem, direction_deg: float, r_start: float = 2
     solved again; ``same_method``: the seed is this ray under this method with less IPOPT effort:
     only its failed starts are solved again (a converged one would repeat its path, which does
     not depend on IPOPT's caps). ``regulariser``: the farthest-start problem's effort weight;
-    ``check``: only the continuation from the seed is solved (a knob's check, not a search)."""
+    ``check``: a knob's check, not a search: the continuation from the seed first, the others
+    (neighbours, cold) only if it does not come within the resolution of the seed's radius."""
     again = seed is not None and (trusted or same_method)
     # a neighbour's recovery shifted to this ray at this ray's radius where known (at the
     # neighbour's, 45 deg along 135, one start along 157.5 took 192 s for nothing)
@@ -88,13 +90,16 @@ def ray_limit(problem: RecoveryProblem, direction_deg: float, r_start: float = 2
             (cold_starts if cold or not warm else [])
     skip = {k: SOLVED_BEFORE for k in seed.solved_starts} if trusted else None
     rec = farthest.search(problem, direction_deg, starts, r_max, skip=skip, regulariser=regulariser)
-    if warm and not again and not check and not (cold or rec.feasible and rec.r_deg >= seed.radius_deg - resolution):
-        # no warm start came within the resolution of the seed's radius: the cold ones too
-        other = farthest.search(problem, direction_deg, cold_starts, r_max, regulariser=regulariser)
+    if warm and not again and not (cold or rec.feasible and rec.r_deg >= seed.radius_deg - resolution):
+        # no warm start came within the resolution of the seed's radius: the cold ones too (a
+        # check: the neighbours too; at 157.5 deg the conservative check's continuation failed
+        # warm and cold, from a recovery the step stage had found from three starts)
+        more = (nbs if check else []) + cold_starts
+        other = farthest.search(problem, direction_deg, more, r_max, regulariser=regulariser)
         attempts = rec.attempts + other.attempts
         if other.feasible and not (rec.feasible and rec.r_deg >= other.r_deg - SAME_R_DEG):
             rec = other
-        rec.attempts, starts = attempts, starts + cold_starts
+        rec.attempts, starts = attempts, starts + more
     solved = set(seed.solved_starts) if again else set()
     failed = list(seed.failed) if trusted else []
     for spec, a in zip(starts, rec.attempts):
@@ -191,8 +196,7 @@ def ray_limits(model, cfg, directions_deg, executor=None, problem_kw: dict | Non
     those of neighbours that reached farther, until no ray moves. ``seeds``: the rays of another
     method (each ray starts from its own and from its neighbours' recoveries there);
     ``same_method``: of this method with less IPOPT effort (only their failed starts are solved
-    again, and no sweep: nothing else can change); ``check``: each ray's continuation from its
-    seed only (a knob's check: no neighbours, no sweep).
+    again, and no sweep: nothing else can change); ``check``: a knob's check (ray_limit), no sweep.
     ``symmetric``: directions that are mirror images of others are mirrored, not searched, where
     the problem's mirror is proven."""
     problem_kw = dict(problem_kw or {})
@@ -208,7 +212,7 @@ def ray_limits(model, cfg, directions_deg, executor=None, problem_kw: dict | Non
             rays[i] = new
 
     def first(i):
-        nbs = _neighbours(seeds, i) if seeded and not (same_method or check) else []
+        nbs = _neighbours(seeds, i) if seeded and not same_method else []
         return {**ray_kw, "seed": seeds[i], "neighbours": nbs, "same_method": same_method, "check": check}
 
     def mirror_all():
@@ -335,7 +339,7 @@ def converged_limit(model, cfg, directions_deg, base: Method = Method(), executo
                     break
             ok &= held(st)
         # the regulariser biases each maximum down (the effort's price): halved, each ray's
-        # continuation (warm, one start each: a check, its rays are not kept) must not move
+        # continuation (warm; the other starts if it fails: a check, its rays are not kept) must not move
         ok &= held(stage("regulariser", method, rays, effort, rays, c=regulariser / 2, check=True))
         doubled = {k: 2 * v for k, v in effort.items()}
         st = stage("IPOPT effort", method, rays, doubled, rays, same_method=True)
