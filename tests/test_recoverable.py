@@ -530,6 +530,10 @@ def test_the_shipped_convergence_table_meets_its_own_criterion(shipped, name):
     held = {k: t["max_change_deg"] is not None and t["max_change_deg"] <= res + 1e-9 for k, t in last.items()}
     assert set(held) == {"horizon", "control interval", "step", "regulariser", "IPOPT effort"}
     assert last["regulariser"]["regulariser"] == st["regulariser"] / 2
+    # the regulariser lowers a radius by at most c x the largest effort, 2 x the horizon; halving
+    # it moved them far less (measured 0.0017 and 0.0005 deg against 0.04 and 0.06)
+    assert st["regulariser_bias_bound_deg"] == pytest.approx(st["regulariser"] * 2 * table[-1]["horizon_s"])
+    assert last["regulariser"]["max_change_deg"] <= st["regulariser_bias_bound_deg"] < res
     assert st["converged"] == all(held.values()) is True
     final = table[-1]
     assert (final["horizon_s"], final["control_interval_s"], final["step_s"]) == SHIPPED_SETS[name][1]

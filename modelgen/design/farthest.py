@@ -106,9 +106,9 @@ def search(problem: RecoveryProblem, direction_deg: float, starts, r_max: float 
     again if that fails): the one of largest r, every start's (kind, status, iterations, r,
     key, tries) in its ``attempts`` (key: start_key of the start; tries: [(how, status,
     iterations)] of its IPOPT runs, status and iterations the last's and their sum);
-    infeasible only when every start failed; ``regulariser``: the effort's weight. ``skip``: {key: status} of starts solved before
-    (IPOPT is deterministic): not solved again, recorded with that status and no iterations, as
-    they are kept already."""
+    infeasible only when every start failed; ``regulariser``: the effort's weight. ``skip``:
+    {key: status} of starts solved before (IPOPT is deterministic): not solved again, recorded
+    with that status and no iterations, as they are kept already."""
     attempts, best, last = [], None, None
     for kind, r_init, rec0 in starts:
         r_init = float(np.clip(r_init, 0.0, r_max))

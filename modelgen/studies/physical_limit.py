@@ -87,6 +87,14 @@ def _record(data, source) -> dict:
             "other_sets": {k: v["radius_min_deg"] for k, v in data["sets"].items() if k != LIMIT_SET}}
 
 
+def regulariser_bias_bound(lim) -> float:
+    """How far the farthest start's regulariser c can lower a radius: the unregularised farthest
+    point is a candidate of the regularised problem, so r(0) - r(c) <= c E(0), and the effort E
+    (design.recovery: the squared torques' integral in units of the limit) is at most 2 x the
+    horizon (both motors at the limit throughout)."""
+    return float(lim.regulariser * 2.0 * lim.method.horizon)
+
+
 def convergence_md(table, resolution) -> list:
     """The convergence table as Markdown lines."""
     return [markdown_table(["knob", "horizon (s)", "control interval (ms)", "RK4 step (ms)", "regulariser",
@@ -266,7 +274,7 @@ def study_recoverable(model, cfg, opts, out, resume=None):
         r_min = worst.radius_deg
         results["sets"][set_name] = {
             "admissible_set": ad.text(cfg), "method": lim.method.text(), "regulariser": lim.regulariser,
-            "converged": lim.converged,
+            "regulariser_bias_bound_deg": regulariser_bias_bound(lim), "converged": lim.converged,
             "horizon_converged": lim.horizon_converged, "resumed_stages": len(done), "radius_min_deg": round(r_min, 4),
             "worst_direction_deg": worst.direction_deg,
             "radius_paper_line_deg": round(lim.rays[angles.index(PAPER_LINE_DEG)].radius_deg, 4),
@@ -274,7 +282,8 @@ def study_recoverable(model, cfg, opts, out, resume=None):
         label = "the limit" if lim.converged else "NOT CONVERGED (not the limit)"
         md_sets += [f"## {set_name} set: {r_min:.2f} deg in the worst direction ({worst.direction_deg:g} deg), {label}",
                     "", f"- admissible: {ad.text(cfg)}",
-                    f"- reported at: {lim.method.text()}, farthest-start regulariser {lim.regulariser:g}",
+                    f"- reported at: {lim.method.text()}, farthest-start regulariser {lim.regulariser:g} (it lowers "
+                    f"no radius by more than {regulariser_bias_bound(lim):.2g} deg)",
                     *([f"- {len(done)} of its {len(lim.stages)} stages resumed from an earlier run (not solved again)"]
                       if done else []), "",
                     "Convergence (each stage seeded by the one before):", "",
