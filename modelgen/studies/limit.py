@@ -18,8 +18,9 @@ starts and across neighbouring directions, and the evidence that the method's kn
   until it too moves no direction by more than the resolution (at most ``halvings`` times); the
   farthest-start problem's regulariser (its bias on each maximum) is halved once as a check (each
   ray's continuation, the other starts only if it fails, by the same criterion; the radii stay
-  the step's); and last IPOPT's effort per start (iterations, restoration iterations) is doubled, by the same
-  criterion (only the starts that failed are solved again: a converged one would repeat itself);
+  the step's); and last IPOPT's effort per start (iterations, restoration iterations) is
+  doubled, by the same criterion (only the starts that failed are solved again: a converged one
+  would repeat itself);
   every stage is seeded by the one before and the finer setting is kept. The radius is
   reported at the last setting, with the table of every stage and whether each criterion held.
   A study cut off after some stages goes on from them (``resume``).
