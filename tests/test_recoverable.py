@@ -379,15 +379,16 @@ def test_the_regulariser_is_checked_halved_and_the_radii_stay_at_it(monkeypatch)
 
 def test_a_check_whose_continuation_fails_solves_the_other_starts(monkeypatch):
     """A knob's check (ray_limit(check=True)) solves the seed's continuation alone; only if that
-    does not come within the resolution of the seed's radius are the neighbours and the cold
-    starts solved (a failed start says little by itself), and the farthest of them is kept."""
+    does not come within the resolution of the seed's radius are the neighbours solved, and the
+    cold starts only if they do not either (a failed start says little by itself); the farthest
+    is kept."""
     from modelgen.design.recovery import Recovery
 
     calls = []
 
     def fake_search(problem, direction_deg, starts, r_max, skip=None, regulariser=0.01):
         calls.append([k for k, _, _ in starts])
-        ok = "continuation" not in calls[-1] or fail is False
+        ok = not set(calls[-1]) & failing
         rec = Recovery(np.zeros(6), ok, "Solve_Succeeded" if ok else "Maximum_Iterations_Exceeded", 1, np.zeros(1),
                        np.zeros((1, 6)), np.zeros((1, 2)), r_deg=6.5 if ok else float("nan"))
         rec.attempts = [(k, rec.status, 1, rec.r_deg if ok else float("nan"), f"{k}{i}", [(k, rec.status, 1)])
@@ -398,11 +399,18 @@ def test_a_check_whose_continuation_fails_solves_the_other_starts(monkeypatch):
     seed_rec = Recovery(np.zeros(6), True, "Solve_Succeeded", 1, np.zeros(1), np.zeros((1, 6)), np.zeros((1, 2)), r_deg=6.5)
     seed = RayLimit(45.0, 6.5, 6.5, 0.25, [], seed_rec)
     nb = RayLimit(22.5, 7.3, 7.3, 0.25, [], seed_rec)
-    for fail, want in ((False, [["continuation"]]), (True, [["continuation"], ["neighbour", "straight", "lqr"]])):
+    for failing, want in (({"x"}, [["continuation"]]),
+                          ({"continuation"}, [["continuation"], ["neighbour"]]),
+                          ({"continuation", "neighbour"}, [["continuation"], ["neighbour"], ["straight", "lqr"]])):
         calls.clear()
         ray = ray_limit(None, 45.0, seed=seed, neighbours=[nb], check=True)
         assert calls == want and ray.radius_deg == 6.5
         assert [sv["attempts"][0][0] for sv in ray.solves] == [k for c in want for k in c]
+    # a search (not a check) goes from the warm starts to the cold ones directly, as before
+    calls.clear()
+    failing = {"continuation", "neighbour"}
+    ray_limit(None, 45.0, seed=seed, neighbours=[nb])
+    assert calls == [["continuation", "neighbour"], ["straight", "lqr"]]
 
 
 def test_a_study_resumed_from_its_stages_runs_only_the_rest(monkeypatch):

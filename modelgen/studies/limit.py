@@ -17,7 +17,7 @@ starts and across neighbouring directions, and the evidence that the method's kn
   more than the resolution; at that horizon the control interval, then the RK4 step, is halved
   until it too moves no direction by more than the resolution (at most ``halvings`` times); the
   farthest-start problem's regulariser (its bias on each maximum) is halved once as a check (each
-  ray's continuation, the other starts only if it fails, by the same criterion; the radii stay
+  ray's continuation, the neighbours and then the cold starts only if it fails, by the same criterion; the radii stay
   the step's); and last IPOPT's effort per start (iterations, restoration iterations) is
   doubled, by the same criterion (only the starts that failed are solved again: a converged one
   would repeat itself);
@@ -70,8 +70,9 @@ def ray_limit(problem: RecoveryProblem, direction_deg: float, r_start: float = 2
     solved again; ``same_method``: the seed is this ray under this method with less IPOPT effort:
     only its failed starts are solved again (a converged one would repeat its path, which does
     not depend on IPOPT's caps). ``regulariser``: the farthest-start problem's effort weight;
-    ``check``: a knob's check, not a search: the continuation from the seed first, the others
-    (neighbours, cold) only if it does not come within the resolution of the seed's radius."""
+    ``check``: a knob's check, not a search: the continuation from the seed first, then the
+    neighbours, then the cold starts, each only while none came within the resolution of the
+    seed's radius."""
     again = seed is not None and (trusted or same_method)
     # a neighbour's recovery shifted to this ray at this ray's radius where known (at the
     # neighbour's, 45 deg along 135, one start along 157.5 took 192 s for nothing)
@@ -91,11 +92,14 @@ def ray_limit(problem: RecoveryProblem, direction_deg: float, r_start: float = 2
             (cold_starts if cold or not warm else [])
     skip = {k: SOLVED_BEFORE for k in seed.solved_starts} if trusted else None
     rec = farthest.search(problem, direction_deg, starts, r_max, skip=skip, regulariser=regulariser)
-    if warm and not again and not (cold or rec.feasible and rec.r_deg >= seed.radius_deg - resolution):
-        # no warm start came within the resolution of the seed's radius: the cold ones too (a
-        # check: the neighbours too; at 157.5 deg the conservative check's continuation failed
-        # warm and cold, from a recovery the step stage had found from three starts)
-        more = (nbs if check else []) + cold_starts
+    near = lambda r: r.feasible and r.r_deg >= seed.radius_deg - resolution
+    # no warm start came within the resolution of the seed's radius: the cold ones too (a check:
+    # the neighbours first, the cold starts only if they too do not; at 157.5 deg the
+    # conservative check's continuation failed warm and cold, from a recovery the step stage had
+    # found from three starts)
+    for more in ([nbs, cold_starts] if check else [cold_starts]) if warm and not again and not cold else []:
+        if near(rec):
+            break
         other = farthest.search(problem, direction_deg, more, r_max, regulariser=regulariser)
         attempts = rec.attempts + other.attempts
         if other.feasible and not (rec.feasible and rec.r_deg >= other.r_deg - SAME_R_DEG):
