@@ -1,11 +1,13 @@
 """The physical limit (issues 12 and 23): recoveries by trajectory optimisation, each checked
 against the model independently of the optimiser, and the search that turns them into a limit."""
 import dataclasses
+import functools
+import tomllib
 
 import numpy as np
 import pytest
 
-from modelgen.config import builtin
+from modelgen.config import builtin, load, read_text
 from modelgen.errors import InputError
 from modelgen.sim import SimSettings, program, simulate
 from modelgen.design import replay
@@ -13,6 +15,7 @@ from modelgen.studies import limit
 from modelgen.studies.limit import RayLimit, converged_limit, mirror_sources, ray_limit, ray_limits
 from modelgen.design.mirror import mirrored, problem_mirror
 from modelgen.design.recovery import CONSERVATIVE, PERMISSIVE, Method, RecoveryProblem
+from modelgen.studies.search import Conditions
 from modelgen.symbolic import models
 
 
@@ -471,7 +474,7 @@ def test_a_compiled_solve_leaves_the_working_directory_as_it_was(tmp_path, monke
 import json  # noqa: E402
 
 from modelgen.studies import StudyOptions  # noqa: E402
-from modelgen.studies import physical_limit  # noqa: E402
+from modelgen.studies import designs, physical_limit  # noqa: E402
 from modelgen.symbolic.model import model_hash  # noqa: E402
 
 
@@ -510,6 +513,21 @@ def test_a_limit_written_for_another_config_is_not_used(shipped, tmp_path, monke
 
 # Both sets ship; where each converged (its last stage's horizon, interval and step), as its table says
 SHIPPED_SETS = {"conservative": (CONSERVATIVE, (2.0, 0.005, 0.0025)), "permissive": (PERMISSIVE, (3.0, 0.01, 0.0025))}
+# ... and the paper's true plant's conservative limit (examples/minitaur_paper_plant.toml), at its own setting
+PAPER_PLANT_SETTING = (2.0, 0.01, 0.0025)
+SHIPPED_LIMITS = {("minitaur", "conservative"): SHIPPED_SETS["conservative"],
+                  ("minitaur", "permissive"): SHIPPED_SETS["permissive"],
+                  ("paper_plant", "conservative"): (CONSERVATIVE, PAPER_PLANT_SETTING)}
+
+
+@functools.cache
+def shipped_limit(which):
+    """(config, shipped result): the built-in's, or the paper's true plant's."""
+    model = models.get("minitaur")
+    if which == "minitaur":
+        return builtin("minitaur"), json.loads(physical_limit.shipped_limit_path(model).read_text())
+    path = physical_limit.paper_plant_path(model)
+    return load(model, read_text(path), str(path)), json.loads(path.with_suffix(".recoverable.json").read_text())
 
 
 def test_the_shipped_limit_has_both_sets(shipped):
@@ -517,11 +535,12 @@ def test_the_shipped_limit_has_both_sets(shipped):
     assert all(shipped["sets"][k]["admissible_set"].startswith(k + ":") for k in SHIPPED_SETS)
 
 
-@pytest.mark.parametrize("name", SHIPPED_SETS)
-def test_the_shipped_convergence_table_meets_its_own_criterion(shipped, name):
+@pytest.mark.parametrize("which,name", SHIPPED_LIMITS)
+def test_the_shipped_convergence_table_meets_its_own_criterion(which, name):
     """Recomputed from the table's radii: each stage's change, which knobs held, the radius
     reported (the last stage's, worst direction), and per direction the largest verified of at
     least three starts at the last setting, each a local maximum or the search's r_max (section 3)."""
+    _, shipped = shipped_limit(which)
     st, res = shipped["sets"][name], shipped["settings"]["resolution_deg"]
     table = st["convergence"]
     a = table[0]
@@ -544,7 +563,7 @@ def test_the_shipped_convergence_table_meets_its_own_criterion(shipped, name):
     assert last["regulariser"]["max_change_deg"] <= st["regulariser_bias_bound_deg"] < res
     assert st["converged"] == all(held.values()) is True
     final = table[-1]
-    assert (final["horizon_s"], final["control_interval_s"], final["step_s"]) == SHIPPED_SETS[name][1]
+    assert (final["horizon_s"], final["control_interval_s"], final["step_s"]) == SHIPPED_LIMITS[which, name][1]
     radii = [c["radius_deg"] for c in st["cases"]]
     assert radii == final["radius_deg"] and st["radius_min_deg"] == min(radii)
     assert st["cases"][radii.index(min(radii))]["direction_deg"] == st["worst_direction_deg"]
@@ -559,8 +578,8 @@ def test_the_shipped_convergence_table_meets_its_own_criterion(shipped, name):
             assert c["radius_deg"] == round(max(s["r_deg"] for s in c["solves"] if s["feasible"]), 4)
 
 
-@pytest.mark.parametrize("name", SHIPPED_SETS)
-def test_the_shipped_limits_recovery_keeps_every_constraint_on_its_replay(shipped, name):
+@pytest.mark.parametrize("which,name", SHIPPED_LIMITS)
+def test_the_shipped_limits_recovery_keeps_every_constraint_on_its_replay(which, name):
     """The worst direction's recovery, without IPOPT: from the reported error, every constraint at
     every node (recomputed here) and between them on scipy's adaptive replay, into the LQR's
     certified set; its mirror image the same along the mirrored direction. Its nodes are the true
@@ -568,12 +587,13 @@ def test_the_shipped_limits_recovery_keeps_every_constraint_on_its_replay(shippe
     recovery swings the body 128 deg; 1e-4 here, 6x the larger), far inside the replay's
     tolerance; the check has power: the torques scaled by 0.999 miss the nodes by 8.9e-4
     (conservative), 1.9e-3 (permissive)."""
-    model, cfg = models.get("minitaur"), builtin("minitaur")
+    model, (cfg, shipped) = models.get("minitaur"), shipped_limit(which)
     st = shipped["sets"][name]
     record, final = st["worst_recovery"], st["convergence"][-1]
     method = Method(final["horizon_s"], final["control_interval_s"], final["step_s"])
     assert method.text() == st["method"] == record["method"]
-    pb = RecoveryProblem(model, cfg, method, dataclasses.replace(SHIPPED_SETS[name][0], mu=shipped["settings"]["mu"]))
+    pb = RecoveryProblem(model, cfg, method, dataclasses.replace(SHIPPED_LIMITS[which, name][0],
+                                                                 mu=shipped["settings"]["mu"]))
     assert record["direction_deg"] == st["worst_direction_deg"] and round(record["radius_deg"], 4) == st["radius_min_deg"]
     rec = physical_limit.recovery_from_record(pb, record)
     np.testing.assert_allclose(rec.x0, pb.initial_state(record["radius_deg"], record["direction_deg"]), atol=1e-12)
@@ -588,6 +608,39 @@ def test_the_shipped_limits_recovery_keeps_every_constraint_on_its_replay(shippe
     weak = physical_limit.recovery_from_record(pb, {**record, "tau1": [0.999 * v for v in record["tau1"]],
                                                     "tau2": [0.999 * v for v in record["tau2"]]})
     assert replay.margins(pb, weak)["defect"] > 1e-4
+
+
+def test_the_paper_plant_is_the_default_config_with_the_conditions_mass():
+    """examples/minitaur_paper_plant.toml is the built-in config (examples/minitaur.toml) with the
+    mass the paper's conditions give the true plant, every other key and value the same."""
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    true, data = shipped_limit("paper_plant")
+    assert true.parameters == {**cfg.parameters, **Conditions().plant(cfg)} != cfg.parameters
+    assert true.parameters["m"] == cfg.parameters["m"] * (1 + Conditions().mass_error)
+    a, b = tomllib.loads(cfg.text), tomllib.loads(true.text)
+    assert a.pop("parameters").pop("m") != b.pop("parameters").pop("m") and a == b
+    assert (data["config_sha256"], data["model_sha256"]) == (true.digest, model_hash(model))
+
+
+def test_the_true_plants_limit_is_read_only_for_the_builtin_config_and_the_conditions_plant():
+    """What designs reads as the paper's true plant's limit: the shipped result, for the built-in
+    config with the conditions' mass at these settings, else nothing (it is not computed there)."""
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    plant, opts = Conditions().plant(cfg), StudyOptions()
+    rec = physical_limit.paper_plant_limit(model, cfg, plant, opts)
+    _, data = shipped_limit("paper_plant")
+    assert rec["source"] == "the shipped minitaur_paper_plant.recoverable.json" and rec["converged"]
+    assert rec["radius_min_deg"] == data["sets"]["conservative"]["radius_min_deg"]
+    assert physical_limit.paper_plant_limit(model, cfg, {"m": 1.1 * cfg.parameters["m"]}, opts) is None
+    other = load(model, cfg.text + "\n# another design\n", "other.toml")
+    assert physical_limit.paper_plant_limit(model, other, plant, opts) is None
+    assert physical_limit.paper_plant_limit(model, cfg, plant, StudyOptions(grid=3)) is None   # other settings
+    line = designs.true_limit_md(model, rec)   # the designs page's line
+    assert f"{rec['radius_min_deg']:.2f} deg worst direction" in line and "converged in every knob" in line
+    assert "not shipped" in designs.true_limit_md(model, None)
+    # 5 % more mass on the same motors: the worst direction recovers from less (measured 6.23 against 6.53)
+    nominal = shipped_limit("minitaur")[1]["sets"]["conservative"]
+    assert rec["radius_min_deg"] < nominal["radius_min_deg"] - 0.25
 
 
 @pytest.mark.parametrize("text", ["{not json", "[1, 2]", '{"config_sha256": "%s", "model_sha256": "%s", "settings": 3}',

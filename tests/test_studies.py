@@ -62,6 +62,8 @@ def test_cli_study_and_reproduce(tmp_path):
     assert lim["radius_min_deg"] == rec["recoverable_radius_min_conservative_deg"] >= 0
     assert lim["convergence"] == rec["sets"]["conservative"]["convergence"]
     assert round(rec["sets"]["conservative"]["worst_recovery"]["radius_deg"], 4) == lim["radius_min_deg"]
+    assert res["physical_limit_true_plant"] is None   # shipped for the full settings only, not computed there
+    assert "the true plant's physical limit (the conditions' mass" in (tmp_path / "r" / "designs.md").read_text()
     # the quick study's 180 deg is the mirror of its 0 deg (proven, not searched), its table has each stage's effort
     assert rec["symmetry"]["proven"].startswith("mirror gamma -> -gamma, phi -> pi - phi, tau -> -tau")
     assert rec["symmetry"]["mirrored_directions_deg"] == {"180.0": 0.0}

@@ -11,7 +11,8 @@ from modelgen.config import load, read_text
 from modelgen.studies import plots
 from modelgen.studies.basin import PAPER_LINE_DEG, radii
 from modelgen.studies.pages import StudyResult, claim, claims_md, criteria_text, markdown_table, write_csv
-from modelgen.studies.physical_limit import convergence_md, limit_record
+from modelgen.studies.physical_limit import (LIMIT_SET, convergence_md, limit_record, paper_plant_limit,
+                                             paper_plant_path)
 from modelgen.studies.search import (GROUPS, Conditions, bryson_scales, config_text, design_from, outcome_counts, score,
                                      weight_search)
 
@@ -64,6 +65,18 @@ def score_cases(model, cfg, opts, cond: Conditions) -> dict:
     return out
 
 
+def true_limit_md(model, lim: dict | None) -> str:
+    """The page's line on the true plant's limit (physical_limit.paper_plant_limit's record or None)."""
+    head = "- the true plant's physical limit (the conditions' mass; any controller, ideal knowledge of the state; the "
+    if lim is None:
+        return (head + f"{LIMIT_SET} set): not shipped for this config and settings (`modelgen study recoverable "
+                f"{paper_plant_path(model).name}` for the built-in's)")
+    return (head + f"{lim['set']} set, {lim['source']}): {lim['radius_min_deg']:.2f} deg worst direction "
+            f"({lim['worst_direction_deg']:g} deg), "
+            + ("converged in every knob" if lim["converged"] else "NOT CONVERGED (not the limit)")
+            + ": no design holds more in that set under the paper's conditions, whatever its sensors")
+
+
 def study_designs(model, cfg, opts, out, extra_configs=()):
     """Issue 12, sections 2-3: designs under the paper's conditions (paper's sensors, 5 % mass,
     1.2 mm l(0) error, motor limits) against the physical limit: the default, the gyro rate,
@@ -74,6 +87,8 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
     cond = Conditions()
     lim = limit_record(model, cfg, opts, out)
     limit, limit_src = lim["radius_min_deg"], lim["source"]
+    # the true plant's own limit bounds every design under these conditions (None: not shipped for cfg)
+    true_lim = paper_plant_limit(model, cfg, cond.plant(cfg), opts)
     quick = opts.grid < 11
     n_search, refine = (4, 0) if quick else (SEARCH_N, REFINE)
     ones = {g: 1.0 for g in GROUPS}
@@ -153,7 +168,7 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
     issue24 = {k: {"target_deg": t, "best": best_by_case[k][0], "best_deg": round(best_by_case[k][1], 3),
                    "met": bool(best_by_case[k][1] >= t), "short_by_deg": round(max(t - best_by_case[k][1], 0.0), 3)}
                for k, t in TARGETS_DEG.items()}
-    results = {"study": name, "conditions": cond.text(), "physical_limit": lim,
+    results = {"study": name, "conditions": cond.text(), "physical_limit": lim, "physical_limit_true_plant": true_lim,
                "targets_issue24": issue24,
                "designs": entries,
                "target": {"radius_min_deg": round(target, 4), "rule": "at least half the physical limit, and 9 deg "
@@ -186,6 +201,7 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
           f"{limit:.2f} deg worst direction ({lim['worst_direction_deg']:g} deg), "
           + ("converged in every knob" if lim["converged"] else "NOT CONVERGED (not the limit)")
           + "".join(f"; the {k} set: {v:.2f} deg" for k, v in lim["other_sets"].items()) + " (below)",
+          true_limit_md(model, true_lim),
           f"- target: {target:.2f} deg (half the limit{'; 9 deg allowed' if limit >= 18 else '; the limit is below 18 deg, so 9 deg is out of reach'}): "
           f"best design {best_label} {best_r.radius_min:.2f} deg ({min(spread):.2f}-{max(spread):.2f} over 5 noise "
           f"seeds): **{'met' if met else 'not met'}**"

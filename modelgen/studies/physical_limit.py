@@ -10,6 +10,7 @@ from dataclasses import replace
 import numpy as np
 
 from modelgen.about import EXAMPLES
+from modelgen.config import builtin, load, read_text
 from modelgen.errors import InputError
 from modelgen.files import write_whole
 from modelgen.sim import SimSettings, program, simulate
@@ -56,9 +57,38 @@ def limit_record(model, cfg, opts, out) -> dict:
     convergence table, admissible set, worst margins and starts, from the first of: recoverable.json
     in ``out``, the shipped result (shipped_limit_path), each only if written for this config,
     this model and these settings with that set run; else this study run here for that set."""
+    found = _written_for(model, cfg, opts, [(out / "recoverable.json", "recoverable.json"),
+                                            (shipped_limit_path(model), f"the shipped {shipped_limit_path(model).name}")])
+    if found is not None:
+        return found
+    study_recoverable(model, cfg, replace(opts, limit_sets=(LIMIT_SET,)), out)
+    return _record(json.loads((out / "recoverable.json").read_text()), "recoverable.json (computed here)")
+
+
+def paper_plant_path(model):
+    """The shipped config of the paper's true plant (the built-in's, mass off as Conditions says)."""
+    return EXAMPLES / f"{model.name}_paper_plant.toml"
+
+
+def paper_plant_limit(model, cfg, plant: dict, opts) -> dict | None:
+    """The LIMIT_SET's limit of the true plant (``cfg``'s parameters with ``plant``'s): no
+    controller holds more there, whatever it knows of the state. The shipped result of
+    paper_plant_path's config if that is ``cfg`` (the built-in) with ``plant`` and the result is
+    for it and these settings; else None (`modelgen study recoverable` on it: not run here)."""
+    path = paper_plant_path(model)
+    if not path.is_file() or cfg.digest != builtin(model.name).digest:
+        return None
+    true = load(model, read_text(path), str(path))
+    if true.parameters != {**cfg.parameters, **plant}:
+        return None
+    result = path.with_suffix(".recoverable.json")
+    return _written_for(model, true, opts, [(result, f"the shipped {result.name}")])
+
+
+def _written_for(model, cfg, opts, candidates) -> dict | None:
+    """_record of the first of ``candidates`` [(file, source)] written for this config, model and
+    settings with LIMIT_SET run (None if none is); a damaged one refused in one line."""
     want = {k: v for k, v in json.loads(json.dumps(settings(opts))).items() if k != "sets"}
-    candidates = [(out / "recoverable.json", "recoverable.json"),
-                  (shipped_limit_path(model), f"the shipped {shipped_limit_path(model).name}")]
     for f, src in candidates:
         if not f.is_file():
             continue
@@ -71,8 +101,7 @@ def limit_record(model, cfg, opts, out) -> dict:
         except (ValueError, AttributeError, KeyError, TypeError, StopIteration) as exc:
             raise InputError(f"{f}: not a result of the recoverable study ({type(exc).__name__}: {exc}); "
                              "remove it or run `modelgen study recoverable` again") from None
-    study_recoverable(model, cfg, replace(opts, limit_sets=(LIMIT_SET,)), out)
-    return _record(json.loads((out / "recoverable.json").read_text()), "recoverable.json (computed here)")
+    return None
 
 
 def _record(data, source) -> dict:
