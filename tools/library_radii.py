@@ -3,7 +3,10 @@
 the [contact] design and of the same design with its trajectory library
 (examples/minitaur_recovery.toml), with ideal sensors, the toe pinned and with strict contact,
 and under the paper's conditions (studies.search.score: 9-bit encoders, IMU error, 5 % mass,
-1.2 mm l error).
+1.2 mm l error); the cases ideal_true_pinned and ideal_true_strict: ideal sensors on the paper's
+true plant (its 5 % mass and 1.2 mm l error, no sensor error), which separate the model's error
+from the sensors', and paper_sensors_pinned: the paper's sensors on the nominal plant (no mass
+or l error).
 
 Run: .venv/bin/python tools/library_radii.py [CONFIG ...]   (default: the two examples; 2 workers)
 Knobs (environment): T_FINAL (s, default 3), SCAN_STEP and RESOLUTION (deg, basin's 1.0 and 0.1), DIRECTIONS
@@ -42,7 +45,11 @@ def main():
                 t0 = time.time()
                 opts = StudyOptions(executor=ex, settings=SimSettings(t_final=T_FINAL, strict_contact=case.endswith("strict"),
                                                                           warmup=WARMUP))
-                r = radii(model, cfg, opts) if case.startswith("ideal") else score(model, cfg, opts, Conditions())
+                cond = Conditions(mass_error=0.0, l0_error=0.0) if case.startswith("paper_sensors") else Conditions()
+                if case.startswith("ideal_true"):
+                    r = radii(model, cfg, opts, plant=cond.plant(cfg), l0_error=cond.l0_error)
+                else:
+                    r = radii(model, cfg, opts) if case.startswith("ideal") else score(model, cfg, opts, cond)
                 by = ", ".join(f"{a:g}: {v:.1f}" for a, v in zip(r.directions_deg, r.radius_deg))
                 print(f"{p.name if hasattr(p, 'name') else p} {case}: worst {r.radius_min:.2f} deg; {by} ({time.time() - t0:.0f} s)",
                       flush=True)
