@@ -1,0 +1,47 @@
+"""Measurement for issue 24 (not a test): where the library loses to the paper's 5 % mass error.
+With exact readings on the paper's true plant (m x 1.05, the 1.2 mm l(0) error), the worst of
+16 directions (studies.basin.radii, 3 s runs) of examples/minitaur_recovery.toml as shipped, and
+of the same design whose header is told the true mass (its LQR, u_eq and Kalman predictor made
+for m x 1.05) while its plans, gains along them and funnels stay the nominal plant's: for this
+measurement only the library file's fingerprint check is bypassed (a build refuses that file for
+that config, rightly: it was made for another design).
+
+Run: .venv/bin/python tools/library_mass.py   (~20 s)
+"""
+import json
+import re
+
+import modelgen.design.library_table as library_table
+from modelgen import ROOT
+from modelgen.config import load, read_text
+from modelgen.sim import SimSettings
+from modelgen.studies.basin import StudyOptions, radii
+from modelgen.studies.search import Conditions
+from modelgen.symbolic import models
+
+
+def main():
+    model, cond = models.get("minitaur"), Conditions()
+    src = ROOT / "examples" / "minitaur_recovery.toml"
+    text = read_text(src)
+    shipped = load(model, text, str(src))
+    plant = cond.plant(shipped)
+    told_text = re.sub(r"(?m)^m = [0-9.]+", f"m = {plant['m']!r}", text)
+    assert told_text != text
+    made_for = json.loads((src.parent / shipped.library.file).read_text())["fingerprint"]
+    opts = StudyOptions(settings=SimSettings(t_final=3.0))
+    tmp = src.parent / ".library_mass.toml"   # beside the library file, which the config names relatively
+    tmp.write_text(told_text)
+    try:
+        told = load(model, read_text(tmp), str(tmp))
+        library_table.fingerprint = lambda design, settings: made_for
+        for name, cfg in (("as shipped (told the nominal mass)", shipped), ("told the true mass", told)):
+            r = radii(model, cfg, opts, plant=plant, l0_error=cond.l0_error)
+            by = ", ".join(f"{a:g}: {v:.2f}" for a, v in zip(r.directions_deg[:8], r.radius_deg[:8]))
+            print(f"header {name}, true plant, exact readings: worst {r.radius_min:.2f} deg; {by}", flush=True)
+    finally:
+        tmp.unlink()
+
+
+if __name__ == "__main__":
+    main()
