@@ -4,12 +4,15 @@ With exact readings on the paper's true plant (m x 1.05, the 1.2 mm l(0) error),
 of the same design whose header is told the true mass (its LQR, u_eq and Kalman predictor made
 for m x 1.05) while its plans, gains along them and funnels stay the nominal plant's: for this
 measurement only the library file's fingerprint check is bypassed (a build refuses that file for
-that config, rightly: it was made for another design).
+that config, rightly: it was made for another design). Given CONFIG, a copy of the example with
+m = 5.25 whose own library was made by `modelgen library CONFIG` (10 minutes on 2 cores), also
+that design on the same plant: the mass known to everything, plans too.
 
-Run: .venv/bin/python tools/library_mass.py   (~20 s)
+Run: .venv/bin/python tools/library_mass.py [CONFIG]   (~20 s, and as much for CONFIG)
 """
 import json
 import re
+import sys
 
 import modelgen.design.library_table as library_table
 from modelgen import ROOT
@@ -34,8 +37,16 @@ def main():
     tmp.write_text(told_text)
     try:
         told = load(model, read_text(tmp), str(tmp))
-        library_table.fingerprint = lambda design, settings: made_for
-        for name, cfg in (("as shipped (told the nominal mass)", shipped), ("told the true mass", told)):
+        own_fingerprint = library_table.fingerprint
+        library_table.fingerprint = lambda design, settings: (made_for if design.config.source == str(tmp) else
+                                                              own_fingerprint(design, settings))
+        designs = [("as shipped (told the nominal mass)", shipped), ("told the true mass", told)]
+        for path in sys.argv[1:]:
+            own = load(model, read_text(path), path)
+            if own.parameters != {**shipped.parameters, **plant}:
+                sys.exit(f"{path}: its parameters are not the true plant's ({plant})")
+            designs.append((f"{path}, library made for the true mass", own))
+        for name, cfg in designs:
             r = radii(model, cfg, opts, plant=plant, l0_error=cond.l0_error)
             by = ", ".join(f"{a:g}: {v:.2f}" for a, v in zip(r.directions_deg[:8], r.radius_deg[:8]))
             print(f"header {name}, true plant, exact readings: worst {r.radius_min:.2f} deg; {by}", flush=True)
