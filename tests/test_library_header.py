@@ -18,6 +18,7 @@ from modelgen.codegen.reference import ControllerStep, S, StepDesign
 from modelgen.config import load, read_text
 from modelgen.design.controller import design_controller
 from modelgen.design.library_table import SEED_FRACTION, SEED_TEST_FROM, rest_seed_ticks, small_ball_radius2
+from modelgen.design.recovery import Method
 from modelgen.errors import InputError
 from modelgen.symbolic import models
 
@@ -528,7 +529,32 @@ def test_library_settings_a_user_can_get_wrong_are_refused():
     text = read_text(RECOVERY)
     with pytest.raises(InputError, match="'library.file' must name the library file in printable characters"):
         recovery_config(text=text.replace('file = "minitaur_recovery.library.json"', 'file = "a\\nb.json"'))
+    with pytest.raises(InputError, match=r"'library.plan_mass_factor' must be in \[0.5, 2\], got 5"):
+        recovery_config(text=text.replace("[library]\n", "[library]\nplan_mass_factor = 5.0\n"))
     cfg = recovery_config(text=text.replace("knot_ticks = 20 ", "knot_ticks = 7 "))
     design = design_controller(models.get("minitaur"), dataclasses.replace(cfg, library=None))
     with pytest.raises(InputError, match="'library.horizon' = 1.5 s is not a whole number of 'library.knot_ticks' = 7"):
         make_library(models.get("minitaur"), cfg, design, cfg.library.settings)
+
+
+def test_the_plans_can_be_made_for_a_heavier_body():
+    """[library] plan_mass_factor: the plans' problem has the body's mass m x the factor and
+    nothing else changed; the factor is part of what the library was made for (the shipped file,
+    made without the key, keeps its fingerprint: the key is absent at 1)."""
+    from modelgen.design.library import plan_problem
+    from modelgen.design.library_table import fingerprint
+
+    model, text = models.get("minitaur"), read_text(RECOVERY)
+    nominal = recovery_config()
+    heavy = recovery_config(text=text.replace("[library]\n", "[library]\nplan_mass_factor = 1.05\n"))
+    assert "plan_mass_factor" not in nominal.library.settings and heavy.library.settings["plan_mass_factor"] == 1.05
+    method = Method(horizon=nominal.library.settings["horizon"])
+    a, b = plan_problem(model, nominal, nominal.library.settings, method), plan_problem(model, heavy, heavy.library.settings, method)
+    assert b.cfg.parameters == {**a.cfg.parameters, "m": 1.05 * nominal.parameters["m"]} != a.cfg.parameters
+    assert a.cfg.parameters == nominal.parameters and a.admissible == b.admissible
+    assert a.cfg.motor_torque_limit == b.cfg.motor_torque_limit == nominal.library.settings["plan_torque_limit"]
+    # the heavier body needs more leg force at the same upright state: the plans' models differ
+    x = a.initial_state(3.0, 45.0)
+    assert not np.allclose(a.lqr_torques(x), b.lqr_torques(x))
+    d = design_controller(model, dataclasses.replace(nominal, library=None))
+    assert fingerprint(d, nominal.library.settings) != fingerprint(d, heavy.library.settings)

@@ -181,7 +181,8 @@ def _library_context(design, lit) -> dict:
                lib_sources=", ".join(f"({r:g}, {d:g})" for r, d in (e.source for e in E)),
                lib_plan_text=(f"{st['plan_torque_limit']:g} N m per motor, mu {st['plan_mu']:g}, normal force "
                               f">= {st['plan_normal_floor']:g} N, {1000 * st['plan_reach_margin']:g} mm inside the "
-                              f"5-bar's reach, {st['horizon']:g} s"),
+                              f"5-bar's reach, {st['horizon']:g} s"
+                              + (f", for a body of m x {st['plan_mass_factor']:g}" if "plan_mass_factor" in st else "")),
                lib_samples=E[0].samples, lib_bytes=4 * t.floats,
                lib_x_ss=vec(t.x_ss), lib_P=", ".join("{ " + vec(r) + " }" for r in t.P), lib_lqr_rho=lit(t.lqr_rho), lib_level_text=f"{t.level:.6g}",
                lib_rho=vec([e.rho for e in E]), lib_U=nest(t.factors), lib_x=nest([e.x for e in E]),

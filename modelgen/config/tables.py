@@ -172,8 +172,17 @@ def read_library(table: dict, model: Model, limit, contact, where: str) -> Libra
     reach = number(table.get("plan_reach_margin", 0.015), where, "library.plan_reach_margin")
     if not 0 <= reach <= 0.05:
         raise InputError(f"{where}: 'library.plan_reach_margin' must be in [0, 0.05] m, got {reach:g}")
+    # the plans' body mass as a multiple of the config's m (the mass's uncertainty: plans for a heavier
+    # body leave the tracking more torque where the body is lighter)
+    mass = number(table.get("plan_mass_factor", 1.0), where, "library.plan_mass_factor")
+    if not 0.5 <= mass <= 2.0:
+        raise InputError(f"{where}: 'library.plan_mass_factor' must be in [0.5, 2], got {mass:g}")
+    if mass != 1.0 and "m" not in [p.name for p in model.parameters]:
+        raise InputError(f"{where}: 'library.plan_mass_factor' scales the parameter 'm'; model {model.name} has none")
     settings = {"directions": dirs, "radii": radii, "horizon": horizon, "knot_ticks": knot,
                 "plan_torque_limit": torque, "plan_mu": mu, "plan_normal_floor": floor, "plan_reach_margin": reach}
+    if mass != 1.0:   # (absent at 1: a library made before the key keeps its fingerprint)
+        settings["plan_mass_factor"] = mass
     return Library(file, str(base / file), settings)
 
 

@@ -26,7 +26,8 @@ SCHEMA = {
     "schedule": {"parameter": str, "values": list, "checks_between": int, "max_rate": float},
     "contact": {"mu": float, "margin": float, "normal_floor": float},
     "library": {"file": str, "directions": list, "radii": list, "horizon": float, "knot_ticks": int,
-                "plan_torque_limit": float, "plan_mu": float, "plan_normal_floor": float, "plan_reach_margin": float},
+                "plan_torque_limit": float, "plan_mu": float, "plan_normal_floor": float, "plan_reach_margin": float,
+                "plan_mass_factor": float},
 }
 
 
@@ -76,7 +77,7 @@ class Library:
     against the config's folder, and the plan settings `modelgen library` makes it with."""
     file: str                 # as written
     path: str                 # resolved
-    settings: dict            # directions, radii (deg), horizon (s), knot_ticks, plan_torque_limit (N m), plan_mu, plan_normal_floor (N), plan_reach_margin (m)
+    settings: dict            # directions, radii (deg), horizon (s), knot_ticks, plan_torque_limit (N m), plan_mu, plan_normal_floor (N), plan_reach_margin (m), plan_mass_factor (only if not 1)
 
 
 @dataclass(frozen=True)

@@ -267,9 +267,7 @@ def make_library(model, cfg, design, settings: dict, progress=lambda text: None,
     s = settings
     cfg = dataclasses.replace(cfg, library=None)   # the plans' problems design the LQR, not the library
     method = Method(horizon=s["horizon"])
-    plan = RecoveryProblem(model, dataclasses.replace(cfg, motor_torque_limit=s["plan_torque_limit"]), method,
-                           dataclasses.replace(CONSERVATIVE, mu=s["plan_mu"], normal_floor=s["plan_normal_floor"],
-                                               reach_margin=max(CONSERVATIVE.reach_margin, s["plan_reach_margin"])))
+    plan = plan_problem(model, cfg, s, method)
     judge = RecoveryProblem(model, cfg, method, CONSERVATIVE)
     polygon = design.contact   # the [contact] polygon the step keeps (design.contact.contact_limits)
     pm, _ = problem_mirror(plan)
@@ -308,6 +306,16 @@ def make_library(model, cfg, design, settings: dict, progress=lambda text: None,
     return LibraryTable(fingerprint(design, s), dt, ticks, kt, tt, f32(cert.x_ss), f32(cert.P), float(f32([cert.level])[0]),
                         float(f32([lqr_rho])[0]), None if mirror is None else tuple(f32(m) for m in mirror),
                         tuple(entries), s)
+
+
+def plan_problem(model, cfg, s: dict, method: Method) -> RecoveryProblem:
+    """The plans' problem: the conservative one with the settings' headroom (motor limit, mu, normal
+    floor, reach margin) and the body's mass m x plan_mass_factor."""
+    params = {**cfg.parameters, **({"m": cfg.parameters["m"] * s["plan_mass_factor"]} if "plan_mass_factor" in s else {})}
+    return RecoveryProblem(model, dataclasses.replace(cfg, motor_torque_limit=s["plan_torque_limit"], parameters=params,
+                                                      library=None),
+                           method, dataclasses.replace(CONSERVATIVE, mu=s["plan_mu"], normal_floor=s["plan_normal_floor"],
+                                                       reach_margin=max(CONSERVATIVE.reach_margin, s["plan_reach_margin"])))
 
 
 def _library_part(model, cfg, settings):
