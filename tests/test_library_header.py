@@ -523,7 +523,10 @@ def test_the_library_options_are_refused_where_they_cannot_act():
 
 def test_library_settings_a_user_can_get_wrong_are_refused():
     """One line each, before anything is planned or written: a file name with a control
-    character, and a horizon that is not a whole number of knots (was an internal error)."""
+    character, a plan mass factor out of range or for a model without m, and a horizon that is
+    not a whole number of knots (was an internal error)."""
+    from modelgen.config.tables import read_library
+    from modelgen.config.types import Contact
     from modelgen.design.library import make_library
 
     text = read_text(RECOVERY)
@@ -531,6 +534,9 @@ def test_library_settings_a_user_can_get_wrong_are_refused():
         recovery_config(text=text.replace('file = "minitaur_recovery.library.json"', 'file = "a\\nb.json"'))
     with pytest.raises(InputError, match=r"'library.plan_mass_factor' must be in \[0.5, 2\], got 5"):
         recovery_config(text=text.replace("[library]\n", "[library]\nplan_mass_factor = 5.0\n"))
+    with pytest.raises(InputError, match="'library.plan_mass_factor' scales the parameter 'm'; model acrobot has none"):
+        read_library({"file": "x.json", "plan_mass_factor": 1.05}, models.get("acrobot"), 3.5, Contact(0.8, 0.1, 5.0),
+                     "cfg.toml")
     cfg = recovery_config(text=text.replace("knot_ticks = 20 ", "knot_ticks = 7 "))
     design = design_controller(models.get("minitaur"), dataclasses.replace(cfg, library=None))
     with pytest.raises(InputError, match="'library.horizon' = 1.5 s is not a whole number of 'library.knot_ticks' = 7"):
