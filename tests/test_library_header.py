@@ -26,7 +26,7 @@ RECOVERY = ROOT / "examples" / "minitaur_recovery.toml"
 LIBRARY_FUNCTIONS = ["library_select", "library_torques", "library_lqr_cost", "estimator_rest", "estimator_state"]
 # C library_torques against the double table, relative to the summed terms |tau| + |K| |d| of
 # the entry's law at the sample: measured over 16 entries x 2 frames x 40 ticks x 5 states,
-# float 3.9e-8, double 1.8e-17; allowed about 10x
+# float 3.9e-8, double 1.8e-17 (15 entries planned for m x 1.05: 3.0e-8, 1.5e-17); allowed about 10x
 TORQUE_BOUND = {"float": 4e-7, "double": 2e-16}
 # library_lqr_cost against V, relative to |d|' |P| |d| (d = x - x_ss): measured over 640 states
 # float 1.2e-7, double 3.0e-16; allowed about 10x
@@ -79,7 +79,7 @@ def test_the_header_tracks_the_table(built):
         worst = max(worst, float(np.max(np.abs(lib.library_torques(code, k, x) - want))) / scale)
         n += 1
     print(f"{scalar}: library_torques worst {worst:.2e} of the summed terms over {n} samples")
-    assert n >= 16 * 2 * 40 * 5 and worst <= TORQUE_BOUND[scalar], worst
+    assert n >= len(t.entries) * 2 * 40 * 5 and worst <= TORQUE_BOUND[scalar], worst
 
 
 def test_the_header_selects_as_the_table(built):
@@ -533,7 +533,7 @@ def test_library_settings_a_user_can_get_wrong_are_refused():
     with pytest.raises(InputError, match="'library.file' must name the library file in printable characters"):
         recovery_config(text=text.replace('file = "minitaur_recovery.library.json"', 'file = "a\\nb.json"'))
     with pytest.raises(InputError, match=r"'library.plan_mass_factor' must be in \[0.5, 2\], got 5"):
-        recovery_config(text=text.replace("[library]\n", "[library]\nplan_mass_factor = 5.0\n"))
+        recovery_config(text=text.replace("plan_mass_factor = 1.05", "plan_mass_factor = 5.0"))
     with pytest.raises(InputError, match="'library.plan_mass_factor' scales the parameter 'm'; model acrobot has none"):
         read_library({"file": "x.json", "plan_mass_factor": 1.05}, models.get("acrobot"), 3.5, Contact(0.8, 0.1, 5.0),
                      "cfg.toml")
@@ -545,14 +545,14 @@ def test_library_settings_a_user_can_get_wrong_are_refused():
 
 def test_the_plans_can_be_made_for_a_heavier_body():
     """[library] plan_mass_factor: the plans' problem has the body's mass m x the factor and
-    nothing else changed; the factor is part of what the library was made for (the shipped file,
-    made without the key, keeps its fingerprint: the key is absent at 1)."""
+    nothing else changed; the factor is part of what the library was made for (absent from the
+    settings at 1, so that a file made before the key keeps its fingerprint)."""
     from modelgen.design.library import plan_problem
     from modelgen.design.library_table import fingerprint
 
     model, text = models.get("minitaur"), read_text(RECOVERY)
-    nominal = recovery_config()
-    heavy = recovery_config(text=text.replace("[library]\n", "[library]\nplan_mass_factor = 1.05\n"))
+    heavy = recovery_config()   # the shipped example plans for m x 1.05
+    nominal = recovery_config(text=text.replace("\nplan_mass_factor = 1.05", "\n"))
     assert "plan_mass_factor" not in nominal.library.settings and heavy.library.settings["plan_mass_factor"] == 1.05
     method = Method(horizon=nominal.library.settings["horizon"])
     a, b = plan_problem(model, nominal, nominal.library.settings, method), plan_problem(model, heavy, heavy.library.settings, method)
