@@ -2,7 +2,8 @@
 With exact readings on the paper's true plant (m x 1.05, the 1.2 mm l(0) error), the worst of
 16 directions (studies.basin.radii, 3 s runs) of examples/minitaur_recovery.toml as shipped, and
 of the same design whose header is told the true mass (its LQR, u_eq and Kalman predictor made
-for m x 1.05) while its plans, gains along them and funnels stay the nominal plant's: for this
+for m x 1.05) while its plans, gains along them and funnels stay the shipped file's (made for
+the nominal plant before stop 38; since then for m x plan_mass_factor): for this
 measurement only the library file's fingerprint check is bypassed (a build refuses that file for
 that config, rightly: it was made for another design). Given CONFIG, a copy of the example with
 m = 5.25 whose own library was made by `modelgen library CONFIG` (10 minutes on 2 cores), also
