@@ -618,7 +618,7 @@ def test_the_paper_plant_is_the_default_config_with_the_conditions_mass():
     assert true.parameters == {**cfg.parameters, **Conditions().plant(cfg)} != cfg.parameters
     assert true.parameters["m"] == cfg.parameters["m"] * (1 + Conditions().mass_error)
     a, b = tomllib.loads(cfg.text), tomllib.loads(true.text)
-    assert a.pop("parameters").pop("m") != b.pop("parameters").pop("m") and a == b
+    assert a["parameters"].pop("m") != b["parameters"].pop("m") and a == b   # every other key and value
     assert (data["config_sha256"], data["model_sha256"]) == (true.digest, model_hash(model))
 
 

@@ -14,6 +14,8 @@ Run: .venv/bin/python tools/library_mass.py [CONFIG]   (~20 s, and as much for C
 import json
 import re
 import sys
+import tempfile
+from pathlib import Path
 
 import modelgen.design.library_table as library_table
 from modelgen import ROOT
@@ -30,13 +32,17 @@ def main():
     text = read_text(src)
     shipped = load(model, text, str(src))
     plant = cond.plant(shipped)
+    library = Path(shipped.library.path)
+    # the told config outside the checkout (an install's examples/ may be read-only), naming the
+    # shipped library file by its absolute path
     told_text = re.sub(r"(?m)^m = [0-9.]+", f"m = {plant['m']!r}", text)
-    assert told_text != text
-    made_for = json.loads((src.parent / shipped.library.file).read_text())["fingerprint"]
+    told_text = told_text.replace(f'file = "{shipped.library.file}"', f"file = {json.dumps(str(library))}")
+    assert told_text.count(str(library)) == 1 and f"m = {plant['m']!r}" in told_text
+    made_for = json.loads(library.read_text())["fingerprint"]
     opts = StudyOptions(settings=SimSettings(t_final=3.0))
-    tmp = src.parent / ".library_mass.toml"   # beside the library file, which the config names relatively
-    tmp.write_text(told_text)
-    try:
+    with tempfile.TemporaryDirectory(prefix="library-mass-") as tmpdir:
+        tmp = Path(tmpdir) / "told.toml"
+        tmp.write_text(told_text)
         told = load(model, read_text(tmp), str(tmp))
         own_fingerprint = library_table.fingerprint
         library_table.fingerprint = lambda design, settings: (made_for if design.config.source == str(tmp) else
@@ -51,8 +57,6 @@ def main():
             r = radii(model, cfg, opts, plant=plant, l0_error=cond.l0_error)
             by = ", ".join(f"{a:g}: {v:.2f}" for a, v in zip(r.directions_deg[:8], r.radius_deg[:8]))
             print(f"header {name}, true plant, exact readings: worst {r.radius_min:.2f} deg; {by}", flush=True)
-    finally:
-        tmp.unlink()
 
 
 if __name__ == "__main__":

@@ -45,11 +45,15 @@ def main():
                 t0 = time.time()
                 opts = StudyOptions(executor=ex, settings=SimSettings(t_final=T_FINAL, strict_contact=case.endswith("strict"),
                                                                           warmup=WARMUP))
-                cond = Conditions(mass_error=0.0, l0_error=0.0) if case.startswith("paper_sensors") else Conditions()
+                cond = Conditions()
                 if case.startswith("ideal_true"):
                     r = radii(model, cfg, opts, plant=cond.plant(cfg), l0_error=cond.l0_error)
+                elif case.startswith("ideal"):
+                    r = radii(model, cfg, opts)
+                elif case.startswith("paper_sensors"):   # the sensors alone: no mass or l(0) error
+                    r = score(model, cfg, opts, Conditions(mass_error=0.0, l0_error=0.0))
                 else:
-                    r = radii(model, cfg, opts) if case.startswith("ideal") else score(model, cfg, opts, cond)
+                    r = score(model, cfg, opts, cond)
                 by = ", ".join(f"{a:g}: {v:.1f}" for a, v in zip(r.directions_deg, r.radius_deg))
                 print(f"{p.name if hasattr(p, 'name') else p} {case}: worst {r.radius_min:.2f} deg; {by} ({time.time() - t0:.0f} s)",
                       flush=True)
