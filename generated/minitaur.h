@@ -60,7 +60,7 @@ typedef float minitaur_real;
 #endif
 
 /* Compile-time contract: firmware checks these with #if (see the README). */
-#define MINITAUR_ABI_VERSION 10  /* function signatures, status bits, estimator layout */
+#define MINITAUR_ABI_VERSION 11  /* function signatures, status bits, estimator layout */
 #define MINITAUR_RATE_HZ 1000  /* the loop rate the gains and the estimator assume */
 #define MINITAUR_MODEL_HASH 0x19585f833dcddb70ULL
 #define MINITAUR_CONFIG_HASH 0x851426aa481cc2c4ULL

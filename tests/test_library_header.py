@@ -269,35 +269,52 @@ def test_the_rest_seed_averages_and_seeds_as_its_reference(built):
     the same status (SAFE_OUTPUT, the safe output) each tick; at the release the seed takes the
     mean (ESTIMATOR_RESET, no wait: the library may select at once), its pitch error the mean's
     (within 4 sigma / sqrt(N) of the truth, where one reading's is sigma), and the estimates agree
-    to the scalar's rounding. A rejected reading at rest restarts the mean: a release after
-    fewer than REST_TICKS readings seeds from its own reading and waits LIBRARY_SEED_TICKS."""
+    to the scalar's rounding. The gyro reads a bias (0.1 deg/s, the paper's conditions' gyro) and
+    white noise: the seed takes the mean reading as the filter's bias (the robot still), within
+    4 sigma / sqrt(N) of it, and the C step and the reference agree over 50 ticks after the
+    release (a C seed without the bias parts from the reference's on the rates). A rejected
+    reading at rest restarts the mean: a release after fewer than REST_TICKS readings seeds from
+    its own reading and waits LIBRARY_SEED_TICKS."""
     scalar, lib, design = built
     t, d, w = design.library, StepDesign.from_design(design), design.library_seed
     from modelgen.design.recovery import CONSERVATIVE, Method, RecoveryProblem
     problem = RecoveryProblem(design.model, design.config, Method(horizon=t.settings["horizon"]), CONSERVATIVE)
     x0 = problem.initial_state(*t.entries[5].source)   # 5 deg along 45 deg, outside the LQR's funnel
     sigma = design.config.estimator.imu_noise_rms
+    bias, sigma_g = np.radians(0.1), np.radians(0.16)   # the paper's conditions' gyro: bias, white noise at 1 kHz
+    assert d.gyro
     rng = np.random.default_rng(5)
     N = w.rest_ticks
-    errors = []
+    errors, bias_errors = [], []
+    tol = 1e-5 if scalar == "float" else 1e-12
     for run in range(6):
         ref, est = ControllerStep(d), lib.new_estimator()
         for k in range(N + 200):
             m = measurement(d, x0, scalar)
             m[2] += sigma * rng.standard_normal()
+            m[3] += bias + sigma_g * rng.standard_normal()
             m = lib.arr(m).astype(float)
             want, st_ref = ref.rest(m)
             got, st = lib.estimator_rest(est, m, 2)
             assert st == st_ref == S.SAFE_OUTPUT and np.array_equal(got, want), (k, hex(st))
-        m = lib.arr(measurement(d, x0, scalar)).astype(float)
+        m = measurement(d, x0, scalar)
+        m[3] += bias
+        m = lib.arr(m).astype(float)
         want, st_ref = ref.step(m)
         got, st = lib.controller_step(est, m, 2)
         assert st == st_ref and st & S.ESTIMATOR_RESET and st & (S.LIBRARY_TRACKING | S.LIBRARY_NONE), hex(st)
         assert ref.rest_seeded and ref.kf_ticks == N + 200 + 1
         xc = lib.estimator_state(est, 6)
-        assert np.max(np.abs(xc - ref.last_x)) <= (1e-5 if scalar == "float" else 1e-12), xc - ref.last_x
+        assert np.max(np.abs(xc - ref.last_x)) <= tol, xc - ref.last_x
         errors.append(xc[2] - x0[2])
+        bias_errors.append(ref.xhat[-1] - bias)
+        for k in range(50):   # the seeded bias acts on the corrections that follow
+            want, st_ref = ref.step(m)
+            got, st = lib.controller_step(est, m, 2)
+            xc = lib.estimator_state(est, 6)
+            assert st == st_ref and np.max(np.abs(xc - ref.last_x)) <= 10 * tol, (k, xc - ref.last_x)
     assert np.max(np.abs(errors)) <= 4 * sigma / np.sqrt(N), np.degrees(errors)
+    assert np.max(np.abs(bias_errors)) <= 4 * sigma_g / np.sqrt(N), np.degrees(bias_errors)
     # a rejected reading restarts the mean
     ref, est = ControllerStep(d), lib.new_estimator()
     for k in range(N + 5):
@@ -313,6 +330,24 @@ def test_the_rest_seed_averages_and_seeds_as_its_reference(built):
     got, st = lib.controller_step(est, m, 2)
     assert st == st_ref and st & S.ESTIMATOR_RESET and not st & (S.LIBRARY_TRACKING | S.LIBRARY_NONE), hex(st)
     assert not ref.rest_seeded and ref.kf_ticks == 1
+
+
+def test_the_rest_seed_takes_the_gyros_bias_under_the_papers_conditions():
+    """Through the flashed step under the paper's conditions (studies.search.Conditions: a gyro
+    reading 0.1 deg/s of bias, the IMU's 0.0723 rad white error, +5 % mass), 256 runs from 3 deg
+    along evenly spaced directions, released from rest as the simulator does: every run that
+    stands converges. Unseeded, the filter learns the bias over seconds; its pitch estimate
+    meanwhile errs by 0.1-0.4 deg, which the LQR's weak hip-angle direction (the COM over the toe
+    at any gamma - phi) turns into a 5-8 deg sway: measured, 18 of 256 runs from 3 deg stand
+    without converging in 3 s, 0 with the bias seeded (README)."""
+    from modelgen.sim import SimSettings
+    from modelgen.studies.basin import StudyOptions
+    from modelgen.studies.search import Conditions, outcome_counts
+
+    model = models.get("minitaur")
+    opts = StudyOptions(settings=SimSettings(t_final=3.0))
+    n = outcome_counts(model, recovery_config(), opts, 3.0, runs=256, cond=Conditions())
+    assert n["not_converged"] == 0 and n["converged"] >= 250, n
 
 
 def test_the_shipped_library_meets_the_ideal_strict_target(monkeypatch):

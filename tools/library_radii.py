@@ -11,7 +11,8 @@ or l error).
 Run: .venv/bin/python tools/library_radii.py [CONFIG ...]   (default: the two examples; 2 workers)
 Knobs (environment): T_FINAL (s, default 3), SCAN_STEP and RESOLUTION (deg, basin's 1.0 and 0.1), DIRECTIONS
 (default 16, the plans' directions and their mirrors; 32 adds those halfway between), CASES,
-WARMUP (s at rest before the release; default the step's own, SimSettings.warmup).
+WARMUP (s at rest before the release; default the step's own, SimSettings.warmup), SEED (the noise
+seeds' base, default StudyOptions'; another base is another sample of the noisy runs).
 """
 import os
 import sys
@@ -28,6 +29,7 @@ from modelgen.symbolic import models
 
 T_FINAL = float(os.environ.get("T_FINAL", "3.0"))   # s per run (the library's entries last 1.5 s)
 WARMUP = float(os.environ["WARMUP"]) if "WARMUP" in os.environ else None   # the rest before the release
+SEED = int(os.environ["SEED"]) if "SEED" in os.environ else StudyOptions.seed
 CASES = os.environ.get("CASES", "ideal_pinned ideal_strict paper_pinned paper_strict").split()
 # the method's knobs, to show the radii do not move when they do (halve, double)
 basin.SCAN_STEP_DEG = float(os.environ.get("SCAN_STEP", basin.SCAN_STEP_DEG))
@@ -43,7 +45,7 @@ def main():
             cfg = load(model, read_text(p), str(p))
             for case in CASES:
                 t0 = time.time()
-                opts = StudyOptions(executor=ex, settings=SimSettings(t_final=T_FINAL, strict_contact=case.endswith("strict"),
+                opts = StudyOptions(executor=ex, seed=SEED, settings=SimSettings(t_final=T_FINAL, strict_contact=case.endswith("strict"),
                                                                           warmup=WARMUP))
                 cond = Conditions()
                 if case.startswith("ideal_true"):

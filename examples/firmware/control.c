@@ -12,8 +12,8 @@
 #if BOARD_CONTROL_RATE_HZ != MINITAUR_RATE_HZ
 #error "SysTick rate differs from the rate the controller header was generated for (MINITAUR_RATE_HZ)"
 #endif
-#if MINITAUR_ABI_VERSION != 10
-#error "control.c is written for ABI version 10 of the generated header"
+#if MINITAUR_ABI_VERSION != 11
+#error "control.c is written for ABI version 11 of the generated header"
 #endif
 #if MINITAUR_LEGS != BOARD_LEGS || MINITAUR_N_ENCODERS != 2 * BOARD_LEGS
 #error "the header's legs / encoders differ from the board's"

@@ -28,8 +28,9 @@ from modelgen.symbolic.model import ddot, model_hash, time_derivative  # noqa: F
 # (the estimator's kf_ticks). 8: a [library] header's STATUS_LIBRARY_TRACKING (0x800) and
 # STATUS_LIBRARY_NONE (0x1000), the estimator's lib_code and lib_tick. 9: the seed's test in a
 # [library] header with a Kalman filter (the estimator's seed_ss and seed_n). 10: the rest seed
-# (<prefix>_estimator_rest; the estimator's rest_q, rest_n and rest_seeded).
-ABI_VERSION = 10
+# (<prefix>_estimator_rest; the estimator's rest_q, rest_n and rest_seeded). 11: with a gyro the
+# rest seed also takes the gyro's bias from its mean reading at rest (the estimator's rest_b).
+ABI_VERSION = 11
 
 
 def c_header(design, lanes: int = 0) -> tuple[str, dict]:

@@ -140,6 +140,7 @@ class ControllerStep:
         self.kf_ticks = self.seed_n = 0   # seed_n, seed_ss: the seed's test (design.library_table.SeedWait)
         self.seed_ss = 0.0
         self.rest_q, self.rest_n, self.rest_seeded = np.zeros(n), 0, False   # the rest seed (rest)
+        self.rest_b = 0.0   # the mean gyro reading at rest: the gyro's bias (the robot still)
         self.gyro_prev = 0.0
         self.out_prev = np.zeros(n_out)
         self.started, self.held = False, 0
@@ -211,6 +212,8 @@ class ControllerStep:
                     self.rest_seeded = self.rest_n >= self.rest_ticks > 0
                     if self.rest_seeded:   # the rest's readings count as the transient's corrections
                         self.xhat[:n] = self.rest_q - d.x_eq[:n]
+                        if d.gyro:
+                            self.xhat[-1] = self.rest_b
                         self.kf_ticks = min(self.rest_n, int(kf.L_ticks[-1]))
                     self.rest_n = 0
                 else:
@@ -275,6 +278,8 @@ class ControllerStep:
         else:
             k = min(self.rest_n + 1, REST_TICKS_MAX)
             self.rest_q = self.rest_q + (q - self.rest_q) / k
+            if d.gyro:
+                self.rest_b = self.rest_b + (m[3] - self.rest_b) / k
             self.rest_n = k
         return d.safe_output.copy(), status
 
