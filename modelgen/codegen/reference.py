@@ -383,14 +383,3 @@ def keep_contact(d: StepDesign, x, M, out) -> tuple[np.ndarray, int]:
     if not ok:
         return out, S.CONTACT_LOST
     return (p, S.CONTACT_LIMITED) if np.any(p != out) else (out, 0)
-
-
-def output_scale(d: StepDesign, x) -> float:
-    """Size of the summed terms behind a command at state x: the floating-point error of the
-    dot product u_eq - K (x - x_eq) is relative to it (then mapped to the motors)."""
-    if x is None:
-        return 0.0
-    s_u = np.abs(d.u_eq) + np.abs(d.K) @ (np.abs(x) + np.abs(d.x_eq))
-    if d.leg is not None:
-        s_u = np.abs(motor_map(d, x[0])) @ s_u
-    return float(np.max(s_u))

@@ -9,7 +9,7 @@ import sympy as sp
 
 from modelgen.codegen.c_printer import c_literal
 from modelgen.codegen.functions import model_ldl
-from modelgen.codegen.reference import STATUS, ControllerStep, S, StepDesign, lqr_control, motor_map, output_scale
+from modelgen.codegen.reference import STATUS, ControllerStep, S, StepDesign, lqr_control, motor_map
 from modelgen.design.library_table import SEED_TEST_FROM
 from modelgen.symbolic.mechanics import derive
 
@@ -23,6 +23,17 @@ SELF_TEST_BOUND = {"float": 1e-5, "double": 5e-14}
 # (the CasADi reference's too). Measured |error| / (max|ref| cond(M)) at 300 states per model,
 # cart_pendulum_3 ... 12: at most 4.1e-15 (double), 4.0e-9 (float); these are 12x that.
 PER_CONDITION_BOUND = {"float": 5e-8, "double": 5e-14}
+
+
+def output_scale(d: StepDesign, x) -> float:
+    """Size of the summed terms behind a command at state x: the floating-point error of the
+    dot product u_eq - K (x - x_eq) is relative to it (then mapped to the motors)."""
+    if x is None:
+        return 0.0
+    s_u = np.abs(d.u_eq) + np.abs(d.K) @ (np.abs(x) + np.abs(d.x_eq))
+    if d.leg is not None:
+        s_u = np.abs(motor_map(d, x[0])) @ s_u
+    return float(np.max(s_u))
 
 
 def _lit(v, scalar):
