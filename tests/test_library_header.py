@@ -332,31 +332,92 @@ def test_the_rest_seed_averages_and_seeds_as_its_reference(built):
     assert not ref.rest_seeded and ref.kf_ticks == 1
 
 
+def test_the_lqr_keeps_acting_in_its_band_once_inside_its_funnel(built):
+    """[library] lqr_keep, the C step against its reference on a closed loop with exact readings
+    of the paper's true plant (the design layer's plant 5 % heavier): released at rest from 2.4
+    deg along 22.5 deg and 2.1 along 45 (V inside the LQR's funnel), the LQR's transient on the
+    heavier body carries the estimate's V past the funnel's level into the band (measured 1.17
+    and 1.05 of the level), and the step keeps the LQR (no entry, no LIBRARY_NONE) until the run
+    converges; released from 3 deg along 45 (V above the level, in the band, never inside) it
+    selects an entry as soon as the seed's wait ends. Statuses equal tick by tick. Planted: the
+    band ignored in C (keep = the funnel's level), and the statuses part."""
+    from modelgen.design.library import tick_step
+    from modelgen.design.recovery import CONSERVATIVE, Method, RecoveryProblem
+
+    scalar, lib, design = built
+    t, d, cfg = design.library, StepDesign.from_design(design), design.config
+    assert t.lqr_rho < d.lqr_keep == pytest.approx(cfg.library.lqr_keep * t.lqr_rho, rel=1e-6)
+    method = Method(horizon=t.settings["horizon"])
+    nominal = RecoveryProblem(design.model, cfg, method, CONSERVATIVE)
+    heavy = dataclasses.replace(cfg, parameters={**cfg.parameters, "m": 1.05 * cfg.parameters["m"]}, library=None)
+    step = tick_step(RecoveryProblem(design.model, heavy, method, CONSERVATIVE), cfg.dt)
+
+    def run(x, ticks):
+        ref, est, out = ControllerStep(d), lib.new_estimator(), []
+        for k in range(ticks):
+            m = measurement(d, x, scalar)
+            want, st_ref = ref.step(m)
+            _, st = lib.controller_step(est, m, 2)
+            assert st == st_ref, (k, hex(st), hex(st_ref))
+            out.append((st, t.V(ref.last_x)))
+            x = np.array(step(x, want)).ravel()
+        return out, x
+
+    for r, direction in ((2.4, 22.5), (2.1, 45.0)):
+        x0 = nominal.initial_state(r, direction)
+        assert t.V(x0) < t.lqr_rho
+        moved, x_end = run(x0, 3000)
+        peak = max(v for _, v in moved)
+        assert t.lqr_rho < peak < d.lqr_keep, (r, direction, peak / t.lqr_rho)   # through the band
+        assert not any(st & (S.LIBRARY_TRACKING | S.LIBRARY_NONE) for st, _ in moved), (r, direction)
+        assert t.V(x_end) <= t.level, (r, direction)   # the LQR caught it
+    x_out = nominal.initial_state(3.0, 45.0)
+    assert t.lqr_rho < t.V(x_out) < d.lqr_keep and t.select(x_out) != 0
+    direct, _ = run(x_out, 20)
+    first = next(k for k, (st, _) in enumerate(direct) if st & S.LIBRARY_TRACKING)
+    assert first <= SEED_TEST_FROM + 3, first
+
+
 def test_the_rest_seed_takes_the_gyros_bias_under_the_papers_conditions():
     """Through the flashed step under the paper's conditions (studies.search.Conditions: a gyro
     reading 0.1 deg/s of bias, the IMU's 0.0723 rad white error, +5 % mass), 256 runs from 3 deg
-    along evenly spaced directions, released from rest as the simulator does: every run that
-    stands converges. Unseeded, the filter learns the bias over seconds; its pitch estimate
+    along evenly spaced directions, released from rest as the simulator does, 6 s each: every
+    run that stands converges (with 3 s runs 2 do not yet: the LQR's band holds them longer). Unseeded, the filter learns the bias over seconds; its pitch estimate
     meanwhile errs by 0.1-0.4 deg, which the LQR's weak hip-angle direction (the COM over the toe
     at any gamma - phi) turns into a 5-8 deg sway: measured, 18 of 256 runs from 3 deg stand
-    without converging in 3 s, 0 with the bias seeded (README)."""
+    without converging in 3 s, 0 with the bias seeded (README); unseeded here, 21 of 256 in 6 s."""
     from modelgen.sim import SimSettings
     from modelgen.studies.basin import StudyOptions
     from modelgen.studies.search import Conditions, outcome_counts
 
     model = models.get("minitaur")
-    opts = StudyOptions(settings=SimSettings(t_final=3.0))
+    opts = StudyOptions(settings=SimSettings(t_final=6.0))
     n = outcome_counts(model, recovery_config(), opts, 3.0, runs=256, cond=Conditions())
     assert n["not_converged"] == 0 and n["converged"] >= 250, n
+
+
+def test_the_lqr_band_keeps_the_runs_from_2_deg_under_the_papers_conditions():
+    """[library] lqr_keep through the flashed step under the paper's conditions, 256 runs from 2
+    deg along evenly spaced directions (3 s, released from rest): none falls. Without the band
+    (lqr_keep = 1), measured, 7 of 256 fall, each right after an entry picked where the LQR's
+    own transient carried the estimate just past its funnel's level (README)."""
+    from modelgen.sim import SimSettings
+    from modelgen.studies.basin import StudyOptions
+    from modelgen.studies.search import Conditions, outcome_counts
+
+    opts = StudyOptions(settings=SimSettings(t_final=3.0))
+    n = outcome_counts(models.get("minitaur"), recovery_config(), opts, 2.0, runs=256, cond=Conditions())
+    assert n["fell"] == 0 and n["converged"] >= 254, n
 
 
 def test_the_shipped_library_meets_the_ideal_strict_target(monkeypatch):
     """Issue 24's target with ideal sensors and strict contact, 5 deg in the worst direction,
     through the flashed step (studies.basin.radii: 16 directions, 0.1 deg, 3 s runs as the
     example's t_final; a slip at mu = 0.8 or a liftoff fails): the shipped design holds at least
-    that (measured 6.25), released from rest (the rest seed) and without a rest (warm-up 0: a
+    that (measured 6.44), released from rest (the rest seed) and without a rest (warm-up 0: a
     single reading seeds, and the seed's test ends the wait). Power: without a rest and with the
-    fixed wait (the seed's test never ending it early) it holds less (measured 4.31)."""
+    fixed wait (the seed's test never ending it early) it holds less (measured 4.12 with the
+    LQR's band, 4.31 before it)."""
     from modelgen.design import controller
     from modelgen.design.library_table import seed_wait
     from modelgen.sim import SimSettings
@@ -558,8 +619,9 @@ def test_the_library_options_are_refused_where_they_cannot_act():
 
 def test_library_settings_a_user_can_get_wrong_are_refused():
     """One line each, before anything is planned or written: a file name with a control
-    character, a plan mass factor out of range or for a model without m, and a horizon that is
-    not a whole number of knots (was an internal error)."""
+    character, a plan mass factor out of range or for a model without m, an LQR band below the
+    funnel's level or absurdly wide, and a horizon that is not a whole number of knots (was an
+    internal error)."""
     from modelgen.config.tables import read_library
     from modelgen.config.types import Contact
     from modelgen.design.library import make_library
@@ -569,6 +631,9 @@ def test_library_settings_a_user_can_get_wrong_are_refused():
         recovery_config(text=text.replace('file = "minitaur_recovery.library.json"', 'file = "a\\nb.json"'))
     with pytest.raises(InputError, match=r"'library.plan_mass_factor' must be in \[0.5, 2\], got 5"):
         recovery_config(text=text.replace("plan_mass_factor = 1.05", "plan_mass_factor = 5.0"))
+    for bad in ("0.5", "1000.0"):   # the band is a multiple of the funnel's level, at least the level
+        with pytest.raises(InputError, match=rf"'library.lqr_keep' must be in \[1, 100\] \(a multiple of the LQR's funnel level\), got {float(bad):g}"):
+            recovery_config(text=text.replace("lqr_keep = 1.5", f"lqr_keep = {bad}"))
     with pytest.raises(InputError, match="'library.plan_mass_factor' scales the parameter 'm'; model acrobot has none"):
         read_library({"file": "x.json", "plan_mass_factor": 1.05}, models.get("acrobot"), 3.5, Contact(0.8, 0.1, 5.0),
                      "cfg.toml")

@@ -12,7 +12,7 @@ from modelgen.codegen.functions import (CFunction, Kernel, cse_kernel, fold, for
 from modelgen.codegen.selftest import self_test_source
 from modelgen.codegen.text import c_comment
 from modelgen.config import measured_inputs, step_outputs
-from modelgen.design.library_table import REST_TICKS_MAX, SEED_ALPHA, SEED_QUIET, SEED_TEST_FROM
+from modelgen.design.library_table import REST_TICKS_MAX, SEED_ALPHA, SEED_QUIET, SEED_TEST_FROM, keep_level
 from modelgen.symbolic.kinematics import FiveBarLeg
 from modelgen.symbolic.model import ddot, model_hash, time_derivative  # noqa: F401 (model_hash re-exported)
 
@@ -29,7 +29,8 @@ from modelgen.symbolic.model import ddot, model_hash, time_derivative  # noqa: F
 # STATUS_LIBRARY_NONE (0x1000), the estimator's lib_code and lib_tick. 9: the seed's test in a
 # [library] header with a Kalman filter (the estimator's seed_ss and seed_n). 10: the rest seed
 # (<prefix>_estimator_rest; the estimator's rest_q, rest_n and rest_seeded). 11: with a gyro the
-# rest seed also takes the gyro's bias from its mean reading at rest (the estimator's rest_b).
+# rest seed also takes the gyro's bias from its mean reading at rest (the estimator's rest_b); a
+# [library] header's LQR band ([library] lqr_keep; the estimator's lqr_inside).
 ABI_VERSION = 11
 
 
@@ -185,7 +186,9 @@ def _library_context(design, lit) -> dict:
                               f"5-bar's reach, {st['horizon']:g} s"
                               + (f", for a body of m x {st['plan_mass_factor']:g}" if "plan_mass_factor" in st else "")),
                lib_samples=E[0].samples, lib_bytes=4 * t.floats,
-               lib_x_ss=vec(t.x_ss), lib_P=", ".join("{ " + vec(r) + " }" for r in t.P), lib_lqr_rho=lit(t.lqr_rho), lib_level_text=f"{t.level:.6g}",
+               lib_x_ss=vec(t.x_ss), lib_P=", ".join("{ " + vec(r) + " }" for r in t.P), lib_lqr_rho=lit(t.lqr_rho),
+               lib_lqr_keep=lit(keep_level(t, design.config.library.lqr_keep)), lib_keep_text=f"{design.config.library.lqr_keep:g}",
+               lib_level_text=f"{t.level:.6g}",
                lib_rho=vec([e.rho for e in E]), lib_U=nest(t.factors), lib_x=nest([e.x for e in E]),
                lib_K=nest3([e.K for e in E]), lib_tau=nest([e.tau for e in E]), lib_mirror=t.mirror is not None)
     w = design.library_seed

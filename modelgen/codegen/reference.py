@@ -14,7 +14,7 @@ import numpy as np
 
 from modelgen.design.contact import admissible_rows, ground_force_in_torques, project
 from modelgen.design.estimator import transient_gain  # noqa: F401 (the header's gain after a seed; re-exported)
-from modelgen.design.library_table import IMU_ROW, REST_TICKS_MAX
+from modelgen.design.library_table import IMU_ROW, REST_TICKS_MAX, keep_level
 from modelgen.symbolic.numerics import casadi_model
 
 STATUS = {"OK": 0x00, "SATURATED": 0x01, "SLEW_LIMITED": 0x02, "INPUT_NONFINITE": 0x04, "OUT_OF_REACH": 0x08,
@@ -55,6 +55,7 @@ class StepDesign:
     library: object = None           # design.library_table.LibraryTable: tracked outside the LQR's set
     forward: object = None           # kalman, predict "nonlinear": (x, u) -> x' of the model, the predictor's RK4
     library_seed: object = None      # design.library_table.SeedWait: no entry selected before its wait after a seed
+    lqr_keep: float = 0.0            # design.library_table.keep_level: the LQR's band once it acted inside its funnel
 
     @property
     def n(self) -> int:
@@ -75,6 +76,8 @@ class StepDesign:
         est = config.estimator
         extra = dict(window=design.window, gate_noise=design.gate_noise, library=design.library,
                      library_seed=design.library_seed)
+        if design.library is not None:
+            extra.update(lqr_keep=keep_level(design.library, config.library.lqr_keep))
         if est.kind == "kalman" and est.predict == "nonlinear":
             cm = casadi_model(model)
             p = [float(config.parameters[k]) for k in cm.parameter_names]
@@ -145,6 +148,7 @@ class ControllerStep:
         self.out_prev = np.zeros(n_out)
         self.started, self.held = False, 0
         self.lib_code, self.lib_tick = 0, 0
+        self.lqr_inside = False   # the LQR has acted with the estimate in its funnel (the band, lqr_keep)
 
     def set_setpoint(self, value) -> int:
         """The header's set_<parameter>: 0, or -1 (unchanged) outside the schedule; the setpoint
@@ -310,10 +314,15 @@ class ControllerStep:
             t = d.library
             settled = d.library_seed is None or self.rest_seeded or \
                 self.kf_ticks >= d.library_seed.wait(self.seed_n, self.seed_ss)
-            if self.lib_code == 0 and t.V(x) > t.lqr_rho and settled:
-                self.lib_code, self.lib_tick = t.select(x), 0
-                if self.lib_code == 0:
-                    status |= S.LIBRARY_NONE
+            if self.lib_code == 0 and settled:
+                v = t.V(x)
+                self.lqr_inside = self.lqr_inside or v <= t.lqr_rho
+                if v > (d.lqr_keep if self.lqr_inside else t.lqr_rho):
+                    self.lib_code, self.lib_tick = t.select(x), 0
+                    if self.lib_code == 0:
+                        status |= S.LIBRARY_NONE
+                    else:
+                        self.lqr_inside = False
             if self.lib_code != 0:
                 tracked = t.torques(self.lib_code, self.lib_tick, x)
                 status |= S.LIBRARY_TRACKING

@@ -183,7 +183,10 @@ def read_library(table: dict, model: Model, limit, contact, where: str) -> Libra
                 "plan_torque_limit": torque, "plan_mu": mu, "plan_normal_floor": floor, "plan_reach_margin": reach}
     if mass != 1.0:   # (absent at 1: a library made before the key keeps its fingerprint)
         settings["plan_mass_factor"] = mass
-    return Library(file, str(base / file), settings)
+    keep = number(table.get("lqr_keep", 1.0), where, "library.lqr_keep")
+    if not 1.0 <= keep <= 100.0:
+        raise InputError(f"{where}: 'library.lqr_keep' must be in [1, 100] (a multiple of the LQR's funnel level), got {keep:g}")
+    return Library(file, str(base / file), settings, keep)
 
 
 # the gate's default noise allowance: a difference of two readings beyond 5 standard deviations

@@ -191,6 +191,12 @@ def read_table(path: Path, design, settings: dict) -> LibraryTable:
     return LibraryTable(doc["fingerprint"], dt, ticks, kt, tt, x_ss, P, level, lqr_rho, mirror, entries, doc["settings"])
 
 
+def keep_level(table: LibraryTable, keep: float) -> float:
+    """The LQR's band ([library] lqr_keep): once the LQR has acted with the estimate inside its
+    funnel, the step selects no entry while V <= this (keep x lqr_rho, in float32 as emitted)."""
+    return float(f32([keep * table.lqr_rho])[0])
+
+
 SEED_FRACTION = 0.25      # the library waits until the seeded estimate's expected V error is this of lqr_rho
 SEED_TICKS_MAX = 5000
 # The seed's test: the wait exists for the IMU's designed noise (one reading seeds the pitch). When
