@@ -130,3 +130,24 @@ def test_outcome_counts_tell_falls_from_standing_runs(minitaur):
     assert up["fell"] <= 1 and up["converged"] + up["holds"] >= 24
     far = outcome_counts(model, cfg, opts, 15.0, runs=32)
     assert sum(far.values()) == 32 and far["fell"] >= 22 and 1 <= far["converged"] <= 10
+
+
+def test_the_designs_table_runs_as_long_as_its_longest_design_asks(minitaur):
+    """studies.designs.table_horizon: one run length for every design of the table, none cut
+    short: the longest of the study's and of the designs' own [simulation] t_final (the library
+    example's 3 s, where the built-in's is unset and the study's 2 s); the study's own when
+    --t-final asked for it (the CLI's flag sets t_final_given)."""
+    from modelgen import ROOT
+    from modelgen.config import read_text
+    from modelgen.sim import SimSettings
+    from modelgen.studies.basin import StudyOptions
+    from modelgen.studies.designs import table_horizon
+
+    model, base = minitaur
+    library = load(model, read_text(ROOT / "examples" / "minitaur_recovery.toml"), "minitaur_recovery.toml")
+    assert library.simulation.t_final == 3.0
+    opts = StudyOptions(settings=SimSettings(t_final=2.0))
+    assert table_horizon(opts, [base, library]) == 3.0
+    assert table_horizon(opts, [base]) == 2.0
+    assert table_horizon(StudyOptions(settings=SimSettings(t_final=4.0)), [base, library]) == 4.0
+    assert table_horizon(StudyOptions(settings=SimSettings(t_final=1.0), t_final_given=True), [base, library]) == 1.0

@@ -75,7 +75,8 @@ def _die_with_parent() -> None:
 
 def _study_options(args, progress, config):
     return StudyOptions(grid=args.grid, span=args.span, seed=args.seed, settings=sim_settings(args, config),
-                        limit_sets=tuple(s.strip() for s in args.sets.split(",")), progress=progress)
+                        t_final_given=args.t_final is not None, limit_sets=tuple(s.strip() for s in args.sets.split(",")),
+                        progress=progress)
 
 
 def cmd_study(args, names=None) -> int:

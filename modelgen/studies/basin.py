@@ -20,6 +20,7 @@ class StudyOptions:
     diagonal_max: float = 30.0   # deg: the paper's test line gamma0 = e, phi0 = 90 - e
     seed: int = 2016
     settings: SimSettings = field(default_factory=SimSettings)
+    t_final_given: bool = False  # settings.t_final was asked for (--t-final): the designs study keeps it
     limit_sets: tuple = ("conservative", "permissive")   # the physical limit's admissible sets (recoverable)
     executor: object = None
     progress: object = None

@@ -65,6 +65,15 @@ def score_cases(model, cfg, opts, cond: Conditions) -> dict:
     return out
 
 
+def table_horizon(opts, configs) -> float:
+    """The designs table's run length, one for every design and none cut short: the longest of
+    the study's and of the configs' own [simulation] t_final (the library's recoveries last 1.5 s
+    after its seed: at 2 s its radius under the paper's conditions was 2.6 deg, at 3 and 6 s 5.5),
+    or the study's when --t-final asked for it."""
+    own = [c.simulation.t_final for c in configs if c.simulation is not None and c.simulation.t_final]
+    return opts.settings.t_final if opts.t_final_given else max([opts.settings.t_final, *own])
+
+
 def true_limit_md(model, lim: dict | None) -> str:
     """The page's line on the true plant's limit (physical_limit.paper_plant_limit's record or None)."""
     head = "- the true plant's physical limit (the conditions' mass; any controller, ideal knowledge of the state; the "
@@ -111,6 +120,9 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
         designs.append(("robust", robust, f"examples/{ROBUST_EXAMPLE}: the shipped searched LQG (Kalman filter, its "
                         "weights and process noise from an earlier run of the search)"))
     designs += [(c.source, c, "given") for c in extra_configs]
+    search_t = opts.settings.t_final   # the search above scores its candidates at the study's
+    opts = dataclasses.replace(opts, settings=dataclasses.replace(opts.settings,
+                                                                  t_final=table_horizon(opts, [c for _, c, _ in designs])))
     rows, entries, radii_list, cases, spread_rows = [], [], [], {}, []
     runs = 16 if quick else OUTCOME_RUNS
     for label, c, what in designs:
@@ -178,7 +190,8 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
                "search": {"seed": SEARCH_SEED, "candidates": [
                    {"label": lab, "factors": {k: round(v, 6) for k, v in f.items()}, "radius_min_deg": rm,
                     "radius_paper_line_deg": rl, "linearly_stable": st} for lab, f, rm, rl, st in search.rows]},
-               "claims": claims, "criteria": criteria_text(model, cfg, opts)}
+               "claims": claims, "criteria": criteria_text(model, cfg, opts),
+               "t_final_s": {"table": opts.settings.t_final, "search": search_t}}
     (out / "results.json").write_text(json.dumps(results, indent=2, default=float) + "\n")
     header = ["design", "estimator", "ideal, pinned toe", "ideal, strict contact", "paper's conditions, pinned toe",
               "paper's conditions, strict contact", "paper's line (paper's conditions, pinned)",
@@ -189,7 +202,10 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
                  extra=[(lab, list(r.radius_deg)) for lab, r, _ in radii_list[1:]], marks=[("paper's line", PAPER_LINE_DEG)],
                  label="default")
     md = [f"# {title}", "", f"Conditions: {cond.text()}. A run counts if it converges or holds (angles within "
-          "tol_q of upright over the settle window); radii by bisection along 16 rays (issue 7's criteria).", "",
+          "tol_q of upright over the settle window); radii by bisection along 16 rays (issue 7's criteria). Runs "
+          f"of {opts.settings.t_final:g} s, " + ("as --t-final asked." if opts.t_final_given else
+          f"the longest of the study's ({search_t:g} s, at which the search scores its candidates) and the designs' "
+          "own [simulation] t_final: no design's runs are cut short."), "",
           "Radii in deg, worst direction of 16 unless said; ideal: the true state's readings (a run counts if it "
           "converges); paper's conditions: as above; strict contact: a run that lifts off or slips at "
           f"mu = {opts.settings.mu:g} fails.", "",
