@@ -90,6 +90,10 @@ def test_cli_study_and_reproduce(tmp_path):
         best = max(c[k]["radius_min_deg"] for c in by.values())
         assert t["best_deg"] == best and t["met"] == (best >= t["target_deg"])
     assert res["target"]["met"] == (res["target"]["best_radius_min_deg"] >= res["target"]["radius_min_deg"])
+    # the paper's claim 4 (LQR-based designs) is judged on the best design without a library
+    ours = next(c for c in res["claims"] if c["claim"].startswith("4: no local LQR-based design"))["ours"]
+    lin = max((d for d in res["designs"] if d["name"] != "library"), key=lambda d: d["radius_min_deg"])
+    assert ours.startswith(f"best LQR-based design ({lin['name']};") and "radius_min_deg_other_seeds" in lin, ours
     best = load(models.get("minitaur"), (tmp_path / "r" / "designs_best.toml").read_text(), "designs_best.toml")
     assert best.estimator.kind == "kalman" and len(best.estimator.process_noise) == 3
     assert "Sec. 4: local LQR designs are too fragile" in index and "no local LQR-based design holds" in index

@@ -149,6 +149,11 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
     reseeded = [score(model, best_cfg, dataclasses.replace(opts, seed=opts.seed + k),
                       cond).radius_min for k in (1, 2, 3, 4)]
     spread = [best_r.radius_min] + reseeded
+    # the paper's claim 4 is about LQR-based designs: judged on the best without a [library]
+    lin_label, lin_r, lin_cfg = max((t for t in radii_list if t[2].library is None), key=lambda lr: lr[1].radius_min)
+    lin_spread = spread if lin_label == best_label else [lin_r.radius_min] + [
+        score(model, lin_cfg, dataclasses.replace(opts, seed=opts.seed + k), cond).radius_min for k in (1, 2, 3, 4)]
+    entries[[e["name"] for e in entries].index(lin_label)]["radius_min_deg_other_seeds"] = [round(v, 3) for v in lin_spread[1:]]
     entries[[e["name"] for e in entries].index(best_label)]["radius_min_deg_other_seeds"] = [round(v, 3) for v in reseeded]
     target = max(limit / 2, min(9.0, limit)) if limit >= 18 else limit / 2
     met = best_r.radius_min >= target
@@ -168,10 +173,10 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
                "reproduced" if paper_ok else "contradicted", f"same criteria as the sensors study; {cond.text()}"),
         claim("4: no local LQR-based design holds Minitaur upright with these sensors",
                "LQR abandoned for nonlinear control",
-               f"best generated design ({best_label}): {best_r.radius_min:.2f} deg worst direction "
-               f"({min(spread):.2f}-{max(spread):.2f} over 5 noise seeds), {best_r.radius_paper_line:.1f} deg on the "
-               "paper's line",
-               "contradicted" if min(spread) >= 3.0 else "reproduced" if max(spread) < 3.0 else "not testable",
+               f"best LQR-based design ({lin_label}; the designs without a trajectory library): "
+               f"{lin_r.radius_min:.2f} deg worst direction ({min(lin_spread):.2f}-{max(lin_spread):.2f} over 5 noise "
+               f"seeds), {lin_r.radius_paper_line:.1f} deg on the paper's line",
+               "contradicted" if min(lin_spread) >= 3.0 else "reproduced" if max(lin_spread) < 3.0 else "not testable",
                "judged against the paper's 3 deg floor, worst direction, resolution 0.1 deg, over 5 noise seeds "
                "(contradicted only if every seed reaches 3 deg, reproduced only if none does; straddling it is not "
                "decidable here); an LQR with a Kalman filter and a gyro is still a local linear design")]
