@@ -382,10 +382,11 @@ def test_the_rest_seed_takes_the_gyros_bias_under_the_papers_conditions():
     """Through the flashed step under the paper's conditions (studies.search.Conditions: a gyro
     reading 0.1 deg/s of bias, the IMU's 0.0723 rad white error, +5 % mass), 256 runs from 3 deg
     along evenly spaced directions, released from rest as the simulator does, 6 s each: every
-    run that stands converges (with 3 s runs 2 do not yet: the LQR's band holds them longer). Unseeded, the filter learns the bias over seconds; its pitch estimate
-    meanwhile errs by 0.1-0.4 deg, which the LQR's weak hip-angle direction (the COM over the toe
-    at any gamma - phi) turns into a 5-8 deg sway: measured, 18 of 256 runs from 3 deg stand
-    without converging in 3 s, 0 with the bias seeded (README); unseeded here, 21 of 256 in 6 s."""
+    run that stands converges (in 3 s 2 do not yet: the LQR's band holds them longer). Unseeded,
+    the filter learns the bias over seconds; its pitch estimate meanwhile errs by 0.1-0.4 deg,
+    which the LQR's weak hip-angle direction (the COM over the toe at any gamma - phi) turns into
+    a 5-8 deg sway. Planted (the seed's bias 0): 21 of these 256 stand unconverged (17 in 3 s
+    before the band)."""
     from modelgen.sim import SimSettings
     from modelgen.studies.basin import StudyOptions
     from modelgen.studies.search import Conditions, outcome_counts
@@ -632,7 +633,8 @@ def test_library_settings_a_user_can_get_wrong_are_refused():
     with pytest.raises(InputError, match=r"'library.plan_mass_factor' must be in \[0.5, 2\], got 5"):
         recovery_config(text=text.replace("plan_mass_factor = 1.05", "plan_mass_factor = 5.0"))
     for bad in ("0.5", "1000.0"):   # the band is a multiple of the funnel's level, at least the level
-        with pytest.raises(InputError, match=rf"'library.lqr_keep' must be in \[1, 100\] \(a multiple of the LQR's funnel level\), got {float(bad):g}"):
+        with pytest.raises(InputError, match=r"'library.lqr_keep' must be in \[1, 100\] \(a multiple of the "
+                                             rf"LQR's funnel level\), got {float(bad):g}"):
             recovery_config(text=text.replace("lqr_keep = 1.5", f"lqr_keep = {bad}"))
     with pytest.raises(InputError, match="'library.plan_mass_factor' scales the parameter 'm'; model acrobot has none"):
         read_library({"file": "x.json", "plan_mass_factor": 1.05}, models.get("acrobot"), 3.5, Contact(0.8, 0.1, 5.0),

@@ -121,8 +121,8 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
                         "weights and process noise from an earlier run of the search)"))
     designs += [(c.source, c, "given") for c in extra_configs]
     search_t = opts.settings.t_final   # the search above scores its candidates at the study's
-    opts = dataclasses.replace(opts, settings=dataclasses.replace(opts.settings,
-                                                                  t_final=table_horizon(opts, [c for _, c, _ in designs])))
+    t_table = table_horizon(opts, [c for _, c, _ in designs])
+    opts = dataclasses.replace(opts, settings=dataclasses.replace(opts.settings, t_final=t_table))
     rows, entries, radii_list, cases, spread_rows = [], [], [], {}, []
     runs = 16 if quick else OUTCOME_RUNS
     for label, c, what in designs:
