@@ -349,7 +349,8 @@ def test_the_lqr_keeps_acting_in_its_band_once_inside_its_funnel(built):
     assert t.lqr_rho < d.lqr_keep == pytest.approx(cfg.library.lqr_keep * t.lqr_rho, rel=1e-6)
     method = Method(horizon=t.settings["horizon"])
     nominal = RecoveryProblem(design.model, cfg, method, CONSERVATIVE)
-    heavy = dataclasses.replace(cfg, parameters={**cfg.parameters, "m": 1.05 * cfg.parameters["m"]}, library=None)
+    from modelgen.studies.search import Conditions
+    heavy = dataclasses.replace(cfg, parameters={**cfg.parameters, **Conditions().plant(cfg)}, library=None)
     step = tick_step(RecoveryProblem(design.model, heavy, method, CONSERVATIVE), cfg.dt)
 
     def run(x, ticks):

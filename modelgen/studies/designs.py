@@ -144,17 +144,17 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
         rows.append([label, c.estimator.kind, *(f"{by_case[f'{a}_{b}'].radius_min:.1f}" for a, b in CASES),
                      f"{r.radius_paper_line:.1f}", f"{r.radius_min / limit:.2f}" if limit > 0 else "-", what])
     best_label, best_r, best_cfg = max(radii_list, key=lambda lr: lr[1].radius_min)
-    # the best of many noisy scores is optimistic (one noise seed per run): the winner again under
-    # other seeds, and the claim judged on the spread
-    reseeded = [score(model, best_cfg, dataclasses.replace(opts, seed=opts.seed + k),
-                      cond).radius_min for k in (1, 2, 3, 4)]
-    spread = [best_r.radius_min] + reseeded
     # the paper's claim 4 is about LQR-based designs: judged on the best without a [library]
     lin_label, lin_r, lin_cfg = max((t for t in radii_list if t[2].library is None), key=lambda lr: lr[1].radius_min)
-    lin_spread = spread if lin_label == best_label else [lin_r.radius_min] + [
-        score(model, lin_cfg, dataclasses.replace(opts, seed=opts.seed + k), cond).radius_min for k in (1, 2, 3, 4)]
-    entries[[e["name"] for e in entries].index(lin_label)]["radius_min_deg_other_seeds"] = [round(v, 3) for v in lin_spread[1:]]
-    entries[[e["name"] for e in entries].index(best_label)]["radius_min_deg_other_seeds"] = [round(v, 3) for v in reseeded]
+    # the best of many noisy scores is optimistic (one noise seed per run): the winners again under
+    # other seeds, and the claims judged on the spread
+    spreads = {}
+    for label, r, c in {best_label: (best_label, best_r, best_cfg), lin_label: (lin_label, lin_r, lin_cfg)}.values():
+        spreads[label] = [r.radius_min] + [score(model, c, dataclasses.replace(opts, seed=opts.seed + k), cond).radius_min
+                                           for k in (1, 2, 3, 4)]
+        entries[[e["name"] for e in entries].index(label)]["radius_min_deg_other_seeds"] = [
+            round(v, 3) for v in spreads[label][1:]]
+    spread, lin_spread = spreads[best_label], spreads[lin_label]
     target = max(limit / 2, min(9.0, limit)) if limit >= 18 else limit / 2
     met = best_r.radius_min >= target
     # the best searched design as a config: the base TOML with its weights and estimator
