@@ -40,7 +40,7 @@ from modelgen.errors import InputError
 from modelgen.cache import compile_sources
 from modelgen.design.admissible import (ADMISSIBLE_SETS, CONSERVATIVE, PERMISSIVE, AdmissibleSet,  # noqa: F401
                                         Method)
-from modelgen.design import replay
+from modelgen.design import replay, solver_process
 from modelgen.design.certificate import certificate
 from modelgen.design.warmstart import Duals, Rows
 from modelgen.symbolic.kinematics import FiveBarLeg
@@ -250,6 +250,7 @@ class RecoveryProblem:
         longer for no faster solve (measured). Without gcc: interpreted (CasADi's VMs)."""
         import casadi as ca
 
+        solver_process.tune()
         opts = {**self._solver_opts, **{f"ipopt.{k}": v for k, v in (options or {}).items()}}
         if not self.compiled:
             return ca.nlpsol(name, "ipopt", nlp, opts)

@@ -1,0 +1,77 @@
+"""The recovery solver's process settings (issue 23, section 4; design.solver_process): CasADi's
+OpenBLAS on one thread, glibc's malloc keeping freed memory, both, against neither. Each arm is
+two processes side by side on the study's largest problem (permissive, 3 s, 10 ms, 2.5 ms: 1200
+nodes), each solving the straight-line starts at 12 and 6 deg along 45 deg (159 and 64
+iterations at IPOPT's cap), the clocks started together once both have compiled and warmed up;
+the arms alternate over the rounds. Prints each process's time, the ratio of each arm to neither
+in this run, and whether the iterates agree bit for bit (they must).
+
+Run: .venv/bin/python benchmarks/recovery_process.py [rounds]   (default 2: ~8 min on 2 cores)
+"""
+import hashlib
+import json
+import subprocess
+import sys
+import time
+
+ARMS = ("neither", "one BLAS thread", "malloc keeps memory", "both")
+
+
+def child(arm):
+    import numpy as np
+
+    from modelgen.config import builtin
+    from modelgen.design import solver_process
+    from modelgen.design.admissible import PERMISSIVE, Method
+    from modelgen.design.recovery import RecoveryProblem
+    from modelgen.symbolic import models
+
+    solver_process._applied = {"arm": arm}   # what this arm sets, not what tune() would
+    if arm in ("one BLAS thread", "both"):
+        solver_process._one_blas_thread()
+    if arm in ("malloc keeps memory", "both"):
+        solver_process._keep_memory()
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    pb = RecoveryProblem(model, cfg, Method(3.0, 0.01, 0.0025), PERMISSIVE)
+    x0 = pb.initial_state(1.0, 45.0)
+    pb.solve_from(x0, *pb.guess(x0, "straight"))   # compiled and loaded before the clock
+    print("ready", flush=True)
+    sys.stdin.readline()
+    h, t0 = hashlib.sha256(), time.perf_counter()
+    for r in (12.0, 6.0):
+        x0 = pb.initial_state(r, 45.0)
+        rec = pb.solve_from(x0, *pb.guess(x0, "straight"))
+        h.update(np.r_[rec.x.ravel(), rec.torques.ravel()].tobytes())
+    print(json.dumps([time.perf_counter() - t0, h.hexdigest()]), flush=True)
+
+
+def main(rounds):
+    times, digests = {a: [] for a in ARMS}, set()
+    for k in range(rounds):
+        for arm in ARMS:
+            ps = [subprocess.Popen([sys.executable, __file__, "--child", arm], stdin=subprocess.PIPE,
+                                   stdout=subprocess.PIPE, text=True) for _ in range(2)]
+            for p in ps:
+                assert p.stdout.readline().strip() == "ready"
+            for p in ps:
+                p.stdin.write("go\n")
+                p.stdin.flush()
+            out = [json.loads(p.stdout.readline()) for p in ps]
+            for p in ps:
+                p.wait()
+            times[arm] += [o[0] for o in out]
+            digests |= {o[1] for o in out}
+            print(f"round {k + 1}, {arm:20s}: " + ", ".join(f"{o[0]:.1f} s" for o in out), flush=True)
+    base = sum(times["neither"]) / len(times["neither"])
+    for arm in ARMS:
+        mean = sum(times[arm]) / len(times[arm])
+        print(f"{arm:20s} mean {mean:5.1f} s per process, {base / mean:.2f}x against neither")
+    print("iterates agree bit for bit across every arm and process" if len(digests) == 1 else
+          f"ITERATES DIFFER: {len(digests)} distinct")
+
+
+if __name__ == "__main__":
+    if sys.argv[1:2] == ["--child"]:
+        child(sys.argv[2])
+    else:
+        main(int(sys.argv[1]) if len(sys.argv) > 1 else 2)
