@@ -1,5 +1,6 @@
-"""The recovery solver's process settings (issue 23, section 4; design.solver_process): CasADi's
-OpenBLAS on one thread, glibc's malloc keeping freed memory, both, against neither. Each arm is
+"""The recovery solver's process settings (issue 23, section 4): glibc's malloc keeping freed
+memory (design.solver_process, the one kept), CasADi's bundled OpenBLAS on one thread (tried,
+not kept: it costs on the small problems, see design/solver_process.py), both, against neither. Each arm is
 two processes side by side on the study's largest problem (permissive, 3 s, 10 ms, 2.5 ms: 1200
 nodes), each solving the straight-line starts at 12 and 6 deg along 45 deg (159 and 64
 iterations at IPOPT's cap), the clocks started together once both have compiled and warmed up;
@@ -8,13 +9,26 @@ in this run, and whether the iterates agree bit for bit (they must).
 
 Run: .venv/bin/python benchmarks/recovery_process.py [rounds]   (default 2: ~8 min on 2 cores)
 """
+import ctypes
+import glob
 import hashlib
 import json
+import os
 import subprocess
 import sys
 import time
 
 ARMS = ("neither", "one BLAS thread", "malloc keeps memory", "both")
+
+
+def one_blas_thread():
+    import casadi
+
+    for path in sorted(glob.glob(os.path.join(os.path.dirname(casadi.__file__), "libcasadi-tp-openblas.*"))):
+        lib = ctypes.CDLL(path)
+        lib.openblas_set_num_threads(1)
+        return int(lib.openblas_get_num_threads())
+    raise RuntimeError("no OpenBLAS in CasADi's package")
 
 
 def child(arm):
@@ -28,7 +42,7 @@ def child(arm):
 
     solver_process._applied = {"arm": arm}   # what this arm sets, not what tune() would
     if arm in ("one BLAS thread", "both"):
-        solver_process._one_blas_thread()
+        one_blas_thread()
     if arm in ("malloc keeps memory", "both"):
         solver_process._keep_memory()
     model, cfg = models.get("minitaur"), builtin("minitaur")

@@ -1,5 +1,5 @@
-"""design.solver_process: the recovery solver's process settings take effect on this host and
-leave the iterates the same bit for bit (they may only move work and memory)."""
+"""design.solver_process: the recovery solver's process setting takes effect on this host and
+leaves the iterates the same bit for bit (it may only move where memory comes from)."""
 import json
 import subprocess
 import sys
@@ -27,10 +27,10 @@ def run(arm):
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def test_the_process_settings_apply_and_leave_the_iterates_bit_for_bit():
+def test_the_process_setting_applies_and_leaves_the_iterates_bit_for_bit():
     tuned, untuned = run("tuned"), run("untuned")
-    # a recovery problem's first compile tuned its process: one OpenBLAS thread, malloc keeping memory
-    assert tuned["applied"] == {"openblas_threads": 1, "malloc_keeps_memory": True}
+    # a recovery problem's first compile tuned its process: glibc's malloc keeps memory
+    assert tuned["applied"] == {"malloc_keeps_memory": True}
     assert untuned["applied"] == {"untuned": True}
     assert tuned["status"] == "Solve_Succeeded" and tuned["iterations"] == untuned["iterations"]
     assert tuned["digest"] == untuned["digest"]

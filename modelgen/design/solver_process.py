@@ -1,24 +1,23 @@
-"""The process IPOPT runs in (issue 23, section 4): two settings of the process, made once,
-before its first recovery solve, that cut a large recovery NLP's wall time without touching its
-numbers (`benchmarks/recovery_process.py`):
+"""The process IPOPT runs in (issue 23, section 4): glibc's malloc keeps freed memory (no mmap
+per large block, no trim), set once, before a process's first recovery solve. MUMPS allocates
+its work space afresh at every factorisation, and without this the kernel faulted it in again
+each time: 906,000 page faults in one 159-iteration solve of the study's largest problem
+(permissive, 3 s, 10 ms, 2.5 ms), 2,200 with it; two such solves side by side took 1.49x less
+time (`benchmarks/recovery_process.py`). On the 1 s problems of the first stage it made no
+difference beyond the machine's noise.
 
-- CasADi's bundled OpenBLAS on one thread: on its own it spins a second thread per process that
-  competes with the other worker for the second core (a solve at 3 s, 10 ms, 2.5 ms used 1.9
-  cores' time for 1 core's work);
-- glibc's malloc keeps freed memory (no mmap per large block, no trim): MUMPS allocates its
-  work space afresh at every factorisation, and each time the kernel faulted it in again
-  (900,000 page faults in one 159-iteration solve of that problem).
+Not set, measured: CasADi's bundled OpenBLAS on one thread. On the largest problem it bought
+1.31x alone and nothing on top of the malloc setting; on the first stage it cost 20-25 % (there a
+worker left alone at the end of a sweep uses the second core).
 
-Both only change where work and memory go: the iterates, and so the radii, are the same bit for
-bit (the benchmark and tests/test_recovery_process.py compare them). Where a library or
-function is missing (another libc, another CasADi build) that setting is left as it is.
+The setting only changes where memory comes from: the iterates, and so the radii, are the same
+bit for bit (the benchmark and tests/test_recovery_process.py compare them). Where glibc's
+mallopt is missing (another libc) the process is left as it is.
 """
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
-import glob
-import os
 
 # glibc's mallopt parameters (malloc.h)
 M_TRIM_THRESHOLD, M_TOP_PAD, M_MMAP_THRESHOLD = -1, -2, -3
@@ -29,26 +28,12 @@ _applied: dict | None = None
 
 
 def tune() -> dict:
-    """Apply both settings to this process (once; later calls return what the first did):
-    {"openblas_threads": 1 or None (not found), "malloc_keeps_memory": bool}."""
+    """Apply the setting to this process (once; later calls return what the first did):
+    {"malloc_keeps_memory": bool}."""
     global _applied
     if _applied is None:
-        _applied = {"openblas_threads": _one_blas_thread(), "malloc_keeps_memory": _keep_memory()}
+        _applied = {"malloc_keeps_memory": _keep_memory()}
     return _applied
-
-
-def _one_blas_thread():
-    import casadi
-
-    for path in sorted(glob.glob(os.path.join(os.path.dirname(casadi.__file__), "libcasadi-tp-openblas.*"))):
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        if hasattr(lib, "openblas_set_num_threads"):
-            lib.openblas_set_num_threads(1)
-            return int(lib.openblas_get_num_threads())
-    return None
 
 
 def _keep_memory() -> bool:
