@@ -7,7 +7,13 @@ iterations at IPOPT's cap), the clocks started together once both have compiled 
 the arms alternate over the rounds. Prints each process's time, the ratio of each arm to neither
 in this run, and whether the iterates agree bit for bit (they must).
 
-Run: .venv/bin/python benchmarks/recovery_process.py [rounds]   (default 2: ~8 min on 2 cores)
+`--first-stage`: the same arms on the study's first stage instead (conservative, 1 s, 20 ms,
+5 ms; 16 directions with the mirror, then the sweep; 2 worker processes per arm, each arm's
+setting made by the pool's initializer, the NLP compiled into the cache in another process
+first so that this one stays untuned).
+
+Run: .venv/bin/python benchmarks/recovery_process.py [--first-stage] [rounds]
+     (default 2 rounds: ~8 min on 2 cores; --first-stage ~12 min)
 """
 import ctypes
 import glob
@@ -35,16 +41,11 @@ def child(arm):
     import numpy as np
 
     from modelgen.config import builtin
-    from modelgen.design import solver_process
     from modelgen.design.admissible import PERMISSIVE, Method
     from modelgen.design.recovery import RecoveryProblem
     from modelgen.symbolic import models
 
-    solver_process._applied = {"arm": arm}   # what this arm sets, not what tune() would
-    if arm in ("one BLAS thread", "both"):
-        one_blas_thread()
-    if arm in ("malloc keeps memory", "both"):
-        solver_process._keep_memory()
+    set_arm(arm)   # what this arm sets, not what tune() would
     model, cfg = models.get("minitaur"), builtin("minitaur")
     pb = RecoveryProblem(model, cfg, Method(3.0, 0.01, 0.0025), PERMISSIVE)
     x0 = pb.initial_state(1.0, 45.0)
@@ -57,6 +58,59 @@ def child(arm):
         rec = pb.solve_from(x0, *pb.guess(x0, "straight"))
         h.update(np.r_[rec.x.ravel(), rec.torques.ravel()].tobytes())
     print(json.dumps([time.perf_counter() - t0, h.hexdigest()]), flush=True)
+
+
+def set_arm(arm):
+    """A pool worker's initializer: ``arm``'s settings in this process, and no others."""
+    from modelgen.design import solver_process
+
+    solver_process._applied = {"arm": arm}
+    if arm in ("one BLAS thread", "both"):
+        one_blas_thread()
+    if arm in ("malloc keeps memory", "both"):
+        solver_process._keep_memory()
+
+
+def first_stage(rounds):
+    from concurrent.futures import ProcessPoolExecutor
+
+    from modelgen.config import builtin
+    from modelgen.design.recovery import CONSERVATIVE, IPOPT_EFFORT, Method
+    from modelgen.studies.limit import ray_limits
+    from modelgen.symbolic import models
+
+    model, cfg = models.get("minitaur"), builtin("minitaur")
+    kw = {"admissible": CONSERVATIVE, "ipopt": dict(IPOPT_EFFORT), "method": Method(1.0, 0.02, 0.005)}
+    with ProcessPoolExecutor(1) as ex:   # compiled into the cache elsewhere: this process stays untuned
+        ex.submit(_compile_first_stage, kw).result()
+    dirs = [22.5 * k for k in range(16)]
+    times, radii = {a: [] for a in ARMS}, set()
+    for k in range(rounds):
+        for arm in (ARMS if k % 2 == 0 else ARMS[::-1]):
+            t0 = time.perf_counter()
+            with ProcessPoolExecutor(2, initializer=set_arm, initargs=(arm,)) as ex:
+                rays = ray_limits(model, cfg, dirs, ex, kw, symmetric=True, r_start=2.0, r_max=45.0, resolution=0.25)
+            times[arm].append(time.perf_counter() - t0)
+            radii.add(tuple(r.radius_deg for r in rays))
+            print(f"round {k + 1}, {arm:20s}: {times[arm][-1]:.1f} s", flush=True)
+    report(times, len(radii) == 1, "the radii")
+
+
+def _compile_first_stage(kw):
+    from modelgen.config import builtin
+    from modelgen.design import farthest
+    from modelgen.studies.limit import problem_for
+    from modelgen.symbolic import models
+
+    farthest.nlp(problem_for(models.get("minitaur"), builtin("minitaur"), kw))
+
+
+def report(times, same, what):
+    base = sum(times["neither"]) / len(times["neither"])
+    for arm in ARMS:
+        mean = sum(times[arm]) / len(times[arm])
+        print(f"{arm:20s} mean {mean:5.1f} s, {base / mean:.2f}x against neither")
+    print(f"{what} agree bit for bit across every arm" if same else f"{what.upper()} DIFFER")
 
 
 def main(rounds):
@@ -76,16 +130,14 @@ def main(rounds):
             times[arm] += [o[0] for o in out]
             digests |= {o[1] for o in out}
             print(f"round {k + 1}, {arm:20s}: " + ", ".join(f"{o[0]:.1f} s" for o in out), flush=True)
-    base = sum(times["neither"]) / len(times["neither"])
-    for arm in ARMS:
-        mean = sum(times[arm]) / len(times[arm])
-        print(f"{arm:20s} mean {mean:5.1f} s per process, {base / mean:.2f}x against neither")
-    print("iterates agree bit for bit across every arm and process" if len(digests) == 1 else
-          f"ITERATES DIFFER: {len(digests)} distinct")
+    report(times, len(digests) == 1, "the iterates")
 
 
 if __name__ == "__main__":
-    if sys.argv[1:2] == ["--child"]:
-        child(sys.argv[2])
+    args = sys.argv[1:]
+    if args[:1] == ["--child"]:
+        child(args[1])
+    elif args[:1] == ["--first-stage"]:
+        first_stage(int(args[1]) if len(args) > 1 else 2)
     else:
-        main(int(sys.argv[1]) if len(sys.argv) > 1 else 2)
+        main(int(args[0]) if args else 2)
