@@ -3,12 +3,12 @@ per large block, no trim), set once, before a process's first recovery solve. MU
 its work space afresh at every factorisation, and without this the kernel faulted it in again
 each time: 906,000 page faults in one 159-iteration solve of the study's largest problem
 (permissive, 3 s, 10 ms, 2.5 ms), 2,200 with it; two such solves side by side took 1.49x less
-time (`benchmarks/recovery_process.py`). On the 1 s problems of the first stage: 1.08x, within
-the machine's noise.
+time (`benchmarks/recovery_process.py`). On the 1 s problems of the first stage: 1.08x in one
+round, within the machine's noise.
 
 Not set, measured: CasADi's bundled OpenBLAS on one thread. On the largest problem it bought
-1.31x alone and nothing on top of the malloc setting; the first stage took 27-35 % longer with
-it (there a worker left alone at the end of a sweep uses the second core for its BLAS).
+1.31x alone and nothing on top of the malloc setting; the first stage took 35 % longer with it
+(one round; there a worker left alone at the end of a sweep uses the second core for its BLAS).
 
 The setting only changes where memory comes from: the iterates, and so the radii, are the same
 bit for bit (the benchmark and tests/test_recovery_process.py compare them). Where glibc's
