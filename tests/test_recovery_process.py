@@ -4,6 +4,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 CHILD = r"""
 import hashlib, json, sys
 import numpy as np
@@ -34,3 +36,34 @@ def test_the_process_setting_applies_and_leaves_the_iterates_bit_for_bit():
     assert untuned["applied"] == {"untuned": True}
     assert tuned["status"] == "Solve_Succeeded" and tuned["iterations"] == untuned["iterations"]
     assert tuned["digest"] == untuned["digest"]
+
+
+FAULTS = r"""
+import json, resource, sys
+from modelgen.design import solver_process
+if sys.argv[1] == "untuned":
+    solver_process._applied = {"untuned": True}
+from modelgen.config import builtin
+from modelgen.design.admissible import CONSERVATIVE, Method
+from modelgen.design.recovery import RecoveryProblem
+from modelgen.symbolic import models
+# the conservative set's final setting (800 nodes: MUMPS' work space above glibc's largest
+# dynamic mmap threshold), 20 iterations
+pb = RecoveryProblem(models.get("minitaur"), builtin("minitaur"), Method(2.0, 0.005, 0.0025), CONSERVATIVE,
+                     ipopt={"max_iter": 20})
+x0 = pb.initial_state(6.25, 45.0)
+pb.solve_from(x0, *pb.guess(x0, "straight"))   # compiled and loaded: the next solve's faults are its own
+f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+rec = pb.solve_from(x0, *pb.guess(x0, "straight"))
+print(json.dumps({"faults": resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0, "iterations": rec.iterations}))
+"""
+
+
+@pytest.mark.slow
+def test_the_setting_stops_the_solver_faulting_its_work_space_in_again():
+    """What the setting is for, on a problem as large as the study's: the same 20 iterations,
+    measured 3 minor page faults tuned against 30,890 untuned (the criterion: 10x fewer)."""
+    out = {arm: json.loads(subprocess.run([sys.executable, "-c", FAULTS, arm], capture_output=True, text=True,
+                                          check=True).stdout.strip().splitlines()[-1]) for arm in ("tuned", "untuned")}
+    assert out["tuned"]["iterations"] == out["untuned"]["iterations"] == 20
+    assert out["tuned"]["faults"] * 10 <= out["untuned"]["faults"], out
