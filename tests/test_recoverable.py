@@ -81,6 +81,35 @@ def test_the_friction_cone_binds_and_holds_between_the_nodes(problem):
     assert "friction_N" in replay.violations(replay.margins(_with_admissible(problem, mu=0.7), rec))
 
 
+def test_the_ground_force_is_bounded_at_both_ends_of_every_step_once(problem):
+    """The NLP's normal-force and friction rows, evaluated at a random point: every (node, held
+    torque) pair at either end of an RK4 step has its ground force among them, and no pair twice
+    (inside a control interval a step's end is the next step's start under the same torque: one
+    row, not a duplicate that makes the active set degenerate)."""
+    import casadi as ca
+
+    N, s, nx = problem.intervals * problem.substeps, problem.substeps, len(problem.model.states)
+    rng = np.random.default_rng(3)
+    xs = problem.x_eq + rng.normal(scale=0.01, size=(N + 1, nx))
+    ts = rng.uniform(-1.0, 1.0, size=(problem.intervals, 2))
+    g = np.array(ca.Function("g", [problem._nlp["x"], problem._nlp["p"]], [problem._nlp["g"]])(
+        np.r_[xs.ravel(), ts.ravel()], xs[0])).ravel()
+    rows, at = {}, 0
+    for b in problem._blocks:
+        rows[b.name], at = (b, g[at:at + b.rows]), at + b.rows
+    normal = np.r_[rows["normal@start"][1], rows["normal@end"][1]]
+    # friction: -mu GRF_y - GRF_x <= 0 and GRF_x - mu GRF_y <= 0 (CasADi's rows of the double bound)
+    friction = np.vstack([b.table(v) for b, v in (rows["friction@start"], rows["friction@end"])])
+    ends = sorted({(j + e, j // s) for j in range(N) for e in (0, 1)})
+    G = np.array([np.array(problem.grf(xs[j], ts[k])).ravel() for j, k in ends])
+    mu = problem.admissible.mu
+    assert np.all(np.isfinite(G)) and len(normal) == len(ends) == N + problem.intervals
+    np.testing.assert_allclose(np.sort(normal), np.sort(G[:, 1]), rtol=1e-12, atol=1e-9)
+    want = np.c_[-mu * G[:, 1] - G[:, 0], G[:, 0] - mu * G[:, 1]]
+    np.testing.assert_allclose(friction[np.lexsort(friction.T[::-1])], want[np.lexsort(want.T[::-1])], rtol=1e-12,
+                               atol=1e-9)
+
+
 def _with_admissible(problem, **changes):
     """The same problem judged by another admissible set (the replay reads only these fields)."""
     import copy
@@ -294,31 +323,37 @@ def test_a_warm_start_reaches_the_cold_maximum_in_fewer_iterations(conservative,
     longer = RecoveryProblem(models.get("minitaur"), builtin("minitaur"), Method(1.5, 0.02, 0.005),
                              admissible=CONSERVATIVE, compiled=False)
     assert farthest.warm_from(longer, "continuation", src) is None
+    # nor do another admissible set's multipliers (other bounds bind): cold
+    other = RecoveryProblem(models.get("minitaur"), builtin("minitaur"), Method(1.0, 0.02, 0.0025), compiled=False)
+    assert src.duals.admissible == CONSERVATIVE and farthest.warm_from(other, "continuation", src) is None
 
 
 @pytest.mark.slow
 def test_the_convergence_table_has_every_knob():
-    """converged_limit on one direction, coarse: the horizon stages, then the control interval and
-    the step halved and IPOPT's effort doubled, each with its change; converged only if every
-    change is within the resolution."""
+    """converged_limit on one direction, coarse: the horizon stages searched, then the control
+    interval, the step and the regulariser checked halved and IPOPT's effort doubled, each with
+    its change; converged only if every change is within the resolution."""
     model, cfg = models.get("minitaur"), builtin("minitaur")
     # r_max 4 deg (recoverable at every knob): the table's plumbing, every stage at the bound
     lim = converged_limit(model, cfg, [90.0], Method(horizon=1.0), resolution=2.0, horizon_factors=(1.0, 1.5),
                           r_start=4.0, r_max=4.0)
-    knobs = [(s.knob, s.method.horizon, s.method.control_interval, s.method.step, s.regulariser, s.effort["max_iter"],
-              s.effort["max_resto_iter"]) for s in lim.stages]
-    # each knob moved nothing (r_max): one halving each, the finer setting kept
-    assert knobs == [("horizon", 1.0, 0.02, 0.005, 0.01, 300, 30), ("horizon", 1.5, 0.02, 0.005, 0.01, 300, 30),
-                     ("control interval", 1.5, 0.01, 0.005, 0.01, 300, 30), ("step", 1.5, 0.01, 0.0025, 0.01, 300, 30),
-                     ("regulariser", 1.5, 0.01, 0.0025, 0.005, 300, 30), ("IPOPT effort", 1.5, 0.01, 0.0025, 0.01, 600, 60)]
-    assert lim.method == Method(1.5, 0.01, 0.0025) and lim.regulariser == 0.01
-    # the regulariser's check: the continuation only, warm
-    assert [a[0] for sv in lim.stages[-2].rays[0].solves for a in sv["attempts"]] == ["continuation, warm"]
+    knobs = [(s.knob, s.check, s.method.horizon, s.method.control_interval, s.method.step, s.regulariser,
+              s.effort["max_iter"], s.effort["max_resto_iter"]) for s in lim.stages]
+    # each knob moved nothing (r_max): one check each, the coarser setting kept
+    assert knobs == [("horizon", False, 1.0, 0.02, 0.005, 0.01, 300, 30), ("horizon", False, 1.5, 0.02, 0.005, 0.01, 300, 30),
+                     ("control interval", True, 1.5, 0.01, 0.005, 0.01, 300, 30),
+                     ("step", True, 1.5, 0.02, 0.0025, 0.01, 300, 30),
+                     ("regulariser", True, 1.5, 0.02, 0.005, 0.005, 300, 30),
+                     ("IPOPT effort", False, 1.5, 0.02, 0.005, 0.01, 600, 60)]
+    assert lim.method == Method(1.5, 0.02, 0.005) and lim.regulariser == 0.01
+    # each check: the continuation only, warm
+    for st in lim.stages[2:5]:
+        assert [a[0] for sv in st.rays[0].solves for a in sv["attempts"]] == ["continuation, warm"], st.knob
     # the doubled effort reaches IPOPT: the last stage solved on a problem built with it (here, no executor)
     assert {"max_iter": 600, "max_resto_iter": 60} in [p._ipopt for p in limit._PROBLEMS.values()]
-    # each stage's change against the stage it refines (the effort's: the step's, the regulariser only a check)
+    # each stage's change against the stage whose rays it starts from (the checks' and the effort's: the last search)
     st = lim.stages
-    for a, b in list(zip(st[1:-1], st[:-2])) + [(st[-1], st[-3])]:
+    for a, b in [(st[1], st[0])] + [(a, st[1]) for a in st[2:]]:
         assert a.change_deg == abs(a.rays[0].radius_deg - b.rays[0].radius_deg)
     assert lim.converged == all(s.change_deg <= 2.0 for s in lim.stages[1:])
     for st in lim.stages:  # each stage's radius is a verified recovery under that stage's method
@@ -342,21 +377,32 @@ def _fake_rays(calls, radius):
 
 def test_a_knob_that_moves_is_halved_again_until_it_does_not(monkeypatch):
     """The control interval moves the radius 1.0, then 0.5, then 0.25 deg per halving (the
-    horizon and the step not at all): with two halvings allowed the study says not converged,
-    with three it converges at the 2.5 ms interval, and every later knob is checked there."""
+    horizon and the step not at all): each interval that moved the radii is searched there (every
+    start) before its own halving is checked; with two halvings allowed the study says not
+    converged; with three the 2.5 ms check confirms the 5 ms interval, which is kept and every
+    later knob checked there."""
     calls = []
     monkeypatch.setattr(limit, "ray_limits", _fake_rays(calls, lambda m, e: 10.0 - 100.0 * m.control_interval))
     two = converged_limit(None, None, [0.0, 90.0], Method(), resolution=0.25, halvings=2)
-    assert [(s.knob, s.method.control_interval, s.change_deg) for s in two.stages[2:4]] == \
-        [("control interval", 0.01, 1.0), ("control interval", 0.005, 0.5)]
-    assert two.horizon_converged and not two.converged
+    assert [(s.knob, s.check, s.method.control_interval, s.change_deg) for s in two.stages[2:6]] == \
+        [("control interval", True, 0.01, 1.0), ("control interval", False, 0.01, 0.0),
+         ("control interval", True, 0.005, 0.5), ("control interval", False, 0.005, 0.0)]
+    assert two.horizon_converged and not two.converged and two.method.control_interval == 0.005
     three = converged_limit(None, None, [0.0, 90.0], Method(), resolution=0.25, halvings=3)
-    assert [(s.knob, s.method.control_interval, s.method.step, s.change_deg) for s in three.stages[2:]] == \
-        [("control interval", 0.01, 0.005, 1.0), ("control interval", 0.005, 0.005, 0.5),
-         ("control interval", 0.0025, 0.005, 0.25), ("step", 0.0025, 0.0025, 0.0),
-         ("regulariser", 0.0025, 0.0025, 0.0), ("IPOPT effort", 0.0025, 0.0025, 0.0)]
-    assert three.converged and three.method == Method(1.5, 0.0025, 0.0025)
-    assert [r.radius_deg for r in three.rays] == [9.75, 9.75]
+    assert [(s.knob, s.check, s.method.control_interval, s.method.step, s.change_deg) for s in three.stages[2:]] == \
+        [("control interval", True, 0.01, 0.005, 1.0), ("control interval", False, 0.01, 0.005, 0.0),
+         ("control interval", True, 0.005, 0.005, 0.5), ("control interval", False, 0.005, 0.005, 0.0),
+         ("control interval", True, 0.0025, 0.005, 0.25), ("step", True, 0.005, 0.0025, 0.0), ("regulariser", True, 0.005, 0.005, 0.0),
+         ("IPOPT effort", False, 0.005, 0.005, 0.0)]
+    assert three.converged and three.method == Method(1.5, 0.005, 0.005)
+    assert [r.radius_deg for r in three.rays] == [9.5, 9.5]
+    # a knob that moves nothing: checked once, the coarser setting kept, nothing searched again
+    monkeypatch.setattr(limit, "ray_limits", _fake_rays(calls, lambda m, e: 10.0))
+    still = converged_limit(None, None, [0.0], Method(), resolution=0.25)
+    assert [(s.knob, s.check, s.method) for s in still.stages[2:]] == \
+        [("control interval", True, Method(1.5, 0.01, 0.005)), ("step", True, Method(1.5, 0.02, 0.0025)),
+         ("regulariser", True, Method(1.5, 0.02, 0.005)), ("IPOPT effort", False, Method(1.5, 0.02, 0.005))]
+    assert still.converged and still.method == Method(1.5, 0.02, 0.005)
 
 
 def test_the_regulariser_is_checked_halved_and_the_radii_stay_at_it(monkeypatch):
@@ -376,7 +422,7 @@ def test_the_regulariser_is_checked_halved_and_the_radii_stay_at_it(monkeypatch)
         lim = converged_limit(None, None, [0.0], Method(), resolution=0.25)
         assert [(s.knob, s.regulariser, round(s.change_deg, 9)) for s in lim.stages[-2:]] == \
             [("regulariser", 0.005, k * 0.005), ("IPOPT effort", 0.01, 0.0)]
-        assert kinds == [False] * (len(lim.stages) - 2) + [True, False]
+        assert kinds == [s.check for s in lim.stages] and lim.stages[-2].check and not lim.stages[-1].check
         assert lim.converged is ok and lim.regulariser == 0.01 and lim.rays[0].radius_deg == pytest.approx(10.0 - k * 0.01)
 
 
@@ -430,8 +476,15 @@ def test_a_study_resumed_from_its_stages_runs_only_the_rest(monkeypatch):
     assert [(s.knob, s.method, s.change_deg, s.rays[0].radius_deg) for s in again.stages] == \
         [(s.knob, s.method, s.change_deg, s.rays[0].radius_deg) for s in whole.stages]
     assert (again.converged, again.method) == (whole.converged, whole.method)
-    with pytest.raises(InputError, match="resumed stage 2 is horizon at horizon 1 s.*not the horizon stage at horizon 1.5 s"):
+    with pytest.raises(InputError, match="resumed stage 2 is the horizon search at horizon 1 s.*not the horizon "
+                                         "search at horizon 1.5 s"):
         converged_limit(None, None, [45.0], Method(), resolution=0.25, resume=[whole.stages[0], whole.stages[0]])
+    # a check is not the search at the same setting
+    k = [s.check for s in whole.stages].index(True)
+    other = whole.stages[:k] + [dataclasses.replace(whole.stages[k], check=False)]
+    with pytest.raises(InputError, match=f"resumed stage {k + 1} is the control interval search .* not the control "
+                                         "interval check"):
+        converged_limit(None, None, [45.0], Method(), resolution=0.25, resume=other)
 
 
 @pytest.mark.slow
@@ -543,18 +596,29 @@ def test_the_shipped_convergence_table_meets_its_own_criterion(which, name):
     _, shipped = shipped_limit(which)
     st, res = shipped["sets"][name], shipped["settings"]["resolution_deg"]
     table = st["convergence"]
-    a = table[0]
+    held_row = lambda t: t["max_change_deg"] is not None and t["max_change_deg"] <= res + 1e-9
+    setting = lambda t: (t["horizon_s"], t["control_interval_s"], t["step_s"])
+    a, last = table[0], {}
     for b in table[1:]:
-        # (radii and changes written to 1e-4 deg)
+        # against the stage whose rays it starts from (radii and changes written to 1e-4 deg)
         assert b["max_change_deg"] == pytest.approx(max(abs(x - y) for x, y in zip(a["radius_deg"], b["radius_deg"])),
                                                     abs=1.5e-4)
         assert b["radius_min_deg"] == min(b["radius_deg"])
-        if b["knob"] != "regulariser":   # (a check: the next stage refines the one before it)
+        if b["role"] == "check":
+            last[b["knob"]] = b
+        # a search and the effort's stage replace the rays; a check only where it moved them (its finer
+        # interval or step the setting now: searched next, at that setting); the regulariser's never
+        if b["role"] == "search" or (b["knob"] in ("control interval", "step") and not held_row(b)):
+            if b["role"] == "search" and b["knob"] != "horizon":
+                assert setting(b) == setting(a) and a["role"] == "check" and not held_row(a)
             a = b
-    last = {}
-    for t in table:
-        last[t["knob"]] = t
-    held = {k: t["max_change_deg"] is not None and t["max_change_deg"] <= res + 1e-9 for k, t in last.items()}
+        elif b["knob"] == "IPOPT effort":
+            assert setting(b) == setting(a)
+            a = b
+    last["horizon"] = [t for t in table if t["knob"] == "horizon"][-1]
+    last["IPOPT effort"] = table[-1]
+    assert all(t["role"] == "search" for t in table if t["knob"] in ("horizon", "IPOPT effort"))
+    held = {k: held_row(t) for k, t in last.items()}
     assert set(held) == {"horizon", "control interval", "step", "regulariser", "IPOPT effort"}
     assert last["regulariser"]["regulariser"] == st["regulariser"] / 2
     # the regulariser lowers a radius by at most c x the largest effort, 2 x the horizon; halving

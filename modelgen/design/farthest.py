@@ -85,15 +85,19 @@ def solve(problem: RecoveryProblem, direction_deg: float, xs, ts, r_init: float,
     stats, w = solver.stats(), np.array(sol["x"]).ravel()
     status = str(stats.get("return_status", "unknown"))
     xs, ts, r = w[:xs.size].reshape(xs.shape), w[xs.size:xs.size + ts.size].reshape(ts.shape), float(w[-1])
+    duals = Duals.of(blocks, sol, problem.method, problem.admissible)
     rec = Recovery(problem.initial_state(r, direction_deg), status in SUCCESS, status, int(stats.get("iter_count", -1)),
-                   problem.t.copy(), xs, ts, problem.V(xs[-1]), r_deg=r, duals=Duals.of(blocks, sol, problem.method))
+                   problem.t.copy(), xs, ts, problem.V(xs[-1]), r_deg=r, duals=duals)
     return problem.verify(rec)
 
 
 def warm_from(problem: RecoveryProblem, kind: str, rec: Recovery | None):
     """``rec``'s multipliers if a start of ``kind`` from it is warm (WARM_START: a continuation
-    over at least the problem's horizon)."""
-    if kind != "continuation" or rec is None or rec.duals is None or rec.t[-1] < problem.horizon - 1e-9:
+    over at least the problem's horizon, in the same admissible set: the permissive study's first
+    stage continued the conservative recoveries warm and 7 of 8 stopped at IPOPT's cap, then
+    solved cold in 60-138 iterations)."""
+    if kind != "continuation" or rec is None or rec.duals is None or rec.t[-1] < problem.horizon - 1e-9 or \
+            rec.duals.admissible != problem.admissible:
         return None
     return rec.duals
 

@@ -197,10 +197,11 @@ class RecoveryProblem:
         # IPOPT's derivative evaluations stay cheap)
         rows.add(X[:, 1:] == self.rk4.map(N)(X[:, :-1], Ts), "dynamics", self.t[1:])
         rows.add(opti.bounded(-lim, ca.vec(T), lim), "torque", self.t[:-1:s], density="interval")
-        # the ground force at both ends of every step under its held torque (a torque switch
-        # changes the force at a node: both sides of it count)
-        for end, Xe, te in (("start", X[:, :-1], self.t[:-1]), ("end", X[:, 1:], self.t[1:])):
-            G = self.grf.map(N)(Xe, Ts)
+        # the ground force at both ends of every step under its held torque: each step's start and
+        # each interval's end (a torque switch changes the force at a node: both sides count; inside an
+        # interval a step's end is the next one's start, a duplicate row: a degenerate active set)
+        for end, Xe, Te, te in (("start", X[:, :-1], Ts, self.t[:-1]), ("end", X[:, s::s], T, self.t[s::s])):
+            G = self.grf.map(Xe.shape[1])(Xe, Te)
             rows.add(G[1, :] >= ad.normal_floor, f"normal@{end}", te, density="step")
             rows.add(opti.bounded(-ad.mu * G[1, :], G[0, :], ad.mu * G[1, :]), f"friction@{end}", te,
                      point_major=False, density="step")
@@ -214,10 +215,8 @@ class RecoveryProblem:
         return ca.sumsqr(T) * self.method.control_interval / self.cfg.motor_torque_limit**2
 
     @staticmethod
-    def _nlp_of(opti):
-        # NaN at trial points (the 5-bar's acos outside its reach) is IPOPT's to back off from
+    def _nlp_of(opti):   # (NaN at trial points, the 5-bar's acos outside its reach, is IPOPT's to back off from)
         import casadi as ca
-
         return {"x": opti.x, "p": opti.p, "f": opti.f, "g": opti.g}, \
             ca.Function("bounds", [opti.p], [opti.lbg, opti.ubg])
 
@@ -378,7 +377,7 @@ class RecoveryProblem:
         status = str(stats.get("return_status", "unknown"))
         xs, ts = w[:xs.size].reshape(xs.shape), w[xs.size:].reshape(ts.shape)
         rec = Recovery(x0, status in SUCCESS, status, int(stats.get("iter_count", -1)), self.t.copy(), xs, ts,
-                       self.V(xs[-1]), duals=Duals.of(self._blocks, sol, self.method))
+                       self.V(xs[-1]), duals=Duals.of(self._blocks, sol, self.method, self.admissible))
         return self.verify(rec)
 
     def verify(self, rec: Recovery) -> Recovery:

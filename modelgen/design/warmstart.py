@@ -61,11 +61,12 @@ class Duals:
     blocks: tuple
     lam_g: np.ndarray
     lengths: dict           # {"step": s, "interval": s}
+    admissible: object = None   # the admissible set of the problem solved (its bounds: another set's do not map)
 
     @classmethod
-    def of(cls, blocks, sol, method) -> "Duals":
-        """A solve's (CasADi's answer ``sol``) on the NLP of ``blocks`` under ``method``."""
-        return cls(tuple(blocks), np.array(sol["lam_g"]).ravel(), lengths(method))
+    def of(cls, blocks, sol, method, admissible=None) -> "Duals":
+        """A solve's (CasADi's answer ``sol``) on the NLP of ``blocks`` under ``method`` and ``admissible``."""
+        return cls(tuple(blocks), np.array(sol["lam_g"]).ravel(), lengths(method), admissible)
 
 
 def lengths(method) -> dict:

@@ -14,16 +14,18 @@ starts and across neighbouring directions, and the evidence that the method's kn
   mirror image is another direction of the study is not searched: its ray is the mirror of that
   one's, its recovery the mirrored recovery verified on its own adaptive replay;
 - convergence: the horizon grows (T, 1.5 T, 2 T, 3 T, 4 T) until no direction's radius moves by
-  more than the resolution; at that horizon the control interval, then the RK4 step, is halved
-  until it too moves no direction by more than the resolution (at most ``halvings`` times); the
-  farthest-start problem's regulariser (its bias on each maximum) is halved once as a check (each
-  ray's continuation, the neighbours and then the cold starts only if it fails, by the same criterion; the radii stay
-  the step's); and last IPOPT's effort per start (iterations, restoration iterations) is
-  doubled, by the same criterion (only the starts that failed are solved again: a converged one
-  would repeat itself);
-  every stage is seeded by the one before and the finer setting is kept. The radius is
-  reported at the last setting, with the table of every stage and whether each criterion held.
-  A study cut off after some stages goes on from them (``resume``).
+  more than the resolution (each horizon searched); at that horizon the control interval, then
+  the RK4 step, is checked halved (a check: each ray's continuation, the neighbours and then the
+  cold starts only if it does not come within the resolution) until a halving moves no direction
+  by more than the resolution (at most ``halvings`` times): the setting that halving confirms is
+  kept, and where a halving did move the radii the finer setting replaces it and is searched
+  there before its own halving is checked; the farthest-start problem's regulariser (its bias on each maximum) is checked halved
+  once, by the same criterion; and last IPOPT's effort per start (iterations, restoration
+  iterations) is doubled at the setting kept, by the same criterion (only the starts that failed
+  are solved again: a converged one would repeat itself). Every stage is seeded by the one
+  before. The radius is reported at the setting kept (searched from at least three starts), with
+  the table of every stage, its role (search or check) and whether each criterion held. A study
+  cut off after some stages goes on from them (``resume``).
 """
 from __future__ import annotations
 
@@ -265,6 +267,7 @@ class Stage:
     effort: dict = field(default_factory=lambda: dict(IPOPT_EFFORT))   # IPOPT's max_iter, max_resto_iter
     elapsed_s: float = float("nan")   # its wall time as run (nan: not measured)
     regulariser: float = FARTHEST_REGULARISER   # the farthest-start problem's effort weight
+    check: bool = False           # a knob's check (each ray's continuation first) or a search (every start)
 
 
 @dataclass
@@ -284,14 +287,15 @@ def converged_limit(model, cfg, directions_deg, base: Method = Method(), executo
                     regulariser: float = FARTHEST_REGULARISER, **ray_kw) -> LimitResult:
     """The limit per direction at the shortest horizon of ``horizon_factors`` x base.horizon
     beyond which no direction moves by more than the resolution, then (``refine``) the control
-    interval and the RK4 step each halved until it no longer moves (at most ``halvings`` times
-    each), the farthest-start ``regulariser`` halved (a check: the radii are reported at
-    ``regulariser``) and IPOPT's effort doubled. ``seeds``: rays (of a subset of this admissible set, whose
+    interval and the RK4 step each checked halved until a halving no longer moves it (at most
+    ``halvings`` times each; the setting kept is the one that halving confirms, searched again if
+    it is a finer one), the farthest-start ``regulariser`` checked halved (the radii are reported
+    at ``regulariser``) and IPOPT's effort doubled. ``seeds``: rays (of a subset of this admissible set, whose
     recoveries are admissible here) the first stage starts from; ``symmetric``: mirror images of
     searched directions are mirrored (ray_limits); ``on_stage``: called with each Stage as it is
     done (a study of hours can show where it is); ``resume``: the Stages of an earlier call with
     the same arguments, taken in place of running them again (each must be the stage this call
-    would run next: same knob, method, effort and regulariser)."""
+    would run next: same knob, role, method, effort and regulariser)."""
     problem_kw = dict(problem_kw or {})
     effort = {**IPOPT_EFFORT, **{k: v for k, v in problem_kw.get("ipopt", {}).items() if k in IPOPT_EFFORT}}
     resume = list(resume)
@@ -303,10 +307,12 @@ def converged_limit(model, cfg, directions_deg, base: Method = Method(), executo
         c = regulariser if c is None else c
         if resume:
             st = resume.pop(0)
-            if (st.knob, st.method, dict(st.effort), st.regulariser) != (knob, m, e, c):
-                raise InputError(f"the resumed stage {len(stages) + 1} is {st.knob} at {st.method.text()} "
-                                 f"(effort {st.effort}, regulariser {st.regulariser:g}), not the {knob} stage at "
-                                 f"{m.text()} (effort {e}, regulariser {c:g}) this study runs next")
+            role = lambda chk: "check" if chk else "search"
+            if (st.knob, st.method, dict(st.effort), st.regulariser, st.check) != (knob, m, e, c, check):
+                raise InputError(f"the resumed stage {len(stages) + 1} is the {st.knob} {role(st.check)} at "
+                                 f"{st.method.text()} (effort {st.effort}, regulariser {st.regulariser:g}), not the "
+                                 f"{knob} {role(check)} at {m.text()} (effort {e}, regulariser {c:g}) this study "
+                                 "runs next")
         else:
             kw = {**problem_kw, "ipopt": {**problem_kw.get("ipopt", {}), **e}, "method": m}
             t0 = time.perf_counter()
@@ -315,7 +321,7 @@ def converged_limit(model, cfg, directions_deg, base: Method = Method(), executo
                               **({"check": True} if check else {}), **ray_kw)
             ch = float("nan") if before is None else \
                 max(abs(a.radius_deg - b.radius_deg) for a, b in zip(rays, before))
-            st = Stage(knob, m, rays, ch, e, time.perf_counter() - t0, c)
+            st = Stage(knob, m, rays, ch, e, time.perf_counter() - t0, c, check)
         stages.append(st)
         if on_stage is not None:
             on_stage(st)
@@ -336,12 +342,18 @@ def converged_limit(model, cfg, directions_deg, base: Method = Method(), executo
     if refine:
         for knob, halve in (("control interval", lambda m: replace(m, control_interval=m.control_interval / 2)),
                             ("step", lambda m: replace(m, step=m.step / 2))):
+            # checked halved (each ray's continuation): the setting a halving does not move is
+            # kept; one that moves the radii is replaced by the halved one, searched there (every
+            # start) before it is checked halved in turn. (Searched, the permissive study's
+            # interval and step stages took 8,000 IPOPT iterations for changes of 0.22 and
+            # 0.0005 deg, 13 % of them the continuations'.)
             for _ in range(max(halvings, 1)):
                 m2 = halve(method)
-                st = stage(knob, m2, rays, effort, rays)
-                method, rays = m2, st.rays
+                st = stage(knob, m2, rays, effort, rays, check=True)
                 if held(st):
                     break
+                method = m2
+                rays = stage(knob, method, st.rays, effort, st.rays).rays
             ok &= held(st)
         # the regulariser biases each maximum down (the effort's price): halved, each ray's
         # continuation (warm; the other starts if it fails: a check, its rays are not kept) must not move

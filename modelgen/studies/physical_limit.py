@@ -32,10 +32,11 @@ def settings(opts) -> dict:
     quick = opts.grid < 11  # tests and --grid < 11: 4 directions, 4 deg, one horizon, no halving
     return {"resolution_deg": 4.0 if quick else 0.25, "r_start_deg": 4.0 if quick else 2.0,
             "horizon_factors": [1.0] if quick else [1.0, 1.5, 2.0, 3.0, 4.0], "refine": not quick,
-            "halvings": HALVINGS, "search": "farthest start (the error maximised), regulariser "
-            f"{FARTHEST_REGULARISER:g} (halved as a knob); warm starts from a recovery over the horizon",
-            "mu": opts.settings.mu, "quick": quick, "mirror_symmetry": True, "replay_tolerances": dict(TOLERANCES),
-            "ipopt_effort": dict(IPOPT_EFFORT), "sets": limit_sets(opts)}
+            "halvings": HALVINGS, "search": f"farthest start (the error maximised), regulariser {FARTHEST_REGULARISER:g} "
+            "(checked halved); warm starts from a recovery in the set over the horizon; the control interval and the "
+            "step checked halved, the setting a halving confirms kept", "mu": opts.settings.mu, "quick": quick,
+            "mirror_symmetry": True, "replay_tolerances": dict(TOLERANCES), "ipopt_effort": dict(IPOPT_EFFORT),
+            "sets": limit_sets(opts)}
 
 
 def limit_sets(opts) -> list:
@@ -117,26 +118,25 @@ def _record(data, source) -> dict:
 
 
 def regulariser_bias_bound(lim) -> float:
-    """How far the farthest start's regulariser c can lower a radius: the unregularised farthest
-    point is a candidate of the regularised problem, so r(0) - r(c) <= c E(0), and the effort E
-    (design.recovery: the squared torques' integral in units of the limit) is at most 2 x the
-    horizon (both motors at the limit throughout)."""
+    """How far the farthest start's regulariser c can lower a radius: the unregularised farthest point is a
+    candidate of the regularised problem, so r(0) - r(c) <= c E(0), and the effort E (design.recovery: the
+    squared torques' integral in units of the limit) is at most 2 x the horizon (both motors at the limit)."""
     return float(lim.regulariser * 2.0 * lim.method.horizon)
 
 
 def convergence_md(table, resolution) -> list:
     """The convergence table as Markdown lines."""
-    return [markdown_table(["knob", "horizon (s)", "control interval (ms)", "RK4 step (ms)", "regulariser",
+    return [markdown_table(["knob", "role", "horizon (s)", "control interval (ms)", "RK4 step (ms)", "regulariser",
                             "IPOPT iterations (restoration)", "worst-direction radius (deg)",
                             "largest change of a direction (deg)", "IPOPT starts", "wall time (min)"],
-                           [[t["knob"], f"{t['horizon_s']:g}", f"{1000 * t['control_interval_s']:g}",
-                             f"{1000 * t['step_s']:g}", f"{t['regulariser']:g}",
-                             f"{t['ipopt_effort']['max_iter']} ({t['ipopt_effort']['max_resto_iter']})",
-                             f"{t['radius_min_deg']:.2f}",
+                           [[t["knob"], t["role"], f"{t['horizon_s']:g}", f"{1000 * t['control_interval_s']:g}",
+                             f"{1000 * t['step_s']:g}", f"{t['regulariser']:g}", f"{t['ipopt_effort']['max_iter']} "
+                             f"({t['ipopt_effort']['max_resto_iter']})", f"{t['radius_min_deg']:.2f}",
                              "-" if t["max_change_deg"] is None else f"{t['max_change_deg']:.2f}",
                              t["ipopt_starts"], "-" if t.get("elapsed_s") is None else f"{t['elapsed_s'] / 60:.1f}"]
                             for t in table]),
-            f"(a knob passes if no direction moves by more than the resolution, {resolution:g} deg)"]
+            f"(a knob passes if no direction moves by more than the resolution, {resolution:g} deg; a check "
+            "continues each ray's recovery, a search solves every start)"]
 
 
 def recovery_record(problem, ray) -> dict | None:
@@ -247,10 +247,10 @@ def study_recoverable(model, cfg, opts, out, resume=None):
     lqr_min = min(lqr_at[a] for a in angles)
     results = {"study": name, "config_sha256": cfg.digest, "model_sha256": model_hash(model), "settings": st,
                "directions_deg": angles,
-               "solver": "CasADi Opti + IPOPT (local, exact Hessians, compiled), "
-               f"at most {IPOPT_EFFORT['max_iter']} iterations per start, {IPOPT_EFFORT['max_resto_iter']} successive "
-               "in its restoration phase (doubled in the last stage)", "replay_tolerances": TOLERANCES,
-               "terminal_set": None, "default_lqr": lqr.as_dict(), "sets": {}, "criteria": criteria_text(model, cfg, opts)}
+               "solver": f"CasADi Opti + IPOPT (local, exact Hessians, compiled), at most {IPOPT_EFFORT['max_iter']} "
+               f"iterations per start, {IPOPT_EFFORT['max_resto_iter']} successive in its restoration phase (doubled in "
+               "the last stage)", "replay_tolerances": TOLERANCES, "terminal_set": None, "default_lqr": lqr.as_dict(),
+               "sets": {}, "criteria": criteria_text(model, cfg, opts)}
     md_sets, rows, per_set, seeds = [], [], {}, None
     # the conservative set first: its recoveries are permissive too, and start the permissive
     # search (from the straight line and the LQR alone IPOPT found none at 4 deg along 0 and 180
@@ -282,13 +282,13 @@ def study_recoverable(model, cfg, opts, out, resume=None):
         results["symmetry"] = {"proven": pm.model.statement if pm else None, "not_used_because": why_not,
                                "mirrored_directions_deg": mirrored}
         worst = min(lim.rays, key=lambda r: r.radius_deg)
-        table = [{"knob": s.knob, "horizon_s": s.method.horizon, "control_interval_s": s.method.control_interval,
-                  "step_s": s.method.step, "regulariser": s.regulariser, "ipopt_effort": s.effort,
+        table = [{"knob": s.knob, "role": "check" if s.check else "search", "horizon_s": s.method.horizon,
+                  "control_interval_s": s.method.control_interval, "step_s": s.method.step,
+                  "regulariser": s.regulariser, "ipopt_effort": s.effort,
                   # radii to 1e-4 deg (IPOPT's maxima carry more digits than they mean)
                   "radius_min_deg": round(min(r.radius_deg for r in s.rays), 4),
-                  "radius_deg": [round(r.radius_deg, 4) for r in s.rays],
+                  "radius_deg": [round(r.radius_deg, 4) for r in s.rays], "ipopt_starts": stage_starts(s),
                   "max_change_deg": None if np.isnan(s.change_deg) else round(s.change_deg, 4),
-                  "ipopt_starts": stage_starts(s),
                   "elapsed_s": None if np.isnan(s.elapsed_s) else round(s.elapsed_s, 1)} for s in lim.stages]
         cases = []
         for ray in lim.rays:
@@ -377,9 +377,10 @@ def study_recoverable(model, cfg, opts, out, resume=None):
           "error itself is a decision and maximised (the farthest start along the ray: a converged solve is a "
           "local maximum, so no error a little farther has a recovery near it); every solve replayed by adaptive "
           "RK45 and rejected if the replay misses a node or violates a constraint between the nodes beyond its "
-          "tolerance; per direction and stage at least three starts (the previous stage's recovery continued and "
-          "the neighbouring directions'; at the first stage the straight line, the clamped LQR's rollout and the "
-          "neighbours'), the radius the farthest verified one.", "",
+          "tolerance; per direction and searched stage at least three starts (the previous stage's recovery "
+          "continued and the neighbouring directions'; at the first stage the straight line, the clamped LQR's "
+          "rollout and the neighbours'), the radius the farthest verified one; a knob's check continues each "
+          "direction's recovery to the knob halved (the other starts only if it falls short).", "",
           f"- terminal set: {results['terminal_set']}",
           "- symmetry: " + (f"{results['symmetry']['proven']}; so the recovery problem is mirror-symmetric (every "
                             "constraint, the start and the LQR's certified set invariant, the motor torques mapped "
