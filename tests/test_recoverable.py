@@ -339,21 +339,22 @@ def test_the_convergence_table_has_every_knob():
                           r_start=4.0, r_max=4.0)
     knobs = [(s.knob, s.check, s.method.horizon, s.method.control_interval, s.method.step, s.regulariser,
               s.effort["max_iter"], s.effort["max_resto_iter"]) for s in lim.stages]
-    # each knob moved nothing (r_max): one check each, the coarser setting kept
-    assert knobs == [("horizon", False, 1.0, 0.02, 0.005, 0.01, 300, 30), ("horizon", False, 1.5, 0.02, 0.005, 0.01, 300, 30),
-                     ("control interval", True, 1.5, 0.01, 0.005, 0.01, 300, 30),
-                     ("step", True, 1.5, 0.02, 0.0025, 0.01, 300, 30),
-                     ("regulariser", True, 1.5, 0.02, 0.005, 0.005, 300, 30),
-                     ("IPOPT effort", False, 1.5, 0.02, 0.005, 0.01, 600, 60)]
-    assert lim.method == Method(1.5, 0.02, 0.005) and lim.regulariser == 0.01
-    # each check: the continuation only, warm
-    for st in lim.stages[2:5]:
-        assert [a[0] for sv in st.rays[0].solves for a in sv["attempts"]] == ["continuation, warm"], st.knob
+    # each knob moved nothing (r_max): one check each, the first stage's setting kept
+    assert knobs == [("horizon", False, 1.0, 0.02, 0.005, 0.01, 300, 30), ("horizon", True, 1.5, 0.02, 0.005, 0.01, 300, 30),
+                     ("control interval", True, 1.0, 0.01, 0.005, 0.01, 300, 30),
+                     ("step", True, 1.0, 0.02, 0.0025, 0.01, 300, 30),
+                     ("regulariser", True, 1.0, 0.02, 0.005, 0.005, 300, 30),
+                     ("IPOPT effort", False, 1.0, 0.02, 0.005, 0.01, 600, 60)]
+    assert lim.method == Method(1.0, 0.02, 0.005) and lim.regulariser == 0.01
+    # each check: the continuation only, warm but across the longer horizon (its multipliers end at 1 s)
+    for st in lim.stages[1:5]:
+        want = ["continuation"] if st.knob == "horizon" else ["continuation, warm"]
+        assert [a[0] for sv in st.rays[0].solves for a in sv["attempts"]] == want, st.knob
     # the doubled effort reaches IPOPT: the last stage solved on a problem built with it (here, no executor)
     assert {"max_iter": 600, "max_resto_iter": 60} in [p._ipopt for p in limit._PROBLEMS.values()]
-    # each stage's change against the stage whose rays it starts from (the checks' and the effort's: the last search)
+    # each stage's change against the stage whose rays it starts from (here the first: every check held)
     st = lim.stages
-    for a, b in [(st[1], st[0])] + [(a, st[1]) for a in st[2:]]:
+    for a, b in [(a, st[0]) for a in st[1:]]:
         assert a.change_deg == abs(a.rays[0].radius_deg - b.rays[0].radius_deg)
     assert lim.converged == all(s.change_deg <= 2.0 for s in lim.stages[1:])
     for st in lim.stages:  # each stage's radius is a verified recovery under that stage's method
@@ -387,22 +388,31 @@ def test_a_knob_that_moves_is_halved_again_until_it_does_not(monkeypatch):
     assert [(s.knob, s.check, s.method.control_interval, s.change_deg) for s in two.stages[2:6]] == \
         [("control interval", True, 0.01, 1.0), ("control interval", False, 0.01, 0.0),
          ("control interval", True, 0.005, 0.5), ("control interval", False, 0.005, 0.0)]
-    assert two.horizon_converged and not two.converged and two.method.control_interval == 0.005
+    assert two.horizon_converged and not two.converged and two.method == Method(1.0, 0.005, 0.005)
     three = converged_limit(None, None, [0.0, 90.0], Method(), resolution=0.25, halvings=3)
     assert [(s.knob, s.check, s.method.control_interval, s.method.step, s.change_deg) for s in three.stages[2:]] == \
         [("control interval", True, 0.01, 0.005, 1.0), ("control interval", False, 0.01, 0.005, 0.0),
          ("control interval", True, 0.005, 0.005, 0.5), ("control interval", False, 0.005, 0.005, 0.0),
          ("control interval", True, 0.0025, 0.005, 0.25), ("step", True, 0.005, 0.0025, 0.0), ("regulariser", True, 0.005, 0.005, 0.0),
          ("IPOPT effort", False, 0.005, 0.005, 0.0)]
-    assert three.converged and three.method == Method(1.5, 0.005, 0.005)
+    assert three.converged and three.method == Method(1.0, 0.005, 0.005)
     assert [r.radius_deg for r in three.rays] == [9.5, 9.5]
-    # a knob that moves nothing: checked once, the coarser setting kept, nothing searched again
+    # knobs that move nothing: each checked once, the first stage's setting kept, nothing searched again
     monkeypatch.setattr(limit, "ray_limits", _fake_rays(calls, lambda m, e: 10.0))
     still = converged_limit(None, None, [0.0], Method(), resolution=0.25)
-    assert [(s.knob, s.check, s.method) for s in still.stages[2:]] == \
-        [("control interval", True, Method(1.5, 0.01, 0.005)), ("step", True, Method(1.5, 0.02, 0.0025)),
-         ("regulariser", True, Method(1.5, 0.02, 0.005)), ("IPOPT effort", False, Method(1.5, 0.02, 0.005))]
-    assert still.converged and still.method == Method(1.5, 0.02, 0.005)
+    assert [(s.knob, s.check, s.method) for s in still.stages] == \
+        [("horizon", False, Method(1.0, 0.02, 0.005)), ("horizon", True, Method(1.5, 0.02, 0.005)),
+         ("control interval", True, Method(1.0, 0.01, 0.005)), ("step", True, Method(1.0, 0.02, 0.0025)),
+         ("regulariser", True, Method(1.0, 0.02, 0.005)), ("IPOPT effort", False, Method(1.0, 0.02, 0.005))]
+    assert still.converged and still.method == Method(1.0, 0.02, 0.005)
+    # a horizon that moves the radii (0.5 deg per step of T) is searched there; at 3 s it holds (0.1): 2 s kept
+    monkeypatch.setattr(limit, "ray_limits", _fake_rays(calls, lambda m, e: 10.0 + {1.0: 0, 1.5: 0.5, 2.0: 1.0}.get(
+        m.horizon, 1.1)))
+    grown = converged_limit(None, None, [0.0], Method(), resolution=0.25)
+    assert [(s.knob, s.check, s.method.horizon, round(s.change_deg, 9)) for s in grown.stages[1:6]] == \
+        [("horizon", True, 1.5, 0.5), ("horizon", False, 1.5, 0.0), ("horizon", True, 2.0, 0.5),
+         ("horizon", False, 2.0, 0.0), ("horizon", True, 3.0, 0.1)]
+    assert grown.horizon_converged and grown.method == Method(2.0, 0.02, 0.005) and grown.rays[0].radius_deg == 11.0
 
 
 def test_the_regulariser_is_checked_halved_and_the_radii_stay_at_it(monkeypatch):
@@ -477,10 +487,11 @@ def test_a_study_resumed_from_its_stages_runs_only_the_rest(monkeypatch):
         [(s.knob, s.method, s.change_deg, s.rays[0].radius_deg) for s in whole.stages]
     assert (again.converged, again.method) == (whole.converged, whole.method)
     with pytest.raises(InputError, match="resumed stage 2 is the horizon search at horizon 1 s.*not the horizon "
-                                         "search at horizon 1.5 s"):
+                                         "check at horizon 1.5 s"):
         converged_limit(None, None, [45.0], Method(), resolution=0.25, resume=[whole.stages[0], whole.stages[0]])
     # a check is not the search at the same setting
-    k = [s.check for s in whole.stages].index(True)
+    k = [s.knob for s in whole.stages].index("control interval")
+    assert whole.stages[k].check
     other = whole.stages[:k] + [dataclasses.replace(whole.stages[k], check=False)]
     with pytest.raises(InputError, match=f"resumed stage {k + 1} is the control interval search .* not the control "
                                          "interval check"):
@@ -611,13 +622,12 @@ def test_the_shipped_convergence_table_meets_its_own_criterion(which, name):
         if b["knob"] == "IPOPT effort":   # at the setting kept
             assert setting(b) == setting(a)
             a = b
-        elif b["role"] == "search" or (b["knob"] in ("control interval", "step") and not held_row(b)):
-            if b["role"] == "search" and b["knob"] != "horizon":
+        elif b["role"] == "search" or (b["knob"] in ("horizon", "control interval", "step") and not held_row(b)):
+            if b["role"] == "search":   # at the setting of the check before it, which moved the radii
                 assert setting(b) == setting(a) and a["role"] == "check" and not held_row(a)
             a = b
-    last["horizon"] = [t for t in table if t["knob"] == "horizon"][-1]
     last["IPOPT effort"] = table[-1]
-    assert all(t["role"] == "search" for t in table if t["knob"] in ("horizon", "IPOPT effort"))
+    assert table[0]["role"] == "search" and table[-1]["role"] == "search"
     held = {k: held_row(t) for k, t in last.items()}
     assert set(held) == {"horizon", "control interval", "step", "regulariser", "IPOPT effort"}
     assert last["regulariser"]["regulariser"] == st["regulariser"] / 2

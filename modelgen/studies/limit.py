@@ -13,13 +13,13 @@ starts and across neighbouring directions, and the evidence that the method's kn
   shown symbolically, every constraint, the start and the target invariant), a direction whose
   mirror image is another direction of the study is not searched: its ray is the mirror of that
   one's, its recovery the mirrored recovery verified on its own adaptive replay;
-- convergence: the horizon grows (T, 1.5 T, 2 T, 3 T, 4 T) until no direction's radius moves by
-  more than the resolution (each horizon searched); at that horizon the control interval, then
-  the RK4 step, is checked halved (a check: each ray's continuation, the neighbours and then the
-  cold starts only if it does not come within the resolution) until a halving moves no direction
-  by more than the resolution (at most ``halvings`` times): the setting that halving confirms is
-  kept, and where a halving did move the radii the finer setting replaces it and is searched
-  there before its own halving is checked; the farthest-start problem's regulariser (its bias on each maximum) is checked halved
+- convergence: each knob is checked at its next setting (a check: each ray's continuation, the
+  neighbours and then the cold starts only if it does not come within the resolution): the
+  horizon at the next of T, 1.5 T, 2 T, 3 T, 4 T, then at that horizon the control interval and
+  then the RK4 step halved (at most ``halvings`` times each), until a check moves no direction by
+  more than the resolution; the setting that check confirms is kept, and where a check did move
+  the radii its setting replaces the one before and is searched there before its own next
+  setting is checked; the farthest-start problem's regulariser (its bias on each maximum) is checked halved
   once, by the same criterion; and last IPOPT's effort per start (iterations, restoration
   iterations) is doubled at the setting kept, by the same criterion (only the starts that failed
   are solved again: a converged one would repeat itself). Every stage is seeded by the one
@@ -286,11 +286,12 @@ def converged_limit(model, cfg, directions_deg, base: Method = Method(), executo
                     seeds=None, symmetric: bool = False, on_stage=None, halvings: int = HALVINGS, resume=(),
                     regulariser: float = FARTHEST_REGULARISER, **ray_kw) -> LimitResult:
     """The limit per direction at the shortest horizon of ``horizon_factors`` x base.horizon
-    beyond which no direction moves by more than the resolution, then (``refine``) the control
-    interval and the RK4 step each checked halved until a halving no longer moves it (at most
-    ``halvings`` times each; the setting kept is the one that halving confirms, searched again if
-    it is a finer one), the farthest-start ``regulariser`` checked halved (the radii are reported
-    at ``regulariser``) and IPOPT's effort doubled. ``seeds``: rays (of a subset of this admissible set, whose
+    whose check at the next one moves no direction by more than the resolution, then
+    (``refine``) the control interval and the RK4 step each checked halved until a halving no
+    longer moves it (at most ``halvings`` times each); the setting kept is the one its check
+    confirms, searched (every start) where it is not the first stage's; then the farthest-start
+    ``regulariser`` checked halved (the radii are reported at ``regulariser``) and IPOPT's effort
+    doubled. ``seeds``: rays (of a subset of this admissible set, whose
     recoveries are admissible here) the first stage starts from; ``symmetric``: mirror images of
     searched directions are mirrored (ray_limits); ``on_stage``: called with each Stage as it is
     done (a study of hours can show where it is); ``resume``: the Stages of an earlier call with
@@ -331,22 +332,23 @@ def converged_limit(model, cfg, directions_deg, base: Method = Method(), executo
     method = replace(base, horizon=base.horizon * horizon_factors[0])
     rays = stage("horizon", method, seeds, effort, None, cold=True).rays
     converged_h = False
+    # each knob checked (each ray's continuation) at its next setting: the setting it does not
+    # move is kept; one that moves the radii is replaced by the next, searched there (every
+    # start) before its own next setting is checked. (Searched, the permissive study's interval
+    # and step stages took 8,000 IPOPT iterations for changes of 0.22 and 0.0005 deg, 13 % of
+    # them the continuations'; its 3 s horizon 3,900 for 0.009.)
     for f in horizon_factors[1:]:
         m2 = replace(base, horizon=base.horizon * f)
-        st = stage("horizon", m2, rays, effort, rays)
-        method, rays = m2, st.rays
+        st = stage("horizon", m2, rays, effort, rays, check=True)
         if held(st):
             converged_h = True
             break
+        method = m2
+        rays = stage("horizon", method, st.rays, effort, st.rays).rays
     ok = converged_h
     if refine:
         for knob, halve in (("control interval", lambda m: replace(m, control_interval=m.control_interval / 2)),
                             ("step", lambda m: replace(m, step=m.step / 2))):
-            # checked halved (each ray's continuation): the setting a halving does not move is
-            # kept; one that moves the radii is replaced by the halved one, searched there (every
-            # start) before it is checked halved in turn. (Searched, the permissive study's
-            # interval and step stages took 8,000 IPOPT iterations for changes of 0.22 and
-            # 0.0005 deg, 13 % of them the continuations'.)
             for _ in range(max(halvings, 1)):
                 m2 = halve(method)
                 st = stage(knob, m2, rays, effort, rays, check=True)

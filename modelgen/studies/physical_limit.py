@@ -33,8 +33,8 @@ def settings(opts) -> dict:
     return {"resolution_deg": 4.0 if quick else 0.25, "r_start_deg": 4.0 if quick else 2.0,
             "horizon_factors": [1.0] if quick else [1.0, 1.5, 2.0, 3.0, 4.0], "refine": not quick,
             "halvings": HALVINGS, "search": f"farthest start (the error maximised), regulariser {FARTHEST_REGULARISER:g} "
-            "(checked halved); warm starts from a recovery in the set over the horizon; the control interval and the "
-            "step checked halved, the setting a halving confirms kept", "mu": opts.settings.mu, "quick": quick,
+            "(checked halved); warm starts from a recovery in the set over the horizon; the horizon checked longer, the "
+            "control interval and the step halved, the setting a check confirms kept", "mu": opts.settings.mu, "quick": quick,
             "mirror_symmetry": True, "replay_tolerances": dict(TOLERANCES), "ipopt_effort": dict(IPOPT_EFFORT),
             "sets": limit_sets(opts)}
 
@@ -380,7 +380,7 @@ def study_recoverable(model, cfg, opts, out, resume=None):
           "tolerance; per direction and searched stage at least three starts (the previous stage's recovery "
           "continued and the neighbouring directions'; at the first stage the straight line, the clamped LQR's "
           "rollout and the neighbours'), the radius the farthest verified one; a knob's check continues each "
-          "direction's recovery to the knob halved (the other starts only if it falls short).", "",
+          "direction's recovery to the knob's next setting (the other starts only if it falls short).", "",
           f"- terminal set: {results['terminal_set']}",
           "- symmetry: " + (f"{results['symmetry']['proven']}; so the recovery problem is mirror-symmetric (every "
                             "constraint, the start and the LQR's certified set invariant, the motor torques mapped "
