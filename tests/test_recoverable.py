@@ -576,9 +576,9 @@ def test_a_limit_written_for_another_config_is_not_used(shipped, tmp_path, monke
 
 
 # Both sets ship; where each converged (its last stage's horizon, interval and step), as its table says
-SHIPPED_SETS = {"conservative": (CONSERVATIVE, (2.0, 0.01, 0.005)), "permissive": (PERMISSIVE, (3.0, 0.02, 0.005))}
+SHIPPED_SETS = {"conservative": (CONSERVATIVE, (1.5, 0.01, 0.005)), "permissive": (PERMISSIVE, (2.0, 0.02, 0.005))}
 # ... and the paper's true plant's conservative limit (examples/minitaur_paper_plant.toml), at its own setting
-PAPER_PLANT_SETTING = (2.0, 0.02, 0.005)
+PAPER_PLANT_SETTING = (1.5, 0.02, 0.005)
 SHIPPED_LIMITS = {("minitaur", "conservative"): SHIPPED_SETS["conservative"],
                   ("minitaur", "permissive"): SHIPPED_SETS["permissive"],
                   ("paper_plant", "conservative"): (CONSERVATIVE, PAPER_PLANT_SETTING)}
@@ -632,7 +632,7 @@ def test_the_shipped_convergence_table_meets_its_own_criterion(which, name):
     assert set(held) == {"horizon", "control interval", "step", "regulariser", "IPOPT effort"}
     assert last["regulariser"]["regulariser"] == st["regulariser"] / 2
     # the regulariser lowers a radius by at most c x the largest effort, 2 x the horizon; halving
-    # it moved them far less (measured 0.0017, 0.0005 and 0.0022 deg against 0.04 and 0.06)
+    # it moved them far less (measured 0.0002, 0.0007 and 0.0044 deg against 0.03 and 0.04)
     assert st["regulariser_bias_bound_deg"] == pytest.approx(st["regulariser"] * 2 * table[-1]["horizon_s"])
     assert last["regulariser"]["max_change_deg"] <= st["regulariser_bias_bound_deg"] < res
     assert st["converged"] == all(held.values()) is True
@@ -657,8 +657,8 @@ def test_the_shipped_limits_recovery_keeps_every_constraint_on_its_replay(which,
     """The worst direction's recovery, without IPOPT: from the reported error, every constraint at
     every node (recomputed here) and between them on scipy's adaptive replay, into the LQR's
     certified set; its mirror image the same along the mirrored direction. Its nodes are the true
-    dynamics' to RK4's error at the 5 ms step (7.8e-6 conservative, 1.0e-5 the paper's plant,
-    2.0e-4 permissive, whose recovery swings the body 128 deg; 1e-3 here, 5x the largest), far
+    dynamics' to RK4's error at the 5 ms step (7.8e-6 conservative, 2.2e-5 the paper's plant,
+    2.5e-4 permissive, whose recovery swings the body 128 deg; 1e-3 here, 4x the largest), far
     inside the replay's tolerance; the check has power: the torques scaled by 0.999 miss the nodes
     by 1.8e-3, 3.4e-3 and 3.6e-3."""
     model, (cfg, shipped) = models.get("minitaur"), shipped_limit(which)
@@ -712,7 +712,7 @@ def test_the_true_plants_limit_is_read_only_for_the_builtin_config_and_the_condi
     line = designs.true_limit_md(model, rec)   # the designs page's line
     assert f"{rec['radius_min_deg']:.2f} deg worst direction" in line and "converged in every knob" in line
     assert "not shipped" in designs.true_limit_md(model, None)
-    # 5 % more mass on the same motors: the worst direction recovers from less (measured 6.18 against 6.51)
+    # 5 % more mass on the same motors: the worst direction recovers from less (measured 6.17 against 6.50)
     nominal = shipped_limit("minitaur")[1]["sets"]["conservative"]
     assert rec["radius_min_deg"] < nominal["radius_min_deg"] - 0.25
 
