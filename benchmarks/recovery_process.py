@@ -1,7 +1,7 @@
 """The recovery solver's process settings (issue 23, section 4): glibc's malloc keeping freed
 memory (design.solver_process, the one kept), CasADi's bundled OpenBLAS on one thread (tried,
 not kept: it costs on the small problems, see design/solver_process.py), both, against
-neither. Each arm is two processes side by side on the study's largest problem (permissive,
+neither. Each arm is two processes side by side on stop 40's largest problem (permissive,
 3 s, 10 ms, 2.5 ms: 1200 nodes), each solving the straight-line starts at 12 and 6 deg along 45 deg (159 and 64
 iterations at IPOPT's cap), the clocks started together once both have compiled and warmed up;
 the arms alternate over the rounds. Prints each process's time, the ratio of each arm to neither

@@ -330,9 +330,9 @@ def test_a_warm_start_reaches_the_cold_maximum_in_fewer_iterations(conservative,
 
 @pytest.mark.slow
 def test_the_convergence_table_has_every_knob():
-    """converged_limit on one direction, coarse: the horizon stages searched, then the control
-    interval, the step and the regulariser checked halved and IPOPT's effort doubled, each with
-    its change; converged only if every change is within the resolution."""
+    """converged_limit on one direction, coarse: the first horizon searched and the next checked,
+    then the control interval, the step and the regulariser checked halved and IPOPT's effort
+    doubled, each with its change; converged only if every change is within the resolution."""
     model, cfg = models.get("minitaur"), builtin("minitaur")
     # r_max 4 deg (recoverable at every knob): the table's plumbing, every stage at the bound
     lim = converged_limit(model, cfg, [90.0], Method(horizon=1.0), resolution=2.0, horizon_factors=(1.0, 1.5),
@@ -617,8 +617,8 @@ def test_the_shipped_convergence_table_meets_its_own_criterion(which, name):
         assert b["radius_min_deg"] == min(b["radius_deg"])
         if b["role"] == "check":
             last[b["knob"]] = b
-        # a search and the effort's stage replace the rays; a check only where it moved them (its finer
-        # interval or step the setting now: searched next, at that setting); the regulariser's never
+        # a search and the effort's stage replace the rays; a check only where it moved them (its
+        # horizon, interval or step the setting now: searched next, at that setting); the regulariser's never
         if b["knob"] == "IPOPT effort":   # at the setting kept
             assert setting(b) == setting(a)
             a = b

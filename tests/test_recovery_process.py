@@ -47,8 +47,8 @@ from modelgen.config import builtin
 from modelgen.design.admissible import CONSERVATIVE, Method
 from modelgen.design.recovery import RecoveryProblem
 from modelgen.symbolic import models
-# the conservative set's final setting (800 nodes: MUMPS' work space above glibc's largest
-# dynamic mmap threshold), 20 iterations
+# stop 40's conservative final setting (800 nodes, as many as the largest problem since stop 41:
+# MUMPS' work space above glibc's largest dynamic mmap threshold), 20 iterations
 pb = RecoveryProblem(models.get("minitaur"), builtin("minitaur"), Method(2.0, 0.005, 0.0025), CONSERVATIVE,
                      ipopt={"max_iter": 20})
 x0 = pb.initial_state(6.25, 45.0)

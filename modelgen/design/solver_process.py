@@ -1,10 +1,12 @@
 """The process IPOPT runs in (issue 23, section 4): glibc's malloc keeps freed memory (no mmap
 per large block, no trim), set once, before a process's first recovery solve. MUMPS allocates
 its work space afresh at every factorisation, and without this the kernel faulted it in again
-each time: 906,000 page faults in one 159-iteration solve of the study's largest problem
-(permissive, 3 s, 10 ms, 2.5 ms), 2,200 with it; two such solves side by side took 1.49x less
-time (`benchmarks/recovery_process.py`). On the 1 s problems of the first stage: 1.08x in one
-round, within the machine's noise.
+each time: 906,000 page faults in one 159-iteration solve of stop 40's largest problem
+(permissive, 3 s, 10 ms, 2.5 ms: 1200 nodes), 2,200 with it; two such solves side by side took
+1.49x less time (`benchmarks/recovery_process.py`). Since stop 41 checks its knobs the study's
+largest problem has 800 nodes, where the setting still takes a solve's faults from 30,890 to 3
+(tests/test_recovery_process.py). On the 1 s problems of the first stage: 1.08x in one round,
+within the machine's noise.
 
 Not set, measured: CasADi's bundled OpenBLAS on one thread. On the largest problem it bought
 1.31x alone and nothing on top of the malloc setting; the first stage took 35 % longer with it
