@@ -17,7 +17,8 @@ from modelgen.build import build_outputs
 from modelgen.codegen.reference import ControllerStep, S, StepDesign
 from modelgen.config import load, read_text
 from modelgen.design.controller import design_controller
-from modelgen.design.library_table import SEED_FRACTION, SEED_TEST_FROM, rest_seed_ticks, small_ball_radius2
+from modelgen.design.library_table import (SEED_FRACTION, SEED_TEST_FROM, rest_seed_ticks, select_ranks,
+                                           small_ball_radius2)
 from modelgen.design.recovery import Method
 from modelgen.errors import InputError
 from modelgen.symbolic import models
@@ -86,11 +87,14 @@ def test_the_header_selects_as_the_table(built):
     """library_select and library_lqr_cost against the file's select and V: the starts of the
     plans and of their mirrors, and random errors around them (a sample whose depth q = cost /
     rho is within 1e-4 of 1 or of another entry's is skipped: float may order those otherwise).
-    Most samples land in some funnel, some in none."""
+    Most samples land in some funnel, some in none; the example's rule (select = "gentlest": the
+    least planned error first) picks another entry than the deepest funnel's at some of them."""
     scalar, lib, design = built
     t = design.library
+    assert design.config.library.select == "gentlest" and t.ranks == select_ranks(t, "gentlest")
+    deepest = dataclasses.replace(t, ranks=select_ranks(t, "deepest"))
     rng = np.random.default_rng(11)
-    hits = misses = 0
+    hits = misses = ranked = 0
     worst_v = 0.0
     for e in t.entries:
         for mirrored in (False, True):
@@ -105,10 +109,24 @@ def test_the_header_selects_as_the_table(built):
                     continue
                 want = t.select(x)
                 assert lib.library_select(x) == want, (want, qs[:2])
-                hits, misses = hits + (want != 0), misses + (want == 0)
-    print(f"{scalar}: library_lqr_cost worst {worst_v:.2e} of |d|' |P| |d|; {hits} samples in a funnel, {misses} in none")
+                hits, misses, ranked = hits + (want != 0), misses + (want == 0), ranked + (want != deepest.select(x))
+    print(f"{scalar}: library_lqr_cost worst {worst_v:.2e} of |d|' |P| |d|; {hits} samples in a funnel, {misses} in "
+          f"none, {ranked} where the rank picked another entry than the deepest")
     assert worst_v <= COST_BOUND[scalar], worst_v
-    assert hits >= 100 and misses >= 20, (hits, misses)
+    assert hits >= 100 and misses >= 20 and ranked >= 20, (hits, misses, ranked)
+
+
+def test_the_ranks_order_the_planned_errors():
+    """[library] select: "gentlest" ranks each entry by its planned radius' place among the
+    table's (mirrored entries are the stored ones, so they share it), "deepest" ranks none; the
+    rule is the step's, not the file's (the same file serves both); a rule not known is refused."""
+    cfg = recovery_config()
+    t = design_controller(models.get("minitaur"), cfg).library
+    radii = sorted(cfg.library.settings["radii"])
+    assert t.ranks == tuple(radii.index(e.source[0]) for e in t.entries) and set(t.ranks) == set(range(len(radii)))
+    assert select_ranks(t, "deepest") == () and dataclasses.replace(t, ranks=()).rank(3) == 0
+    with pytest.raises(InputError, match=r"'library.select' must be one of 'deepest', 'gentlest', got 'nearest'"):
+        recovery_config(text=read_text(RECOVERY).replace('select = "gentlest"', 'select = "nearest"'))
 
 
 def _depths(t, x):
@@ -135,7 +153,8 @@ def test_the_step_tracks_an_entry_as_its_reference(built):
     problem = RecoveryProblem(design.model, design.config, Method(horizon=t.settings["horizon"]), CONSERVATIVE)
     step = tick_step(problem, design.config.dt)
     worst, tracked = 0.0, 0
-    for e in (1, 3, 5, 7, 9, 11):   # the 5 deg plans along 0 to 135 deg
+    middle = t.settings["radii"][1]
+    for e in [i for i, en in enumerate(t.entries) if en.source[0] == middle and en.source[1] <= 135.0]:   # 5 deg, 0-135 deg
         for mirrored in (False, True):
             x = problem.initial_state(*t.entries[e].source)
             x = t.mirror_state(x) if mirrored else x
@@ -444,7 +463,7 @@ def test_the_library_is_refused_for_another_design():
     mass, or other plan settings, refuses it in one line naming the file and the command that
     makes it again; a malformed file is refused too."""
     text = read_text(RECOVERY)
-    for edit in (("m = 5.0 ", "m = 5.1 "), ("radii = [3.0, 5.0]", "radii = [3.0, 5.5]")):
+    for edit in (("m = 5.0 ", "m = 5.1 "), ("radii = [3.0, 5.0, 6.0]", "radii = [3.0, 5.5, 6.0]")):
         assert edit[0] in text
         cfg = recovery_config(text=text.replace(*edit))
         with pytest.raises(InputError, match=r"minitaur_recovery\.library\.json: made for another design .* "
@@ -575,7 +594,7 @@ def test_modelgen_library_makes_the_shipped_file_again(tmp_path):
     shipped = design_controller(models.get("minitaur"), recovery_config()).library
     assert made.lqr_rho == pytest.approx(shipped.lqr_rho, rel=1e-6)
     by = {e.source: e for e in shipped.entries}
-    assert [e.source for e in made.entries] == [(3.0, 0.0), (5.0, 0.0), (3.0, 45.0), (5.0, 45.0)]
+    assert [e.source for e in made.entries] == [(r, d) for d in (0.0, 45.0) for r in (3.0, 5.0, 6.0)]
     for e in made.entries:
         s = by[e.source]
         for a, b in ((e.x, s.x), (e.K, s.K), (e.tau, s.tau)):
@@ -637,10 +656,14 @@ def test_library_settings_a_user_can_get_wrong_are_refused():
         with pytest.raises(InputError, match=r"'library.lqr_keep' must be in \[1, 100\] \(a multiple of the "
                                              rf"LQR's funnel level\), got {float(bad):g}"):
             recovery_config(text=text.replace("lqr_keep = 1.5", f"lqr_keep = {bad}"))
+    for bad in ("0.0", "95.0"):
+        with pytest.raises(InputError, match=rf"'library.plan_max_pitch' must be in \(0, 90\] deg \(\|phi - 90 deg\|\), "
+                                             rf"got {float(bad):g}"):
+            recovery_config(text=text.replace("plan_max_pitch = 60.0", f"plan_max_pitch = {bad}"))
     with pytest.raises(InputError, match="'library.plan_mass_factor' scales the parameter 'm'; model acrobot has none"):
         read_library({"file": "x.json", "plan_mass_factor": 1.05}, models.get("acrobot"), 3.5, Contact(0.8, 0.1, 5.0),
                      "cfg.toml")
-    cfg = recovery_config(text=text.replace("knot_ticks = 20 ", "knot_ticks = 7 "))
+    cfg = recovery_config(text=text.replace("knot_ticks = 25 ", "knot_ticks = 7 "))
     design = design_controller(models.get("minitaur"), dataclasses.replace(cfg, library=None))
     with pytest.raises(InputError, match="'library.horizon' = 1.5 s is not a whole number of 'library.knot_ticks' = 7"):
         make_library(models.get("minitaur"), cfg, design, cfg.library.settings)
@@ -667,3 +690,35 @@ def test_the_plans_can_be_made_for_a_heavier_body():
     assert not np.allclose(a.lqr_torques(x), b.lqr_torques(x))
     d = design_controller(model, dataclasses.replace(nominal, library=None))
     assert fingerprint(d, nominal.library.settings) != fingerprint(d, heavy.library.settings)
+
+
+@pytest.mark.slow
+def test_the_plans_pitch_bound_is_the_settings_and_what_lets_the_far_plans_exist():
+    """[library] plan_max_pitch: the plans' problem is the conservative one with that pitch bound
+    (|phi - 90 deg|) and nothing else changed; absent, the conservative set's 45 deg (and absent
+    from the settings, so that a file made before the key keeps its fingerprint). The shipped
+    example's far plan, 6 deg along 45 deg with its headroom, exists only with the wider bound:
+    the conservative set's headroom limit there is 5.81 deg (tools: farthest start, 1.5 s, 20 ms),
+    and the plan made pitches the body past 45 deg and within 60 (measured 56.3)."""
+    from modelgen.design.library import plan_problem
+    from modelgen.design.library_table import fingerprint
+    from modelgen.design.recovery import CONSERVATIVE
+
+    model, text = models.get("minitaur"), read_text(RECOVERY)
+    wide = recovery_config()
+    narrow = recovery_config(text=text.replace("\nplan_max_pitch = 60.0", "\n"))
+    assert "plan_max_pitch" not in narrow.library.settings and wide.library.settings["plan_max_pitch"] == 60.0
+    method = Method(horizon=wide.library.settings["horizon"])
+    a, b = plan_problem(model, narrow, narrow.library.settings, method), plan_problem(model, wide, wide.library.settings, method)
+    assert a.admissible.max_pitch_deg == CONSERVATIVE.max_pitch_deg == 45.0 and b.admissible.max_pitch_deg == 60.0
+    assert dataclasses.replace(b.admissible, max_pitch_deg=45.0) == a.admissible
+    assert a.cfg.parameters == b.cfg.parameters and a.cfg.motor_torque_limit == b.cfg.motor_torque_limit
+    x0 = a.initial_state(6.0, 45.0)
+    far = b.solve(x0, kinds=("straight", "lqr"))
+    assert far.feasible, far.attempts
+    pitch = np.degrees(np.max(np.abs(far.x[:, b.index[2]] - np.pi / 2)))
+    print(f"the 6 deg plan along 45 deg pitches the body {pitch:.1f} deg")
+    assert 45.0 < pitch <= 60.0 + 1e-6, pitch
+    assert not a.solve(x0, kinds=("straight", "lqr")).feasible
+    d = design_controller(model, dataclasses.replace(narrow, library=None))
+    assert fingerprint(d, narrow.library.settings) != fingerprint(d, wide.library.settings)

@@ -184,12 +184,15 @@ def _library_context(design, lit) -> dict:
                lib_plan_text=(f"{st['plan_torque_limit']:g} N m per motor, mu {st['plan_mu']:g}, normal force "
                               f">= {st['plan_normal_floor']:g} N, {1000 * st['plan_reach_margin']:g} mm inside the "
                               f"5-bar's reach, {st['horizon']:g} s"
-                              + (f", for a body of m x {st['plan_mass_factor']:g}" if "plan_mass_factor" in st else "")),
+                              + (f", for a body of m x {st['plan_mass_factor']:g}" if "plan_mass_factor" in st else "")
+                              + (f", the body within {st['plan_max_pitch']:g} deg of upright" if "plan_max_pitch" in st else "")),
                lib_samples=E[0].samples, lib_bytes=4 * t.floats,
                lib_x_ss=vec(t.x_ss), lib_P=", ".join("{ " + vec(r) + " }" for r in t.P), lib_lqr_rho=lit(t.lqr_rho),
                lib_lqr_keep=lit(keep_level(t, design.config.library.lqr_keep)), lib_keep_text=f"{design.config.library.lqr_keep:g}",
                lib_level_text=f"{t.level:.6g}",
-               lib_rho=vec([e.rho for e in E]), lib_U=nest(t.factors), lib_x=nest([e.x for e in E]),
+               lib_rho=vec([e.rho for e in E]), lib_rank=", ".join(str(t.rank(e)) for e in range(len(E))),
+               lib_select=design.config.library.select,
+               lib_select_text="all equal: the deepest funnel" if not t.ranks else "the smaller planned error first", lib_U=nest(t.factors), lib_x=nest([e.x for e in E]),
                lib_K=nest3([e.K for e in E]), lib_tau=nest([e.tau for e in E]), lib_mirror=t.mirror is not None)
     w = design.library_seed
     if w is not None:

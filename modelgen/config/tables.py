@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from modelgen.config.types import (ESTIMATORS, FALL_MULTIPLE, PREDICTIONS, HOLD_FRACTION, PITCH_FILTER_TAU, WINDOW_DEFAULT, Contact, Library,
+from modelgen.config.types import (ESTIMATORS, FALL_MULTIPLE, LIBRARY_SELECT, PREDICTIONS, HOLD_FRACTION, PITCH_FILTER_TAU, WINDOW_DEFAULT, Contact, Library,
                                    Encoder, Estimator, Safety, Schedule, Simulation)
 from modelgen.config.values import number, quoted, state_value, vector
 from modelgen.errors import InputError
@@ -183,10 +183,20 @@ def read_library(table: dict, model: Model, limit, contact, where: str) -> Libra
                 "plan_torque_limit": torque, "plan_mu": mu, "plan_normal_floor": floor, "plan_reach_margin": reach}
     if mass != 1.0:   # (absent at 1: a library made before the key keeps its fingerprint)
         settings["plan_mass_factor"] = mass
+    if "plan_max_pitch" in table:   # (absent unless given, likewise: the plans then keep the conservative
+        # admissible set's pitch bound; a wider one lets them, and the funnels around them, reach farther)
+        pitch = number(table["plan_max_pitch"], where, "library.plan_max_pitch")
+        if not 0 < pitch <= 90:
+            raise InputError(f"{where}: 'library.plan_max_pitch' must be in (0, 90] deg (|phi - 90 deg|), got {pitch:g}")
+        settings["plan_max_pitch"] = pitch
     keep = number(table.get("lqr_keep", 1.0), where, "library.lqr_keep")
     if not 1.0 <= keep <= 100.0:
         raise InputError(f"{where}: 'library.lqr_keep' must be in [1, 100] (a multiple of the LQR's funnel level), got {keep:g}")
-    return Library(file, str(base / file), settings, keep)
+    select = table.get("select", "deepest")
+    if select not in LIBRARY_SELECT:
+        raise InputError(f"{where}: 'library.select' must be one of {', '.join(repr(s) for s in LIBRARY_SELECT)}, "
+                         f"got {quoted(select)}")
+    return Library(file, str(base / file), settings, keep, select)
 
 
 # the gate's default noise allowance: a difference of two readings beyond 5 standard deviations

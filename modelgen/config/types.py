@@ -27,7 +27,7 @@ SCHEMA = {
     "contact": {"mu": float, "margin": float, "normal_floor": float},
     "library": {"file": str, "directions": list, "radii": list, "horizon": float, "knot_ticks": int,
                 "plan_torque_limit": float, "plan_mu": float, "plan_normal_floor": float, "plan_reach_margin": float,
-                "plan_mass_factor": float, "lqr_keep": float},
+                "plan_mass_factor": float, "plan_max_pitch": float, "lqr_keep": float, "select": str},
 }
 
 
@@ -77,10 +77,15 @@ class Library:
     against the config's folder, and the plan settings `modelgen library` makes it with."""
     file: str                 # as written
     path: str                 # resolved
-    settings: dict            # directions, radii (deg), horizon (s), knot_ticks, plan_torque_limit (N m), plan_mu, plan_normal_floor (N), plan_reach_margin (m), plan_mass_factor (only if not 1)
+    settings: dict            # directions, radii (deg), horizon (s), knot_ticks, plan_torque_limit (N m), plan_mu, plan_normal_floor (N), plan_reach_margin (m), [plan_max_pitch (deg)], plan_mass_factor (only if not 1)
     # the step's, not the file's: once the LQR has acted with the estimate inside its funnel
     # (V <= lqr_rho) it keeps acting while V <= lqr_keep x lqr_rho (1: no band)
     lqr_keep: float = 1.0
+    # the step's too: which entry of those whose funnels hold the estimate it tracks (LIBRARY_SELECT)
+    select: str = "deepest"
+
+
+LIBRARY_SELECT = ("deepest", "gentlest")   # design.library_table.select_ranks
 
 
 @dataclass(frozen=True)

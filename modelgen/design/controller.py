@@ -12,7 +12,7 @@ from modelgen.config import Safety, step_outputs
 from modelgen.design.contact import ContactLimits, contact_limits
 from modelgen.design.estimator import KalmanDesign, header_filter
 from modelgen.design.gains import header_gains, linear_design
-from modelgen.design.library_table import LibraryTable, SeedWait, read_table, seed_wait
+from modelgen.design.library_table import LibraryTable, SeedWait, read_table, seed_wait, select_ranks
 from modelgen.design.loop import EstimatorDynamics, LoopCheck, check_loop, estimator_dynamics
 from modelgen.design.lqr import Design
 from modelgen.design.schedule import GainSchedule, design_schedule
@@ -81,6 +81,7 @@ def design_controller(model, config) -> ControllerDesign:
         return design
     # the library is made once (`modelgen library`, slow) and read here, checked against this design
     table = read_table(config.library.path, design, config.library.settings)
+    table = replace(table, ranks=select_ranks(table, config.library.select))
     return replace(design, library=table, library_seed=seed_wait(kf, table))
 
 

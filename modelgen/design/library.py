@@ -205,7 +205,7 @@ def select(entries, x) -> int | None:
 
 
 # the plan settings of [library] and their defaults (config.types.Library)
-FUNNEL_OFFSETS = ((-1.5, -1.0, -0.5, 0.0, 0.5, 1.0), (-10.0, -5.0, 0.0, 5.0, 10.0))  # (deg along, deg across)
+FUNNEL_OFFSETS = ((-1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5), (-10.0, -5.0, 0.0, 5.0, 10.0))  # (deg along, deg across)
 FUNNEL_RUN = 3.0   # s: a funnel start's run (the plan's horizon, then the LQR)
 # the LQR's own funnel: starts every LQR_FUNNEL_STEP deg up to LQR_FUNNEL_MAX in 16 directions
 LQR_FUNNEL_STEP, LQR_FUNNEL_MAX = 0.25, 4.0
@@ -310,12 +310,13 @@ def make_library(model, cfg, design, settings: dict, progress=lambda text: None,
 
 def plan_problem(model, cfg, s: dict, method: Method) -> RecoveryProblem:
     """The plans' problem: the conservative one with the settings' headroom (motor limit, mu, normal
-    floor, reach margin) and the body's mass m x plan_mass_factor."""
+    floor, reach margin, pitch bound) and the body's mass m x plan_mass_factor."""
     params = {**cfg.parameters, **({"m": cfg.parameters["m"] * s["plan_mass_factor"]} if "plan_mass_factor" in s else {})}
     return RecoveryProblem(model, dataclasses.replace(cfg, motor_torque_limit=s["plan_torque_limit"], parameters=params,
                                                       library=None),
                            method, dataclasses.replace(CONSERVATIVE, mu=s["plan_mu"], normal_floor=s["plan_normal_floor"],
-                                                       reach_margin=max(CONSERVATIVE.reach_margin, s["plan_reach_margin"])))
+                                                       reach_margin=max(CONSERVATIVE.reach_margin, s["plan_reach_margin"]),
+                                                       max_pitch_deg=s.get("plan_max_pitch", CONSERVATIVE.max_pitch_deg)))
 
 
 def _library_part(model, cfg, settings):

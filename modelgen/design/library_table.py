@@ -62,6 +62,9 @@ class LibraryTable:
     mirror: tuple | None      # (state_sign, state_offset, motor map P) or None
     entries: tuple
     settings: dict            # the [library] plan settings it was made with
+    # the step's order of preference ([library] select; not in the file): per entry, lower first;
+    # among the entries whose funnels hold x, the least rank, then the deepest. () : all equal
+    ranks: tuple = ()
 
     @property
     def knots(self) -> int:
@@ -108,18 +111,23 @@ class LibraryTable:
         d = np.asarray(x, float) - self.x_ss
         return float(d @ self.P @ d)
 
+    def rank(self, e: int) -> int:
+        return self.ranks[e] if self.ranks else 0
+
     def select(self, x) -> int:
-        """The entry whose funnel holds x most deeply: e + 1, -(e + 1) mirrored, 0 none (the
-        first of equal depths, stored before mirrored)."""
-        best, best_q = 0, 1.0
+        """Of the entries whose funnels hold x, the one of least rank (``ranks``) and, of those,
+        the deepest: e + 1, -(e + 1) mirrored, 0 none (the first of equal depths, stored before
+        mirrored)."""
+        best, best_q, best_r = 0, 1.0, 0
         for mirrored in ((False, True) if self.mirror is not None else (False,)):
             xm = self.mirror_state(x) if mirrored else np.asarray(x, float)
             for e, en in enumerate(self.entries):
                 if en.rho > 0:
-                    q = self.depth(e, xm)
-                    if q <= best_q and (best == 0 or q < best_q):
-                        best, best_q = (-(e + 1) if mirrored else e + 1), q
+                    q, r = self.depth(e, xm), self.rank(e)
+                    if q <= 1.0 and (best == 0 or r < best_r or (r == best_r and q < best_q)):
+                        best, best_q, best_r = (-(e + 1) if mirrored else e + 1), q, r
         return best
+
 
     # the document ------------------------------------------------------------------------
     def document(self) -> dict:
@@ -137,6 +145,16 @@ class LibraryTable:
 
     def text(self) -> str:
         return json.dumps(self.document(), indent=None, separators=(",", ":")) + "\n"
+
+
+def select_ranks(table: LibraryTable, rule: str) -> tuple:
+    """The entries' ranks for [library] select: "deepest", all equal (the deepest funnel holding
+    x); "gentlest", the entry's planned radius' place among the table's (the smallest planned
+    error whose funnel holds x: a recovery that asks least of the motors and the contact)."""
+    if rule == "deepest":
+        return ()
+    radii = sorted({e.source[0] for e in table.entries})
+    return tuple(radii.index(e.source[0]) for e in table.entries)
 
 
 def fingerprint(design, settings: dict) -> str:
