@@ -67,7 +67,8 @@ def run_build(config_path, model_file, out, check: bool, resources: bool = False
     if resources:
         r = json.loads(files["resources.json"])
         calls = ", ".join(f"{k} {v} ({r['cycles_per_call'][k]} cycles)" for k, v in r["instructions_per_call"].items())
-        print(f"  Cortex-M4F: instructions per call: {calls}; image {r['image_bytes']['text']} B flash, "
+        print(f"  Cortex-M4F: instructions per call: {calls}; analysis image {r['image_bytes']['text']} B flash (the self-test's "
+              f"object has its own copy of the tables), "
               f"{r['image_bytes']['data'] + r['image_bytes']['bss']} B RAM; "
               f"{r['double_precision_instructions']} double-precision instructions")
         tick = r.get("firmware_tick")

@@ -435,10 +435,10 @@ def test_the_shipped_library_meets_the_ideal_strict_target(monkeypatch):
     """Issue 24's target with ideal sensors and strict contact, 5 deg in the worst direction,
     through the flashed step (studies.basin.radii: 16 directions, 0.1 deg, 3 s runs as the
     example's t_final; a slip at mu = 0.8 or a liftoff fails): the shipped design holds at least
-    that (measured 6.44), released from rest (the rest seed) and without a rest (warm-up 0: a
-    single reading seeds, and the seed's test ends the wait). Power: without a rest and with the
-    fixed wait (the seed's test never ending it early) it holds less (measured 4.12 with the
-    LQR's band, 4.31 before it)."""
+    that (measured 6.94; 6.44 before the plans' 60 deg pitch bound), released from rest (the rest
+    seed) and without a rest (warm-up 0: a single reading seeds, and the seed's test ends the
+    wait). Power: without a rest and with the fixed wait (the seed's test never ending it early)
+    it holds less (measured 4.25; 4.12 with stop 41's library, 4.31 before the LQR's band)."""
     from modelgen.design import controller
     from modelgen.design.library_table import seed_wait
     from modelgen.sim import SimSettings
@@ -722,3 +722,21 @@ def test_the_plans_pitch_bound_is_the_settings_and_what_lets_the_far_plans_exist
     assert not a.solve(x0, kinds=("straight", "lqr")).feasible
     d = design_controller(model, dataclasses.replace(narrow, library=None))
     assert fingerprint(d, narrow.library.settings) != fingerprint(d, wide.library.settings)
+
+
+def test_the_resource_report_is_made_for_the_library():
+    """`modelgen build --report` on the example (was an internal error once its tables passed
+    128 kB): the per-call analysis image holds the self-test in its own object, so the header's
+    tables twice, more than the part's 256 kB (so it is linked for ANALYSIS_FLASH_SIZE); the
+    example firmware holds them once and fits the part, its 1,000 gentle ticks under half the tick."""
+    from modelgen.codegen.emulator import ANALYSIS_FLASH_SIZE, FLASH_SIZE
+    from modelgen.codegen.firmware import resource_report
+
+    model, cfg = models.get("minitaur"), recovery_config()
+    files, _ = build_outputs(model, cfg)
+    r = resource_report(model, cfg, files["minitaur.h"])
+    tables = 4 * design_controller(model, cfg).library.floats
+    assert FLASH_SIZE < r["image_bytes"]["text"] <= ANALYSIS_FLASH_SIZE and r["image_bytes"]["text"] > 2 * tables
+    tick = r["firmware_tick"]
+    assert tables < tick["image_bytes"]["text"] + tick["image_bytes"]["data"] <= FLASH_SIZE
+    assert tick["utilisation_max"] <= 0.5 and r["cycles_per_call"]["controller_step"] > 0, tick

@@ -10,6 +10,9 @@ from pathlib import Path
 import numpy as np
 
 FLASH, FLASH_SIZE = 0x08000000, 256 * 1024
+# the per-call analysis image (codegen.firmware.cross_build) holds the self-test in an object of
+# its own, so a second copy of the header's static tables: it gets twice the part's flash
+ANALYSIS_FLASH_SIZE = 2 * FLASH_SIZE
 
 
 RAM, RAM_SIZE = 0x20000000, 64 * 1024
@@ -29,7 +32,7 @@ class CortexM4:
         self.A = A
         self.uc = unicorn.Uc(unicorn.UC_ARCH_ARM, unicorn.UC_MODE_THUMB | unicorn.UC_MODE_MCLASS)
         self.uc.ctl_set_cpu_model(A.UC_CPU_ARM_CORTEX_M4)
-        self.uc.mem_map(FLASH, FLASH_SIZE)
+        self.uc.mem_map(FLASH, ANALYSIS_FLASH_SIZE)
         self.uc.mem_map(RAM, RAM_SIZE)
         with open(elf, "rb") as fh:
             e = ELFFile(fh)

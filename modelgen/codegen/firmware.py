@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from modelgen.about import EXAMPLES
-from modelgen.codegen.emulator import CYCLE_MODEL, CortexM4, Firmware
+from modelgen.codegen.emulator import ANALYSIS_FLASH_SIZE, CYCLE_MODEL, FLASH_SIZE, CortexM4, Firmware
 from modelgen.errors import InputError
 from modelgen.symbolic.kinematics import FiveBarLeg
 from modelgen.symbolic.linearization import equilibrium_values
@@ -78,7 +78,9 @@ def cross_build(header: Path, prefix: str, leg: bool, workdir: Path, gyro: bool 
     r = run(["arm-none-eabi-gcc", *C_FLAGS, "-fstack-usage", "-I", str(header.parent), "-c", str(src), "-o", str(obj)])
     if r.returncode != 0:
         raise RuntimeError(f"cross-compiling {header.name} failed:\n{r.stderr}")
-    # the self-test in its own object, so that it does not change how emu.o inlines the rest
+    # the self-test in its own object, so that it does not change how emu.o inlines the rest; the
+    # header's static tables are then in the image twice (a trajectory library's: 247 kB), so the
+    # image is linked for ANALYSIS_FLASH_SIZE, not the part's (the example firmware has them once)
     st_src, st_obj = workdir / "emu_self_test.c", workdir / "emu_self_test.o"
     st_src.write_text(f'#include "{prefix}.h"\nint emu_self_test(void);\n'
                       f"int emu_self_test(void) {{ return {prefix}_self_test(); }}\n")
@@ -87,7 +89,9 @@ def cross_build(header: Path, prefix: str, leg: bool, workdir: Path, gyro: bool 
         raise RuntimeError(f"cross-compiling {header.name} failed:\n{r.stderr}")
     undefined = [f"-Wl,--undefined=emu_{n}" for n in ("forward_dynamics", "lqr_control", "energy", "controller_step",
                                                                   "self_test")]
-    r = run(["arm-none-eabi-gcc", *CPU_FLAGS, "-T", str(LINKER_SCRIPT), "-nostartfiles", "-specs=nano.specs",
+    script = workdir / "analysis.ld"
+    script.write_text(LINKER_SCRIPT.read_text().replace(f"LENGTH = {FLASH_SIZE // 1024}K", f"LENGTH = {ANALYSIS_FLASH_SIZE // 1024}K", 1))
+    r = run(["arm-none-eabi-gcc", *CPU_FLAGS, "-T", str(script), "-nostartfiles", "-specs=nano.specs",
              "-specs=nosys.specs", "-Wl,--gc-sections", "-Wl,--entry=emu_lqr_control", *undefined, str(obj), str(st_obj), "-o",
              str(elf), "-lm"])
     if r.returncode != 0:
