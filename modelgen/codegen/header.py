@@ -192,7 +192,8 @@ def _library_context(design, lit) -> dict:
                lib_level_text=f"{t.level:.6g}",
                lib_rho=vec([e.rho for e in E]), lib_rank=", ".join(str(t.rank(e)) for e in range(len(E))),
                lib_select=design.config.library.select,
-               lib_select_text="all equal: the deepest funnel" if not t.ranks else "the smaller planned error first", lib_U=nest(t.factors), lib_x=nest([e.x for e in E]),
+               lib_select_text="all equal: the deepest funnel" if not t.ranks else "the smaller planned error first",
+               lib_U=nest(t.factors), lib_x=nest([e.x for e in E]),
                lib_K=nest3([e.K for e in E]), lib_tau=nest([e.tau for e in E]), lib_mirror=t.mirror is not None)
     w = design.library_seed
     if w is not None:
