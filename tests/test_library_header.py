@@ -698,7 +698,7 @@ def test_the_plans_pitch_bound_is_the_settings_and_what_lets_the_far_plans_exist
     (|phi - 90 deg|) and nothing else changed; absent, the conservative set's 45 deg (and absent
     from the settings, so that a file made before the key keeps its fingerprint). The shipped
     example's far plan, 6 deg along 45 deg with its headroom, exists only with the wider bound:
-    the conservative set's headroom limit there is 5.81 deg (tools: farthest start, 1.5 s, 20 ms),
+    the conservative set's headroom limit there is 5.81 deg (its farthest start, 1.5 s, 20 ms; README),
     and the plan made pitches the body past 45 deg and within 60 (measured 56.3)."""
     from modelgen.design.library import plan_problem
     from modelgen.design.library_table import fingerprint
