@@ -72,6 +72,9 @@ def test_cli_study_and_reproduce(tmp_path):
         assert st["convergence"][0]["ipopt_effort"] == {"max_iter": 300, "max_resto_iter": 30}
     names = [d["name"] for d in res["designs"]]
     assert names[:7] == ["default", "gyro", "lqg", "search", "contact", "library", "robust"]
+    # the shipped library's plans leave the conservative set (plan_max_pitch): its row says so
+    lib = res["designs"][names.index("library")]["description"]
+    assert "its plans keep the body within 60 deg of upright, outside the conservative set" in lib, lib
     for d in res["designs"]:
         assert d["radius_min_deg"] == d["radii"]["radius_min_deg"] >= 0 and d["config"]
         assert d["cases"]["paper_pinned"]["radii"] == d["radii"]

@@ -113,8 +113,11 @@ def study_designs(model, cfg, opts, out, extra_configs=()):
                 "torques projected to keep the toe's force inside the friction cone mu - margin")]
     library = shipped_library(model)
     if library is not None:
+        pitch = library.library.settings.get("plan_max_pitch")
         designs.append(("library", library, f"examples/{LIBRARY_EXAMPLE}: [contact] and a trajectory library (TVLQR "
-                        "along planned recoveries, selected by funnel outside the LQR's), rates filtered at 1 ms"))
+                        "along planned recoveries, selected by funnel outside the LQR's), rates filtered at 1 ms"
+                        + ("" if pitch is None else f"; its plans keep the body within {pitch:g} deg of upright, outside "
+                           f"the {lim['set']} set whose limit is below, so that limit does not bound it")))
     robust = shipped_example(model, ROBUST_EXAMPLE)
     if robust is not None:
         designs.append(("robust", robust, f"examples/{ROBUST_EXAMPLE}: the shipped searched LQG (Kalman filter, its "

@@ -44,7 +44,7 @@ def limit_sets(opts) -> list:
     return [s for s in ("conservative", "permissive") if s in opts.limit_sets]
 
 
-LIMIT_SET = "conservative"   # the set designs are measured against (converged at 16 directions; the library keeps it)
+LIMIT_SET = "conservative"   # designs are measured against it (a library's plans keep it unless plan_max_pitch widens)
 
 
 def shipped_limit_path(model):
