@@ -89,8 +89,12 @@ def cross_build(header: Path, prefix: str, leg: bool, workdir: Path, gyro: bool 
         raise RuntimeError(f"cross-compiling {header.name} failed:\n{r.stderr}")
     undefined = [f"-Wl,--undefined=emu_{n}" for n in ("forward_dynamics", "lqr_control", "energy", "controller_step",
                                                                   "self_test")]
+    part, analysis = f"LENGTH = {FLASH_SIZE // 1024}K", f"LENGTH = {ANALYSIS_FLASH_SIZE // 1024}K"
+    text = LINKER_SCRIPT.read_text()
+    if part not in text:   # the part's script and the emulator's map must agree (emulator.FLASH_SIZE)
+        raise RuntimeError(f"{LINKER_SCRIPT.name} does not give the part's flash as '{part}'")
     script = workdir / "analysis.ld"
-    script.write_text(LINKER_SCRIPT.read_text().replace(f"LENGTH = {FLASH_SIZE // 1024}K", f"LENGTH = {ANALYSIS_FLASH_SIZE // 1024}K", 1))
+    script.write_text(text.replace(part, analysis, 1))
     r = run(["arm-none-eabi-gcc", *CPU_FLAGS, "-T", str(script), "-nostartfiles", "-specs=nano.specs",
              "-specs=nosys.specs", "-Wl,--gc-sections", "-Wl,--entry=emu_lqr_control", *undefined, str(obj), str(st_obj), "-o",
              str(elf), "-lm"])
